@@ -1,0 +1,63 @@
+"""compenv: Meta-World's manipulation tasks as a benchmark of compositional generalization.
+
+``import compenv`` registers ``CompMW/<task>-v0`` for every Meta-World v3 task. Nothing heavy is
+imported here: Meta-World and MuJoCo load when the first environment is made.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from compenv.catalog import TaskSpec, UnknownTaskError, get_family, get_task, tasks
+from compenv.splits import Split, SplitError, available_splits, leave_combinations_out, load_split
+from compenv.vector import make_split_vec
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ExpertAgent",
+    "RandomAgent",
+    "Split",
+    "SplitError",
+    "TaskSpec",
+    "UnknownTaskError",
+    "available_splits",
+    "get_family",
+    "get_task",
+    "leave_combinations_out",
+    "load_split",
+    "make",
+    "make_split_vec",
+    "register_envs",
+    "tasks",
+]
+
+
+def register_envs() -> None:
+    """Register every catalog task with Gymnasium (string entry points, JSON-serializable kwargs)."""
+    for spec in get_family("metaworld").tasks.values():
+        if spec.env_id not in gym.registry:
+            gym.register(
+                id=spec.env_id,
+                entry_point="compenv.metaworld_env:CompMWEnv",
+                kwargs={"task": spec.name},
+            )
+
+
+def make(task: str | TaskSpec, **kwargs: Any) -> gym.Env:
+    """``gymnasium.make`` of a task by its name (``compenv.make("door-open", obs_mode="state")``)."""
+    return gym.make(get_task(task).env_id, **kwargs)
+
+
+def __getattr__(name: str) -> Any:
+    # the reference agents import Meta-World's scripted policies: load them only when asked for
+    if name in ("ExpertAgent", "RandomAgent"):
+        from compenv import reference
+
+        return getattr(reference, name)
+    raise AttributeError(f"module 'compenv' has no attribute {name!r}")
+
+
+register_envs()
