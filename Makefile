@@ -1,0 +1,24 @@
+# The two commands of the README: `make demo` (set up and run the main job) and `make test`
+# (set up and pass the tests). Both set up first; setup is idempotent and quick when done.
+VENV := .venv
+PYTEST_WORKERS ?= 2
+
+.PHONY: setup demo test bench lint clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(VENV)/bin/compenv demo --out results/demo
+
+test: setup
+	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q
+
+bench: setup
+	$(VENV)/bin/python benchmarks/env_throughput.py
+
+lint: setup
+	$(VENV)/bin/ruff check compenv agents tests benchmarks
+
+clean:
+	rm -rf results .pytest_cache

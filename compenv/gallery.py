@@ -1,0 +1,73 @@
+"""Pictures of the suite: a labelled grid of first frames, one per task."""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from compenv.catalog import TaskSpec, get_task
+
+
+def first_frames(
+    tasks: Sequence[str | TaskSpec], size: int = 128, seed: int = 0, progress: bool = True, **env_kwargs
+) -> list[np.ndarray]:
+    """The first observation (upright RGB) of each task after ``reset(seed=seed)``."""
+    import compenv
+
+    frames = []
+    for task in tqdm(tasks, desc="rendering tasks", unit="task", disable=not progress):
+        env = compenv.make(get_task(task).name, size=size, obs_mode="pixels", **env_kwargs)
+        try:
+            obs, _ = env.reset(seed=seed)
+        finally:
+            env.close()
+        frames.append(obs)
+    return frames
+
+
+def render_grid(
+    tasks: Sequence[str | TaskSpec],
+    path: str | os.PathLike,
+    size: int = 128,
+    columns: int = 10,
+    seed: int = 0,
+    kinds: dict[str, str] | None = None,
+    progress: bool = True,
+    **env_kwargs,
+) -> Path:
+    """Write a PNG grid of each task's first frame, labelled with its name and tokens.
+
+    ``kinds`` (task -> "train"/"recombination"/"novel") colours the labels when given.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from compenv._io import atomic_write_bytes
+
+    specs = [get_task(t) for t in tasks]
+    frames = first_frames(specs, size=size, seed=seed, progress=progress, **env_kwargs)
+    columns = max(1, min(columns, len(specs)))
+    rows = math.ceil(len(specs) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(1.9 * columns, 2.2 * rows), squeeze=False)
+    colours = {"train": "black", "recombination": "tab:blue", "novel": "tab:red"}
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, spec, frame in zip(axes.flat, specs, frames, strict=False):
+        ax.imshow(frame)
+        tokens = ", ".join(spec.tokens.values())
+        kind = (kinds or {}).get(spec.name)
+        label = f"{spec.name}\n({tokens})" + (f"\n{kind}" if kind else "")
+        ax.set_title(label, fontsize=7, color=colours.get(kind, "black"))
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
