@@ -22,6 +22,10 @@ import os
 import platform
 import time
 
+# Raw Meta-World renders through Gymnasium's MujocoRenderer, which reads MUJOCO_GL at import and
+# needs it set on a headless machine; CompMW then uses the same backend.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import gymnasium as gym
 import numpy as np
 

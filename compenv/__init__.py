@@ -35,15 +35,16 @@ __all__ = [
 ]
 
 
+#: The environment class of each family, as a Gymnasium string entry point.
+ENTRY_POINTS = {"metaworld": "compenv.metaworld_env:CompMWEnv"}
+
+
 def register_envs() -> None:
     """Register every catalog task with Gymnasium (string entry points, JSON-serializable kwargs)."""
-    for spec in get_family("metaworld").tasks.values():
-        if spec.env_id not in gym.registry:
-            gym.register(
-                id=spec.env_id,
-                entry_point="compenv.metaworld_env:CompMWEnv",
-                kwargs={"task": spec.name},
-            )
+    for family_name, entry_point in ENTRY_POINTS.items():
+        for spec in get_family(family_name).tasks.values():
+            if spec.env_id not in gym.registry:
+                gym.register(id=spec.env_id, entry_point=entry_point, kwargs={"task": spec.name})
 
 
 def make(task: str | TaskSpec, **kwargs: Any) -> gym.Env:

@@ -11,12 +11,13 @@ from compenv.splits import SplitError, available_splits, load_split
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    chosen = tasks(verb=args.verb, object=args.object, split=args.split, phase=args.phase)
+    chosen = tasks(verb=args.verb, object=args.object, split=args.split, phase=args.phase, family=args.family)
     split = load_split(args.split) if args.split else None
-    print(f"{'task':28s} {'verb':14s} {'object':14s} {'kind' if split else 'env id'}")
+    print(f"{'task':28s} {'tokens':34s} {'kind' if split else 'env id'}")
     for t in chosen:
         last = split.kind(t.name) if split else t.env_id
-        print(f"{t.name:28s} {t.verb:14s} {t.object:14s} {last}")
+        tokens = ", ".join(f"{c}={tok}" for c, tok in t.tokens.items())
+        print(f"{t.name:28s} {tokens:34s} {last}")
     print(f"{len(chosen)} tasks")
     return 0
 
@@ -48,7 +49,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         split = load_split(args.split)
         names, kinds = [t.name for t in split.tasks()], dict(split.kinds)
     else:
-        names, kinds = [t.name for t in tasks()], None
+        names, kinds = [t.name for t in tasks(family="metaworld")], None
     out = render_grid(
         names, args.grid, size=args.size, columns=args.columns, seed=args.seed, kinds=kinds, render_quality=args.quality
     )
@@ -71,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--phase", choices=PHASES, help="only the train or test tasks of --split")
     p.add_argument("--verb", help="only tasks with this verb token")
     p.add_argument("--object", help="only tasks with this object token")
+    p.add_argument("--family", help="only tasks of this family (e.g. metaworld)")
     p.set_defaults(func=_cmd_list)
 
     p = sub.add_parser("check-split", help="validate split YAML files (exit 1 if any is invalid)")

@@ -18,8 +18,9 @@ DEMO_TASKS = ("door-open", "drawer-close", "button-press", "handle-press-side", 
 def main(out_dir: str = "results/demo", episodes: int = 1) -> int:
     out = Path(out_dir)
     start = time.perf_counter()
-    grid = render_grid([t.name for t in compenv.tasks()], out / "all_tasks.png", size=96)
-    print(f"wrote {grid} (all {len(compenv.tasks())} tasks, first frame, corner4 camera)")
+    everything = [t.name for t in compenv.tasks(family="metaworld")]
+    grid = render_grid(everything, out / "all_tasks.png", size=96)
+    print(f"wrote {grid} (all {len(everything)} CompMW tasks, first frame, corner4 camera)")
     split = compenv.load_split("wm3c")
     rows = []
     print(f"\n{'task':20s} {'kind':14s} {'agent':7s} {'success':>8s} {'return':>8s} {'first success':>14s}")
