@@ -11,12 +11,18 @@ from typing import Any
 import gymnasium as gym
 
 from compenv.catalog import TaskSpec, UnknownTaskError, get_family, get_task, tasks
+from compenv.evaluation import evaluate, evaluate_adaptation
+from compenv.report import AdaptationReport, Report
 from compenv.splits import Split, SplitError, available_splits, leave_combinations_out, load_split
 from compenv.vector import make_split_vec
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AdaptationReport",
+    "Report",
+    "evaluate",
+    "evaluate_adaptation",
     "ExpertAgent",
     "RandomAgent",
     "Split",

@@ -1,10 +1,12 @@
-"""The ``compenv`` command: list tasks, check split files, render, and run the demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate agents, report, render, demo."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from collections.abc import Sequence
+
+import yaml
 
 from compenv.catalog import PHASES, tasks
 from compenv.splits import SplitError, available_splits, load_split
@@ -40,20 +42,104 @@ def _cmd_check_split(args: argparse.Namespace) -> int:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from compenv.gallery import render_grid
-
-    if not args.grid:
-        print("give --grid OUT.png (videos of single tasks come with the evaluation protocol)", file=sys.stderr)
+    if bool(args.grid) == bool(args.task):
+        print("give either TASK --video OUT.mp4, or --grid OUT.png", file=sys.stderr)
         return 2
-    if args.split:
-        split = load_split(args.split)
-        names, kinds = [t.name for t in split.tasks()], dict(split.kinds)
-    else:
-        names, kinds = [t.name for t in tasks(family="metaworld")], None
-    out = render_grid(
-        names, args.grid, size=args.size, columns=args.columns, seed=args.seed, kinds=kinds, render_quality=args.quality
+    if args.grid:
+        from compenv.gallery import render_grid
+
+        if args.split:
+            split = load_split(args.split)
+            names, kinds = [t.name for t in split.tasks()], dict(split.kinds)
+        else:
+            names, kinds = [t.name for t in tasks(family="metaworld")], None
+        out = render_grid(
+            names,
+            args.grid,
+            size=args.size,
+            columns=args.columns,
+            seed=args.seed,
+            kinds=kinds,
+            render_quality=args.quality,
+        )
+        print(f"wrote {out}")
+        return 0
+    if not args.video:
+        print("give --video OUT.mp4 (or .gif) with TASK", file=sys.stderr)
+        return 2
+    from compenv.gallery import record_video
+
+    out, result = record_video(
+        args.task, args.video, agent=args.agent, seed=args.seed, size=args.size, render_quality=args.quality
     )
-    print(f"wrote {out}")
+    print(f"wrote {out}: {result['length']} steps, success {result['success']}, return {result['return']:.1f}")
+    return 0
+
+
+def _parse_env_kwargs(pairs: Sequence[str]) -> dict:
+    out = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env expects KEY=VALUE, got {pair!r}")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from compenv.evaluation import evaluate
+
+    report = evaluate(
+        args.agent,
+        args.split,
+        phase=args.phase,
+        episodes=args.episodes,
+        seed=args.seed,
+        vectorization_mode=args.mode,
+        num_envs=args.num_envs,
+        **_parse_env_kwargs(args.env),
+    )
+    print(report.table())
+    if args.out:
+        report.stamp["source"] = args.out
+        print(f"\nwrote {report.to_json(args.out)}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from compenv.plots import write_report
+    from compenv.report import Report
+
+    reports = []
+    for path in args.files:
+        r = Report.from_json(path)
+        r.stamp["source"] = path
+        reports.append(r)
+    merged = Report.merge(reports)
+    files = write_report(merged, args.out)
+    print(merged.table())
+    print("\nwrote " + ", ".join(str(p) for p in files.values()))
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from compenv.catalog import get_task
+    from compenv.gallery import render_grid
+    from compenv.splits import available_splits as splits
+
+    spec = get_task(args.task)
+    print(f"{spec.name}  ({spec.env_id}, Meta-World {spec.metaworld_name})")
+    ids = zip(spec.tokens.items(), spec.token_ids, strict=True)
+    print("  tokens: " + ", ".join(f"{c}={t} (id {i})" for (c, t), i in ids))
+    print(f"  {spec.description}")
+    for name in splits():
+        split = load_split(name)
+        if split.family == spec.family:
+            kind = split.kind(spec.name)
+            print(f"  split {name}: {kind if kind else 'not in this split'}")
+    frame = args.frame or f"results/cards/{spec.name}.png"
+    render_grid([spec.name], frame, size=args.size, columns=1, progress=False)
+    print(f"  frame: {frame}")
     return 0
 
 
@@ -79,18 +165,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+", help="split YAML files or names of shipped splits")
     p.set_defaults(func=_cmd_check_split)
 
-    p = sub.add_parser("render", help="render a labelled grid of every task's first frame")
-    p.add_argument("--grid", metavar="OUT.png", help="write the grid to this PNG")
-    p.add_argument("--split", help="only this split's tasks, labelled with their kind")
-    p.add_argument("--size", type=int, default=128, help="frame size in pixels (default 128)")
+    p = sub.add_parser("show", help="one task's card: tokens, description, splits, a rendered frame")
+    p.add_argument("task")
+    p.add_argument("--frame", metavar="OUT.png", help="where to write the frame (default results/cards/TASK.png)")
+    p.add_argument("--size", type=int, default=256)
+    p.set_defaults(func=_cmd_show)
+
+    p = sub.add_parser("eval", help="evaluate an agent on a split and print the per-task table")
+    p.add_argument("--agent", required=True, help="random, expert, or MODULE:FACTORY (a callable returning an agent)")
+    p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
+    p.add_argument("--phase", default="test", choices=("train", "test", "all"))
+    p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
+    p.add_argument("--num-envs", type=int, help="tasks run side by side (default: all of the phase)")
+    p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. obs_mode=state")
+    p.add_argument("--out", metavar="FILE.json", help="write the report here (atomically)")
+    p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("report", help="merge report JSON files into markdown and plots")
+    p.add_argument("files", nargs="+", help="report JSON files (seeds and phases of one agent and split)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("render", help="a video of one episode of TASK, or a labelled grid of tasks")
+    p.add_argument("task", nargs="?", help="task to record (with --video)")
+    p.add_argument("--video", metavar="OUT.mp4", help="write a video (.mp4 or .gif) of one episode")
+    p.add_argument("--agent", default="expert", help="agent for --video (default expert)")
+    p.add_argument("--grid", metavar="OUT.png", help="write a grid of first frames to this PNG")
+    p.add_argument("--split", help="grid: only this split's tasks, labelled with their kind")
+    p.add_argument("--size", type=int, default=None, help="frame size in pixels (grid 128, video 256)")
     p.add_argument("--columns", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quality", choices=("fast", "standard"), default="fast")
     p.set_defaults(func=_cmd_render)
 
-    p = sub.add_parser("demo", help="the README's main job: grid of all tasks, expert vs random")
+    p = sub.add_parser("demo", help="the README's main job: expert and random agents evaluated on wm3c, with reports")
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
-    p.add_argument("--episodes", type=int, default=1, help="episodes per task and agent (default 1)")
+    p.add_argument("--episodes", type=int, default=2, help="episodes per task and agent (default 2)")
     p.set_defaults(func=_cmd_demo)
     return parser
 
@@ -101,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, RuntimeError) as err:
         parser.exit(2, f"compenv {args.command}: error: {err}\n")
 
 

@@ -1,45 +1,35 @@
-"""The main job until the evaluation protocol lands: a picture of every task, and the scripted
-expert against a random agent on a few tasks of the WM3C split, with their success."""
+"""The main job: the scripted expert and a random agent through the evaluation protocol on the
+WM3C split (train and test tasks, 64x64 pixels), with the report and plots of each."""
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
-import compenv
-from compenv._io import atomic_write_text
+from compenv.evaluation import evaluate
 from compenv.gallery import render_grid
-from compenv.reference import ExpertAgent, RandomAgent, run_episode
+from compenv.plots import write_report
+from compenv.splits import load_split
 
-DEMO_TASKS = ("door-open", "drawer-close", "button-press", "handle-press-side", "coffee-button")
+AGENTS = ("expert", "random")
 
 
-def main(out_dir: str = "results/demo", episodes: int = 1) -> int:
+def main(out_dir: str = "results/demo", episodes: int = 2, split: str = "wm3c") -> int:
     out = Path(out_dir)
     start = time.perf_counter()
-    everything = [t.name for t in compenv.tasks(family="metaworld")]
-    grid = render_grid(everything, out / "all_tasks.png", size=96)
-    print(f"wrote {grid} (all {len(everything)} CompMW tasks, first frame, corner4 camera)")
-    split = compenv.load_split("wm3c")
-    rows = []
-    print(f"\n{'task':20s} {'kind':14s} {'agent':7s} {'success':>8s} {'return':>8s} {'first success':>14s}")
-    for name in DEMO_TASKS:
-        env = compenv.make(name)  # 64x64 pixels, as agents see it
-        for agent in (ExpertAgent(), RandomAgent(seed=0)):
-            for ep in range(episodes):
-                r = run_episode(env, agent, seed=ep)
-                r.update(agent=agent.name, kind=split.kind(name), episode=ep)
-                rows.append(r)
-                first = r["first_success_step"] if r["first_success_step"] is not None else "-"
-                print(
-                    f"{name:20s} {r['kind']:14s} {agent.name:7s} {str(r['success']):>8s} "
-                    f"{r['return']:8.1f} {first!s:>14s}"
-                )
-        env.close()
-    atomic_write_text(out / "episodes.json", json.dumps(rows, indent=2))
-    for agent in ("expert", "random"):
-        mine = [r for r in rows if r["agent"] == agent]
-        print(f"{agent}: {sum(r['success'] for r in mine)}/{len(mine)} episodes succeeded")
-    print(f"\nwrote {out / 'episodes.json'} in {time.perf_counter() - start:.0f}s")
+    sp = load_split(split)
+    grid = render_grid([t.name for t in sp.tasks()], out / f"{sp.name}_tasks.png", size=96, kinds=dict(sp.kinds))
+    print(f"wrote {grid}: the {len(sp.train) + len(sp.test)} tasks of split {sp.name!r}, labelled with their kind\n")
+    summary = {}
+    for agent in AGENTS:
+        print(f"== {agent}: {episodes} episodes on each of {len(sp.train)} train and {len(sp.test)} test tasks")
+        report = evaluate(agent, sp, phase="all", episodes=episodes, vectorization_mode="async", num_envs=9)
+        files = write_report(report, out / agent)
+        print(report.table())
+        print(f"wrote {files['markdown']} and its plots\n")
+        summary[agent] = report.aggregates()
+    print(f"{'agent':8s} " + " ".join(f"{g:>14s}" for g in ("train", "recombination", "novel")))
+    for agent, agg in summary.items():
+        print(f"{agent:8s} " + " ".join(f"{agg[g]['mean']:14.2f}" for g in ("train", "recombination", "novel")))
+    print(f"\ndone in {time.perf_counter() - start:.0f}s; open {out / 'expert' / 'report.md'}")
     return 0

@@ -71,3 +71,46 @@ def render_grid(
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def record_video(
+    task: str | TaskSpec,
+    path: str | os.PathLike,
+    agent: str = "expert",
+    seed: int = 0,
+    size: int | None = None,
+    **env_kwargs,
+) -> tuple[Path, dict]:
+    """Record one episode of ``agent`` on ``task`` (upright ``render()`` frames) as .mp4 or .gif."""
+    import imageio.v2 as imageio
+
+    import compenv
+    from compenv._io import atomic_path
+    from compenv.protocol import as_agent, start_episode
+
+    path = Path(path)
+    if path.suffix not in (".mp4", ".gif"):
+        raise ValueError(f"video file must end in .mp4 or .gif, got {path.name!r}")
+    spec = get_task(task)
+    policy = as_agent(agent, seed=seed)
+    env = compenv.make(spec.name, obs_mode="state", render_mode="rgb_array", render_size=size or 256, **env_kwargs)
+    try:
+        start_episode(policy, spec)
+        obs, info = env.reset(seed=seed)
+        frames, total, first, done = [env.render()], 0.0, None, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+            frames.append(env.render())
+            total += float(reward)
+            if first is None and info["success"]:
+                first = len(frames) - 1
+            done = terminated or truncated
+        fps = env.metadata["render_fps"]
+    finally:
+        env.close()
+    with atomic_path(path) as tmp:
+        if path.suffix == ".mp4":
+            imageio.mimwrite(tmp, frames, fps=fps, macro_block_size=1)
+        else:
+            imageio.mimwrite(tmp, frames, duration=1000 / fps, loop=0)
+    return path, {"success": first is not None, "first_success_step": first, "length": len(frames) - 1, "return": total}

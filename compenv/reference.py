@@ -30,6 +30,9 @@ class RandomAgent:
     def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
         return self.action_space.sample()
 
+    def adapt(self, task: TaskSpec, env: gym.Env, steps: int) -> None:
+        """Nothing to learn: the random agent stays random (a baseline for adaptation curves)."""
+
 
 class ExpertAgent:
     """Meta-World's scripted policy for the task, driven by the true state in ``info["state"]``.

@@ -31,6 +31,15 @@ stamp=.venv/.compenv-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
     echo "setup: installing compenv into .venv"
     .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -e ".[test]"
+    if ! .venv/bin/python -c "import torch" 2>/dev/null; then
+        if command -v nvidia-smi >/dev/null && nvidia-smi >/dev/null 2>&1; then
+            echo "setup: NVIDIA GPU found: torch comes with its CUDA build"
+        else
+            # without a GPU, a bare `torch` requirement would pull a multi-GB CUDA build
+            echo "setup: no NVIDIA GPU: installing torch's CPU build"
+            .venv/bin/python -m pip install -q "torch==2.13.0"
+        fi
+    fi
+    .venv/bin/python -m pip install -q -e ".[test,agents]"
     touch "$stamp"
 fi

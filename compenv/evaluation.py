@@ -1,0 +1,316 @@
+"""The evaluation protocol: one loop that every agent is measured through.
+
+Episodes are fixed by ``(split digest, task, episode index, seed)``: every agent sees the same
+initial states, and a rerun gives the same numbers for a deterministic agent. Episodes of
+different tasks run side by side in the suite's vector env, one sub-environment per task.
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime as dt
+import hashlib
+import inspect
+import os
+from collections.abc import Sequence
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from compenv.catalog import TaskSpec, get_task
+from compenv.protocol import as_agent, describe, per_env_copies, start_episode
+from compenv.report import AdaptationReport, EpisodeRecord, Report, _bootstrap_task_rates, _ci
+from compenv.splits import Split, load_split
+from compenv.vector import make_task_vec
+
+EVAL_PHASES = ("train", "test", "all")
+ACTION_SHAPE = (4,)
+
+
+class AgentActionError(RuntimeError):
+    """An agent returned an action the environment cannot take."""
+
+
+def episode_seed(digest: str, task: str, episode: int, seed: int) -> int:
+    """The reset seed of one episode, a function of the split's content, the task, the index and the seed."""
+    blob = f"{digest}|{task}|{episode}|{seed}".encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
+
+
+def resolved_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Every environment setting that affects results: the given ones over the env's defaults."""
+    from compenv.metaworld_env import CompMWEnv
+
+    params = inspect.signature(CompMWEnv.__init__).parameters
+    unknown = sorted(set(env_kwargs) - set(params) - {"self"})
+    if unknown:
+        allowed = sorted(k for k in params if k not in ("self", "task", "render_mode", "render_size"))
+        raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(allowed)}")
+    out = {
+        k: p.default
+        for k, p in params.items()
+        if k not in ("self", "task", "render_mode", "render_size") and p.default is not inspect.Parameter.empty
+    }
+    out.update(env_kwargs)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("compenv", "metaworld", "mujoco", "gymnasium", "numpy"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: Any) -> dict[str, Any]:
+    """What affects results: split, environment settings, versions, renderer, agent, date."""
+    backend = None
+    if env_kwargs.get("obs_mode", "pixels") != "state":
+        from compenv.rendering import gl_backend
+
+        backend = gl_backend()
+    stamp = {
+        "split": split.name,
+        "split_digest": split.digest,
+        "env_kwargs": env_kwargs,
+        "versions": _versions(),
+        "render": {"backend": backend, "quality": env_kwargs.get("render_quality")},
+        "agent": describe(agent),
+        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    stamp.update(extra)
+    return stamp
+
+
+def _slot(value: Any, i: int) -> Any:
+    if isinstance(value, dict):
+        return {k: _slot(v, i) for k, v in value.items()}
+    return value[i]
+
+
+def _slot_info(info: dict[str, Any], i: int) -> dict[str, Any]:
+    return {k: _slot(v, i) for k, v in info.items() if not k.startswith("_")}
+
+
+def _checked_action(action: Any, task: str, step: int, episode: int) -> np.ndarray:
+    where = f"task {task!r}, episode {episode}, step {step}"
+    try:
+        arr = np.asarray(action, dtype=np.float32)
+    except (TypeError, ValueError) as err:
+        raise AgentActionError(f"{where}: the agent returned {action!r}, not an array of 4 floats") from err
+    if arr.shape != ACTION_SHAPE:
+        raise AgentActionError(f"{where}: the agent returned an action of shape {arr.shape}; expected {ACTION_SHAPE}")
+    if not np.all(np.isfinite(arr)):
+        raise AgentActionError(f"{where}: the agent returned a non-finite action {arr.tolist()}")
+    return arr
+
+
+def run_episodes(
+    agent: Any,
+    tasks: Sequence[str | TaskSpec],
+    episodes: int,
+    seed: int,
+    digest: str,
+    vectorization_mode: str = "sync",
+    num_envs: int | None = None,
+    progress: bool | tqdm = True,
+    **env_kwargs: Any,
+) -> list[EpisodeRecord]:
+    """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all)."""
+    specs = [get_task(t) for t in tasks]
+    num_envs = len(specs) if num_envs is None else num_envs
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    own_bar = not isinstance(progress, tqdm)
+    bar = tqdm(total=len(specs) * episodes, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
+    records: list[EpisodeRecord] = []
+    try:
+        for start in range(0, len(specs), num_envs):
+            chunk = specs[start : start + num_envs]
+            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, env_kwargs)
+    finally:
+        if own_bar:
+            bar.close()
+    order = {s.name: i for i, s in enumerate(specs)}
+    return sorted(records, key=lambda r: (order[r.task], r.episode))
+
+
+def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> list[EpisodeRecord]:
+    n = len(specs)
+    agents = per_env_copies(agent, n)
+    vec = make_task_vec(specs, mode, **env_kwargs)
+    records = []
+    try:
+        for ep in range(episodes):
+            bar.set_postfix_str(f"{', '.join(s.name for s in specs)[:60]} ep {ep + 1}/{episodes}")
+            seeds = [episode_seed(digest, s.name, ep, seed) for s in specs]
+            for a, spec in zip(agents, specs, strict=True):
+                start_episode(a, spec)
+            obs, info = vec.reset(seed=seeds)
+            done = np.zeros(n, dtype=bool)
+            returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
+            first: list[int | None] = [None] * n
+            while not done.all():
+                actions = np.zeros((n, *ACTION_SHAPE), dtype=np.float32)
+                for j in range(n):
+                    if not done[j]:
+                        raw = agents[j].act(_slot(obs, j), _slot_info(info, j))
+                        actions[j] = _checked_action(raw, specs[j].name, int(lengths[j]) + 1, ep)
+                obs, reward, terminated, truncated, info = vec.step(actions)
+                for j in np.flatnonzero(~done):
+                    returns[j] += float(reward[j])
+                    lengths[j] += 1
+                    if first[j] is None and bool(info["success"][j]):
+                        first[j] = int(lengths[j])
+                    done[j] = bool(terminated[j] or truncated[j])
+            for j, spec in enumerate(specs):
+                records.append(
+                    EpisodeRecord(
+                        task=spec.name,
+                        episode=ep,
+                        seed=seed,
+                        reset_seed=seeds[j],
+                        success=first[j] is not None,
+                        episode_return=float(returns[j]),
+                        length=int(lengths[j]),
+                        first_success_step=first[j],
+                    )
+                )
+            bar.update(n)
+    finally:
+        vec.close()
+    return records
+
+
+def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) -> list[TaskSpec]:
+    """The tasks of ``phase`` (``"train"``, ``"test"`` or ``"all"``), or just those named in ``only``."""
+    if phase not in EVAL_PHASES:
+        raise ValueError(f"unknown phase {phase!r}; allowed: {', '.join(EVAL_PHASES)}")
+    specs = split.tasks(None if phase == "all" else phase)
+    if only is None:
+        return specs
+    names = [get_task(t).name for t in only]
+    missing = [n for n in names if n not in {s.name for s in specs}]
+    if missing:
+        raise ValueError(
+            f"not {phase} tasks of split {split.name!r}: {missing}; its {phase} tasks: {[s.name for s in specs]}"
+        )
+    return [s for s in specs if s.name in set(names)]
+
+
+def _split_info(split: Split, specs: Sequence[TaskSpec]) -> dict[str, Any]:
+    return {
+        "name": split.name,
+        "digest": split.digest,
+        "family": split.family,
+        "kinds": {s.name: split.kind(s.name) for s in specs},
+        "tokens": {s.name: dict(s.tokens) for s in specs},
+    }
+
+
+def evaluate(
+    agent: Any,
+    split: str | os.PathLike | Split = "wm3c",
+    phase: str = "test",
+    episodes: int = 10,
+    seed: int = 0,
+    vectorization_mode: str = "sync",
+    num_envs: int | None = None,
+    tasks: Sequence[str] | None = None,
+    progress: bool = True,
+    **env_kwargs: Any,
+) -> Report:
+    """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
+
+    ``agent``: an object with ``act(obs, info)`` (and optionally ``reset(task)``), a callable, a
+    Stable-Baselines3 model, ``"random"``, ``"expert"`` or ``"MODULE:FACTORY"``. ``env_kwargs`` go to
+    every environment (e.g. ``obs_mode="state"``) and are recorded in the report's stamp.
+    ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
+    to some tasks of the phase.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    sp = load_split(split)
+    specs = _phase_tasks(sp, phase, tasks)
+    resolved = resolved_env_kwargs(env_kwargs)
+    agent = as_agent(agent, seed=seed)
+    stamp = make_stamp(
+        sp,
+        resolved,
+        agent,
+        phases=["train", "test"] if phase == "all" else [phase],
+        seeds=[seed],
+        episodes_per_task=episodes,
+        vectorization_mode=vectorization_mode,
+    )
+    records = run_episodes(
+        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, **env_kwargs
+    )
+    return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
+
+
+def evaluate_adaptation(
+    agent: Any,
+    split: str | os.PathLike | Split = "wm3c",
+    budgets: Sequence[int] = (0, 10_000, 50_000, 250_000),
+    episodes: int = 10,
+    seed: int = 0,
+    tasks: Sequence[str] | None = None,
+    progress: bool = True,
+    **env_kwargs: Any,
+) -> AdaptationReport:
+    """For each test task: zero-shot evaluation, then ``agent.adapt(task, env, steps)`` in increments
+    up to each budget (on a fresh env of that task only), evaluating after each.
+
+    Every test task starts from a copy of the agent as given, so no test task's data reaches
+    another. Agents without ``adapt`` are evaluated zero-shot only, and the report says so.
+    """
+    budgets = [int(b) for b in budgets]
+    if any(b < 0 for b in budgets) or budgets != sorted(set(budgets)):
+        raise ValueError(f"budgets must be increasing non-negative step counts, got {list(budgets)}")
+    if not budgets or budgets[0] != 0:
+        budgets = [0, *budgets]
+    sp = load_split(split)
+    specs = _phase_tasks(sp, "test", tasks)
+    resolved = resolved_env_kwargs(env_kwargs)
+    base = as_agent(agent, seed=seed)
+    adapted = hasattr(base, "adapt")
+    import compenv
+
+    plan = budgets if adapted else [0]
+    bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
+    curves: dict[str, list[dict[str, Any]]] = {}
+    try:
+        for spec in specs:
+            learner = base.clone() if hasattr(base, "clone") else copy.deepcopy(base)
+            done_steps, rows = 0, []
+            for budget in plan:
+                if budget > done_steps:
+                    env = compenv.make(spec.name, **env_kwargs)
+                    try:
+                        learner.adapt(spec, env, budget - done_steps)
+                    finally:
+                        env.close()
+                    done_steps = budget
+                records = run_episodes(learner, [spec], episodes, seed, sp.digest, progress=bar, **env_kwargs)
+                successes = np.array([float(r.success) for r in records])
+                boot = _bootstrap_task_rates({spec.name: successes}, np.random.default_rng(0))[spec.name]
+                rows.append(
+                    {
+                        "budget": budget,
+                        "success": float(successes.mean()),
+                        "ci": _ci(boot),
+                        "mean_return": float(np.mean([r.episode_return for r in records])),
+                        "episodes": len(records),
+                    }
+                )
+            curves[spec.name] = rows
+    finally:
+        bar.close()
+    stamp = make_stamp(sp, resolved, base, phases=["test"], seeds=[seed], episodes_per_task=episodes)
+    return AdaptationReport(_split_info(sp, specs), budgets, curves, adapted, stamp)

@@ -1,0 +1,138 @@
+"""The agent protocol of the suite, and adapters that bring other things under it.
+
+An agent is anything with ``act(obs, info) -> action``, optionally ``reset(task)`` at each episode
+start (the agent may use the task's tokens, never a one-hot task index: that cannot transfer to
+unseen tasks) and ``adapt(task, env, steps)`` for the adaptation protocol. :func:`as_agent` turns a
+plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``, or a
+``"MODULE:FACTORY"`` spec into such an agent.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import inspect
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from compenv.catalog import TaskSpec
+
+BUILTIN_AGENTS = ("random", "expert")
+
+
+class AgentSpecError(ValueError):
+    """An agent spec that names nothing usable, or whose factory failed."""
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the evaluation loop needs from an agent."""
+
+    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray: ...
+
+
+class CallableAgent:
+    """A plain function as an agent: ``fn(obs)`` or ``fn(obs, info)`` returns the action."""
+
+    def __init__(self, fn: Callable[..., Any]):
+        self.fn = fn
+        try:
+            params = [
+                p
+                for p in inspect.signature(fn).parameters.values()
+                if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL)
+            ]
+            self._with_info = len(params) >= 2 or any(p.kind == p.VAR_POSITIONAL for p in params)
+        except (TypeError, ValueError):  # builtins without a signature
+            self._with_info = False
+        self.name = getattr(fn, "__qualname__", type(fn).__name__)
+
+    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        return self.fn(obs, info) if self._with_info else self.fn(obs)
+
+
+class SB3Agent:
+    """A Stable-Baselines3 model (anything with ``predict``) as an agent, deterministic by default."""
+
+    def __init__(self, model: Any, deterministic: bool = True):
+        self.model, self.deterministic = model, deterministic
+        self.name = f"sb3:{type(model).__name__}"
+
+    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=self.deterministic)
+        return action
+
+
+def _is_sb3_model(obj: Any) -> bool:
+    return hasattr(obj, "predict") and hasattr(obj, "policy") and not hasattr(obj, "act")
+
+
+def load_factory(spec: str, **kwargs: Any) -> Any:
+    """Import ``MODULE:FACTORY`` and call the factory (with ``kwargs``), with clear errors."""
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise AgentSpecError(
+            f"agent spec {spec!r} is not one of {', '.join(BUILTIN_AGENTS)} and not of the form MODULE:FACTORY"
+        )
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise AgentSpecError(f"agent spec {spec!r}: cannot import module {module_name!r} ({err})") from err
+    try:
+        factory = getattr(module, attr)
+    except AttributeError:
+        public = sorted(n for n in dir(module) if not n.startswith("_") and callable(getattr(module, n)))
+        raise AgentSpecError(
+            f"agent spec {spec!r}: module {module_name!r} has no {attr!r}; its callables: {', '.join(public)}"
+        ) from None
+    try:
+        return factory(**kwargs)
+    except Exception as err:
+        raise AgentSpecError(f"agent spec {spec!r}: the factory raised {type(err).__name__}: {err}") from err
+
+
+def as_agent(obj: Any, seed: int | None = 0) -> Any:
+    """An object following the agent protocol, from an agent, a callable, an SB3 model or a spec."""
+    if isinstance(obj, str):
+        from compenv.reference import ExpertAgent, RandomAgent
+
+        if obj == "random":
+            return RandomAgent(seed=seed)
+        if obj == "expert":
+            return ExpertAgent()
+        return as_agent(load_factory(obj), seed=seed)
+    if _is_sb3_model(obj):
+        return SB3Agent(obj)
+    if hasattr(obj, "act"):
+        return obj
+    if callable(obj):
+        return CallableAgent(obj)
+    raise AgentSpecError(
+        f"cannot use {type(obj).__name__} as an agent: give an object with act(obs, info), a callable, "
+        f"a Stable-Baselines3 model, {' or '.join(repr(b) for b in BUILTIN_AGENTS)}, or 'MODULE:FACTORY'"
+    )
+
+
+def describe(agent: Any) -> str:
+    """A one-line description of an agent for the report stamp."""
+    if hasattr(agent, "describe"):
+        return str(agent.describe())
+    name = getattr(agent, "name", None)
+    return str(name) if name else f"{type(agent).__module__}.{type(agent).__qualname__}"
+
+
+def per_env_copies(agent: Any, n: int) -> list[Any]:
+    """One agent per parallel environment: stateful agents (with ``reset``) are copied."""
+    if n == 1 or not hasattr(agent, "reset"):
+        return [agent] * n
+    if hasattr(agent, "clone"):
+        return [agent.clone() for _ in range(n)]
+    return [copy.deepcopy(agent) for _ in range(n)]
+
+
+def start_episode(agent: Any, task: TaskSpec) -> None:
+    """Tell the agent a new episode of ``task`` starts, if it wants to know."""
+    if hasattr(agent, "reset"):
+        agent.reset(task)
