@@ -49,7 +49,7 @@ def _build_metaworld(metaworld_name: str):
     return raw
 
 
-class CompMWEnv(gym.Env):
+class CompMWEnv(gym.Env, gym.utils.EzPickle):
     """A Meta-World v3 task annotated with its language tokens.
 
     Args:
@@ -81,6 +81,10 @@ class CompMWEnv(gym.Env):
         render_mode: str | None = None,
         render_size: int | Sequence[int] = 256,
     ):
+        # pickling rebuilds the env from these arguments (no simulator or GL state travels)
+        gym.utils.EzPickle.__init__(
+            self, task, obs_mode, size, camera, render_quality, action_repeat, include_tokens, render_mode, render_size
+        )
         spec = get_task(task)
         if spec.family != "metaworld":
             raise ValueError(f"task {spec.name!r} belongs to family {spec.family!r}, not to CompMW (metaworld)")

@@ -299,6 +299,19 @@ def test_make_vec_on_a_single_id():
         vec.close()
 
 
+def test_pickled_env_is_rebuilt_with_the_same_settings(make_env):
+    import pickle
+
+    env = make_env("drawer-open", size=32, action_repeat=3)
+    first = env.reset(seed=5)[0]
+    clone = pickle.loads(pickle.dumps(env))
+    try:
+        assert clone.unwrapped.size == (32, 32) and clone.unwrapped.action_repeat == 3
+        np.testing.assert_array_equal(clone.reset(seed=5)[0], first)
+    finally:
+        clone.close()
+
+
 def test_spec_json_round_trip_makes_the_same_env():
     spec = gym.spec("CompMW/door-open-v0")
     restored = gym.envs.registration.EnvSpec.from_json(spec.to_json())
