@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from importlib import metadata
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
@@ -26,7 +27,6 @@ from compenv.splits import Split, load_split
 from compenv.vector import make_task_vec
 
 EVAL_PHASES = ("train", "test", "all")
-ACTION_SHAPE = (4,)
 
 
 class AgentActionError(RuntimeError):
@@ -39,20 +39,27 @@ def episode_seed(digest: str, task: str, episode: int, seed: int) -> int:
     return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little") & 0x7FFFFFFF
 
 
-def resolved_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Every environment setting that affects results: the given ones over the env's defaults."""
-    from compenv.metaworld_env import CompMWEnv
+def env_class(family: str) -> type:
+    """The environment class a family's ids are registered with."""
+    import importlib
 
-    params = inspect.signature(CompMWEnv.__init__).parameters
-    unknown = sorted(set(env_kwargs) - set(params) - {"self"})
+    from compenv import ENTRY_POINTS
+
+    module, _, name = ENTRY_POINTS[family].partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+_NOT_SETTINGS = ("self", "task", "render_mode", "render_size")
+
+
+def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -> dict[str, Any]:
+    """Every environment setting that affects results: the given ones over the env's defaults."""
+    params = inspect.signature(env_class(family).__init__).parameters
+    settings = {k: p for k, p in params.items() if k not in _NOT_SETTINGS and p.kind is p.POSITIONAL_OR_KEYWORD}
+    unknown = sorted(set(env_kwargs) - set(settings) - {"render_mode", "render_size"})
     if unknown:
-        allowed = sorted(k for k in params if k not in ("self", "task", "render_mode", "render_size"))
-        raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(allowed)}")
-    out = {
-        k: p.default
-        for k, p in params.items()
-        if k not in ("self", "task", "render_mode", "render_size") and p.default is not inspect.Parameter.empty
-    }
+        raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(sorted(settings))}")
+    out = {k: p.default for k, p in settings.items() if p.default is not inspect.Parameter.empty}
     out.update(env_kwargs)
     return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
@@ -70,7 +77,7 @@ def _versions() -> dict[str, str]:
 def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: Any) -> dict[str, Any]:
     """What affects results: split, environment settings, versions, renderer, agent, date."""
     backend = None
-    if env_kwargs.get("obs_mode", "pixels") != "state":
+    if split.family == "metaworld" and env_kwargs.get("obs_mode", "pixels") != "state":
         from compenv.rendering import gl_backend
 
         backend = gl_backend()
@@ -97,14 +104,20 @@ def _slot_info(info: dict[str, Any], i: int) -> dict[str, Any]:
     return {k: _slot(v, i) for k, v in info.items() if not k.startswith("_")}
 
 
-def _checked_action(action: Any, task: str, step: int, episode: int) -> np.ndarray:
+def _checked_action(action: Any, space: gym.Space, task: str, step: int, episode: int) -> np.ndarray:
+    """The agent's action as the env's action space wants it, or an error naming task and step."""
     where = f"task {task!r}, episode {episode}, step {step}"
+    if isinstance(space, gym.spaces.Discrete):
+        arr = np.asarray(action)
+        if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer) or not space.contains(int(arr.reshape(()))):
+            raise AgentActionError(f"{where}: the agent returned {action!r}; expected an int in [0, {space.n})")
+        return arr.reshape(()).astype(np.int64)
     try:
-        arr = np.asarray(action, dtype=np.float32)
+        arr = np.asarray(action, dtype=space.dtype)
     except (TypeError, ValueError) as err:
-        raise AgentActionError(f"{where}: the agent returned {action!r}, not an array of 4 floats") from err
-    if arr.shape != ACTION_SHAPE:
-        raise AgentActionError(f"{where}: the agent returned an action of shape {arr.shape}; expected {ACTION_SHAPE}")
+        raise AgentActionError(f"{where}: the agent returned {action!r}, not an array of shape {space.shape}") from err
+    if arr.shape != space.shape:
+        raise AgentActionError(f"{where}: the agent returned an action of shape {arr.shape}; expected {space.shape}")
     if not np.all(np.isfinite(arr)):
         raise AgentActionError(f"{where}: the agent returned a non-finite action {arr.tolist()}")
     return arr
@@ -144,6 +157,7 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> l
     n = len(specs)
     agents = per_env_copies(agent, n)
     vec = make_task_vec(specs, mode, **env_kwargs)
+    space = vec.single_action_space
     records = []
     try:
         for ep in range(episodes):
@@ -156,11 +170,11 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> l
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
             while not done.all():
-                actions = np.zeros((n, *ACTION_SHAPE), dtype=np.float32)
+                actions = np.zeros((n, *space.shape), dtype=space.dtype)
                 for j in range(n):
                     if not done[j]:
                         raw = agents[j].act(_slot(obs, j), _slot_info(info, j))
-                        actions[j] = _checked_action(raw, specs[j].name, int(lengths[j]) + 1, ep)
+                        actions[j] = _checked_action(raw, space, specs[j].name, int(lengths[j]) + 1, ep)
                 obs, reward, terminated, truncated, info = vec.step(actions)
                 for j in np.flatnonzero(~done):
                     returns[j] += float(reward[j])
@@ -237,7 +251,7 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     sp = load_split(split)
     specs = _phase_tasks(sp, phase, tasks)
-    resolved = resolved_env_kwargs(env_kwargs)
+    resolved = resolved_env_kwargs(env_kwargs, sp.family)
     agent = as_agent(agent, seed=seed)
     stamp = make_stamp(
         sp,
@@ -277,7 +291,7 @@ def evaluate_adaptation(
         budgets = [0, *budgets]
     sp = load_split(split)
     specs = _phase_tasks(sp, "test", tasks)
-    resolved = resolved_env_kwargs(env_kwargs)
+    resolved = resolved_env_kwargs(env_kwargs, sp.family)
     base = as_agent(agent, seed=seed)
     adapted = hasattr(base, "adapt")
     import compenv
