@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 #: Catalog file of each family, inside the ``task_splits`` package.
-FAMILY_FILES: dict[str, str] = {"metaworld": "tasks.yaml"}
+FAMILY_FILES: dict[str, str] = {"metaworld": "tasks.yaml", "synthetic": "synthetic_tasks.yaml"}
 
 PHASES = ("train", "test")
 

@@ -70,9 +70,10 @@ def test_token_ids_are_stable_positions_in_ordered_vocabularies():
 
 
 def test_every_task_is_registered_with_serializable_kwargs():
+    assert set(compenv.ENTRY_POINTS) == {f.name for f in compenv.catalog.families()}
     for spec in compenv.tasks():
         env_spec = gym.spec(spec.env_id)
-        assert env_spec.entry_point == "compenv.metaworld_env:CompMWEnv"
+        assert env_spec.entry_point == compenv.ENTRY_POINTS[spec.family]
         assert env_spec.kwargs == {"task": spec.name}
         restored = gym.envs.registration.EnvSpec.from_json(env_spec.to_json())
         assert restored == env_spec
