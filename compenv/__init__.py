@@ -1,7 +1,9 @@
 """compenv: Meta-World's manipulation tasks as a benchmark of compositional generalization.
 
-``import compenv`` registers ``CompMW/<task>-v0`` for every Meta-World v3 task. Nothing heavy is
-imported here: Meta-World and MuJoCo load when the first environment is made.
+``import compenv`` registers ``CompMW/<task>-v0`` for every Meta-World v3 task and
+``CompSynth/<task>-v0`` for the 27 tasks of the paper's synthetic process. Nothing heavy is
+imported here: Meta-World and MuJoCo load when the first environment is made, scikit-learn when
+an identification metric is first asked for.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from compenv._io import atomic_path, atomic_write_bytes, atomic_write_text
 from compenv.catalog import TaskSpec, UnknownTaskError, get_family, get_task, tasks
 from compenv.evaluation import evaluate, evaluate_adaptation
 from compenv.report import AdaptationReport, Report
@@ -29,20 +32,30 @@ __all__ = [
     "SplitError",
     "TaskSpec",
     "UnknownTaskError",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
     "available_splits",
+    "block_r2",
     "get_family",
     "get_task",
+    "identification",
+    "imagination_r2",
     "leave_combinations_out",
     "load_split",
     "make",
     "make_split_vec",
     "register_envs",
+    "synthetic",
     "tasks",
 ]
 
 
 #: The environment class of each family, as a Gymnasium string entry point.
-ENTRY_POINTS = {"metaworld": "compenv.metaworld_env:CompMWEnv"}
+ENTRY_POINTS = {
+    "metaworld": "compenv.metaworld_env:CompMWEnv",
+    "synthetic": "compenv.synthetic:CompSynthEnv",
+}
 
 
 def register_envs() -> None:
@@ -64,6 +77,15 @@ def __getattr__(name: str) -> Any:
         from compenv import reference
 
         return getattr(reference, name)
+    # CompSynth and its identification metrics (scikit-learn): loaded when first used
+    if name in ("synthetic", "identification"):
+        import importlib
+
+        return importlib.import_module(f"compenv.{name}")
+    if name in ("block_r2", "imagination_r2"):
+        from compenv import identification
+
+        return getattr(identification, name)
     raise AttributeError(f"module 'compenv' has no attribute {name!r}")
 
 

@@ -1,0 +1,61 @@
+"""Learning curves from a run's metrics, as PNG files."""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import compenv
+
+__all__ = ["plot_curves"]
+
+
+def plot_curves(
+    rows: Sequence[Mapping[str, Any]],
+    path: str | os.PathLike,
+    keys: Sequence[str] | None = None,
+    title: str = "",
+    smooth: int = 1,
+) -> Path:
+    """One panel per key (default: every key but ``step``), value against step, written as PNG.
+
+    ``smooth`` > 1 overlays a moving average of that many points over the raw curve.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if keys is None:
+        keys = sorted({k for r in rows for k in r} - {"step"})
+    keys = list(keys)
+    if not keys:
+        raise ValueError("no metrics to plot")
+    cols = min(3, len(keys))
+    n_rows = (len(keys) + cols - 1) // cols
+    fig, axes = plt.subplots(n_rows, cols, figsize=(4.2 * cols, 2.8 * n_rows), squeeze=False)
+    for ax, key in zip(axes.flat, keys, strict=False):
+        points = [(r["step"], r[key]) for r in rows if r.get(key) is not None]
+        if points:
+            steps, values = map(np.asarray, zip(*points, strict=True))
+            ax.plot(steps, values, lw=0.8, alpha=0.4 if smooth > 1 else 1.0)
+            if smooth > 1 and len(values) >= smooth:
+                kernel = np.ones(smooth) / smooth
+                ax.plot(steps[smooth - 1 :], np.convolve(values, kernel, mode="valid"), lw=1.4)
+        ax.set_title(key, fontsize=9)
+        ax.set_xlabel("step", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(keys) :]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    return compenv.atomic_write_bytes(path, buffer.getvalue())

@@ -1,0 +1,193 @@
+"""Run folders and metric logs, shared by every agent.
+
+A run folder holds::
+
+    run.json         agent name, creation date, versions, command line
+    config.yaml      the full resolved config
+    metrics.jsonl    one JSON object per logged row: {"step": ..., "<group>/<name>": ...}
+    metrics.csv      the same rows as a table (rewritten from the JSONL on close)
+    tb/              TensorBoard event files (when tensorboard is installed)
+    checkpoint.pt    the latest checkpoint (agents.common.checkpoint)
+    plots/           learning curves (agents.common.plots)
+
+``RunDir.create`` refuses a folder that already holds a run unless ``resume=True``, in which case
+the config must match (names the mismatched keys).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import os
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+import compenv
+from agents.common.config import config_diff
+
+__all__ = ["MetricLogger", "RunDir", "RunDirError"]
+
+
+class RunDirError(ValueError):
+    """A run folder that cannot be created, opened or resumed as asked."""
+
+
+class RunDir:
+    """The files of one run. Use :meth:`create` (new or resumed run) or :meth:`open` (read one)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    config_path = property(lambda self: self.path / "config.yaml")
+    info_path = property(lambda self: self.path / "run.json")
+    metrics_path = property(lambda self: self.path / "metrics.jsonl")
+    csv_path = property(lambda self: self.path / "metrics.csv")
+    tb_dir = property(lambda self: self.path / "tb")
+    checkpoint_path = property(lambda self: self.path / "checkpoint.pt")
+    plots_dir = property(lambda self: self.path / "plots")
+
+    @classmethod
+    def create(
+        cls,
+        path: str | os.PathLike,
+        *,
+        agent: str,
+        config: Mapping[str, Any],
+        resume: bool = False,
+        ignore_keys: tuple[str, ...] = (),
+    ) -> RunDir:
+        """A new run folder for ``agent`` (or, with ``resume``, the existing one of the same config)."""
+        run = cls(path)
+        exists = run.info_path.exists()
+        if exists and not resume:
+            raise RunDirError(
+                f"{str(run.path)!r} already holds a run; pass --resume to continue it or choose another --out"
+            )
+        if resume and not exists:
+            raise RunDirError(f"cannot resume: {str(run.path)!r} holds no run (no run.json)")
+        if exists:
+            info = run.info()
+            if info.get("agent") != agent:
+                raise RunDirError(f"{str(run.path)!r} is a run of agent {info.get('agent')!r}, not of {agent!r}")
+            mismatched = [k for k in config_diff(dict(config), run.config()) if k not in ignore_keys]
+            if mismatched:
+                raise RunDirError(
+                    f"cannot resume {str(run.path)!r} with another config; mismatched keys: {', '.join(mismatched)}"
+                )
+        run.path.mkdir(parents=True, exist_ok=True)
+        info = {
+            "agent": agent,
+            "created": run.info().get("created") if exists else _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            "command": sys.argv,
+            "versions": _versions(),
+        }
+        compenv.atomic_write_text(run.info_path, json.dumps(info, indent=2) + "\n")
+        compenv.atomic_write_text(run.config_path, yaml.safe_dump(dict(config), sort_keys=False))
+        return run
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, agent: str | None = None) -> RunDir:
+        """An existing run folder (of ``agent``, when given)."""
+        run = cls(path)
+        if not run.info_path.exists():
+            raise RunDirError(f"{str(run.path)!r} is not a run folder (no run.json)")
+        found = run.info().get("agent")
+        if agent is not None and found != agent:
+            raise RunDirError(f"{str(run.path)!r} is a run of agent {found!r}, not of {agent!r}")
+        return run
+
+    def info(self) -> dict[str, Any]:
+        """``run.json`` as a dict (empty when missing)."""
+        return json.loads(self.info_path.read_text()) if self.info_path.exists() else {}
+
+    def config(self) -> dict[str, Any]:
+        """``config.yaml`` as a dict."""
+        return yaml.safe_load(self.config_path.read_text()) or {}
+
+    def metrics(self) -> list[dict[str, Any]]:
+        """Every row of ``metrics.jsonl`` (a torn last line, from a killed run, is skipped)."""
+        if not self.metrics_path.exists():
+            return []
+        rows = []
+        for line in self.metrics_path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return rows
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.path)!r})"
+
+
+def _versions() -> dict[str, str]:
+    out = {"compenv": compenv.__version__, "python": sys.version.split()[0]}
+    for name in ("torch", "stable_baselines3", "gymnasium", "numpy"):
+        module = sys.modules.get(name)
+        if module is not None:
+            out[name] = getattr(module, "__version__", "?")
+    return out
+
+
+class MetricLogger:
+    """Logs scalar rows to ``metrics.jsonl`` (appended, flushed), TensorBoard and, on close, CSV.
+
+    ``log(step, {"loss/rep": 0.3, ...})``: keys are ``group/name``; non-finite values are kept in
+    the JSONL as ``null`` so that a diverging run is visible rather than hidden.
+    """
+
+    def __init__(self, run: RunDir, tensorboard: bool = True, resume_step: int | None = None):
+        self.run = run
+        run.path.mkdir(parents=True, exist_ok=True)
+        if resume_step is not None and run.metrics_path.exists():
+            # a resumed run continues from its checkpoint: drop rows logged after it
+            kept = [r for r in run.metrics() if r.get("step", 0) <= resume_step]
+            compenv.atomic_write_text(run.metrics_path, "".join(json.dumps(r) + "\n" for r in kept))
+        self._file = open(run.metrics_path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        self._writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self._writer = SummaryWriter(str(run.tb_dir), purge_step=resume_step)
+            except ImportError:  # tensorboard not installed: JSONL and CSV only
+                self._writer = None
+
+    def log(self, step: int, metrics: Mapping[str, Any]) -> None:
+        """Write one row of scalar ``metrics`` at ``step``."""
+        row: dict[str, Any] = {"step": int(step)}
+        for key, value in metrics.items():
+            number = float(value)
+            row[key] = number if math.isfinite(number) else None
+            if self._writer is not None:
+                self._writer.add_scalar(key, number, int(step))
+        self._file.write(json.dumps(row) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        """Flush everything and write ``metrics.csv`` (columns: step, then every key seen)."""
+        if self._file.closed:
+            return
+        self._file.close()
+        if self._writer is not None:
+            self._writer.close()
+        rows = self.run.metrics()
+        keys = ["step"] + sorted({k for r in rows for k in r} - {"step"})
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=keys, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+        compenv.atomic_write_text(self.run.csv_path, buffer.getvalue())
+
+    def __enter__(self) -> MetricLogger:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

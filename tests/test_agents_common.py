@@ -1,0 +1,148 @@
+"""agents.common: configs, run folders, metric logs, checkpoints and curves."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agents.common import (
+    CheckpointError,
+    ConfigError,
+    MetricLogger,
+    RunDir,
+    RunDirError,
+    config_diff,
+    config_from_dict,
+    config_to_dict,
+    load_checkpoint,
+    load_config,
+    plot_curves,
+    save_checkpoint,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    width: int = 8
+    act: str = "silu"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cfg:
+    lr: float = 1e-3
+    steps: int = 100
+    factorized: bool = True
+    sizes: tuple[int, ...] = (1, 2)
+    name: str | None = None
+    inner: Inner = dataclasses.field(default_factory=Inner)
+
+
+PRESETS = """
+small: {lr: 0.0003, inner: {width: 64}}
+tiny: {base: small, steps: 3, inner: {act: relu}}
+"""
+
+
+@pytest.fixture
+def presets(tmp_path):
+    path = tmp_path / "presets.yaml"
+    path.write_text(PRESETS)
+    return path
+
+
+def test_presets_inherit_and_overrides_apply(presets):
+    cfg = load_config(Cfg, presets, "tiny", ["factorized=false", "inner.width=16", "sizes=[4, 5, 6]"])
+    assert cfg == Cfg(lr=3e-4, steps=3, factorized=False, sizes=(4, 5, 6), inner=Inner(width=16, act="relu"))
+    assert config_from_dict(Cfg, config_to_dict(cfg)) == cfg
+    assert isinstance(load_config(Cfg, presets, "small", {"lr": 1}).lr, float)  # an int is a valid float
+
+
+def test_bad_presets_keys_and_values_are_named(presets):
+    with pytest.raises(ConfigError, match="unknown preset 'huge'; known: small, tiny"):
+        load_config(Cfg, presets, "huge")
+    with pytest.raises(ConfigError, match=r"unknown config keys: inner.depth; allowed: inner.width, inner.act"):
+        load_config(Cfg, presets, "tiny", ["inner.depth=3"])
+    with pytest.raises(ConfigError, match="unknown config keys: lrr"):
+        load_config(Cfg, presets, "tiny", ["lrr=3"])
+    with pytest.raises(ConfigError, match="steps: expected an int, got 'many'"):
+        load_config(Cfg, presets, "tiny", ["steps=many"])
+    with pytest.raises(ConfigError, match="factorized: expected true or false, got 1"):
+        load_config(Cfg, presets, "tiny", ["factorized=1"])
+    with pytest.raises(ConfigError, match="must look like key=value"):
+        load_config(Cfg, presets, "tiny", ["steps"])
+
+
+def test_config_diff_names_nested_keys():
+    assert config_diff({"a": 1, "b": {"c": 2, "d": 3}}, {"a": 1, "b": {"c": 5}, "e": 0}) == ["b.c", "b.d", "e"]
+
+
+def test_run_dir_create_resume_and_refusals(tmp_path):
+    cfg = {"lr": 0.1, "model": {"width": 4}}
+    run = RunDir.create(tmp_path / "r", agent="mtsac", config=cfg)
+    assert run.config() == cfg and run.info()["agent"] == "mtsac"
+    with pytest.raises(RunDirError, match="already holds a run; pass --resume"):
+        RunDir.create(tmp_path / "r", agent="mtsac", config=cfg)
+    with pytest.raises(RunDirError, match="mismatched keys: model.width"):
+        RunDir.create(tmp_path / "r", agent="mtsac", config={"lr": 0.1, "model": {"width": 8}}, resume=True)
+    with pytest.raises(RunDirError, match="run of agent 'mtsac', not of 'wm3c'"):
+        RunDir.open(tmp_path / "r", agent="wm3c")
+    with pytest.raises(RunDirError, match="holds no run"):
+        RunDir.create(tmp_path / "other", agent="mtsac", config=cfg, resume=True)
+    assert RunDir.create(tmp_path / "r", agent="mtsac", config=cfg, resume=True).path == run.path
+
+
+def test_metric_logger_writes_jsonl_csv_tensorboard_and_trims_on_resume(tmp_path):
+    run = RunDir.create(tmp_path / "r", agent="a", config={})
+    with MetricLogger(run) as log:
+        for step in range(5):
+            log.log(step, {"loss/rep": 1.0 / (step + 1), "loss/kl": float("nan") if step == 2 else step})
+    rows = run.metrics()
+    assert [r["step"] for r in rows] == [0, 1, 2, 3, 4] and rows[2]["loss/kl"] is None
+    assert run.csv_path.read_text().splitlines()[0] == "step,loss/kl,loss/rep"
+    assert any(run.tb_dir.iterdir())
+    MetricLogger(run, tensorboard=False, resume_step=2).close()
+    assert [r["step"] for r in run.metrics()] == [0, 1, 2]
+    png = plot_curves(run.metrics(), run.plots_dir / "curves.png", smooth=2)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    model(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    path = save_checkpoint(
+        tmp_path / "c.pt",
+        agent="wm3c",
+        config={"a": 1, "steps": 5},
+        step=7,
+        modules={"m": model},
+        optimizers={"o": opt},
+    )
+    expected_next = torch.rand(3)  # what the generator gives after the save...
+    payload = load_checkpoint(path, agent="wm3c", config={"a": 1, "steps": 9}, ignore_keys=("steps",))
+    from agents.common import restore_rng_state
+
+    restore_rng_state(payload["rng"])
+    assert torch.equal(torch.rand(3), expected_next)  # ... is given again after restoring its state
+    other = torch.nn.Linear(3, 2)
+    other.load_state_dict(payload["modules"]["m"])
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), other.state_dict().values(), strict=True))
+    assert payload["step"] == 7 and payload["optimizers"]["o"]["state"]
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt", agent="wm3c")
+    with pytest.raises(CheckpointError, match="checkpoint of agent 'wm3c', not of 'mtsac'"):
+        load_checkpoint(path, agent="mtsac")
+    with pytest.raises(CheckpointError, match="mismatched keys: a, steps"):
+        load_checkpoint(path, agent="wm3c", config={"a": 2, "steps": 9})
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt", agent="wm3c")
+    assert not list(tmp_path.glob(".*"))  # the atomic save left no temporary file
+    json.dumps(payload["config"])
+    assert np.isfinite(payload["modules"]["m"]["weight"].numpy()).all()
