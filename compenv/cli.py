@@ -172,7 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_show)
 
     p = sub.add_parser("eval", help="evaluate an agent on a split and print the per-task table")
-    p.add_argument("--agent", required=True, help="random, expert, or MODULE:FACTORY (a callable returning an agent)")
+    p.add_argument(
+        "--agent",
+        required=True,
+        help="random, expert, PLUGIN:ARG (an installed agent plugin, e.g. mtsac:runs/NAME), "
+        "or MODULE:FACTORY (a callable returning an agent)",
+    )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")

@@ -242,7 +242,7 @@ def evaluate(
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
 
     ``agent``: an object with ``act(obs, info)`` (and optionally ``reset(task)``), a callable, a
-    Stable-Baselines3 model, ``"random"``, ``"expert"`` or ``"MODULE:FACTORY"``. ``env_kwargs`` go to
+    Stable-Baselines3 model, ``"random"``, ``"expert"``, ``"PLUGIN:ARG"`` or ``"MODULE:FACTORY"``. ``env_kwargs`` go to
     every environment (e.g. ``obs_mode="state"``) and are recorded in the report's stamp.
     ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
     to some tasks of the phase.

@@ -3,7 +3,8 @@
 An agent is anything with ``act(obs, info) -> action``, optionally ``reset(task)`` at each episode
 start (the agent may use the task's tokens, never a one-hot task index: that cannot transfer to
 unseen tasks) and ``adapt(task, env, steps)`` for the adaptation protocol. :func:`as_agent` turns a
-plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``, or a
+plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``, a
+``"PLUGIN:ARG"`` spec (an installed package's loader, see :data:`PLUGIN_GROUP`) or a
 ``"MODULE:FACTORY"`` spec into such an agent.
 """
 
@@ -20,6 +21,17 @@ import numpy as np
 from compenv.catalog import TaskSpec
 
 BUILTIN_AGENTS = ("random", "expert")
+#: Entry-point group of agent plugins: a package declares ``NAME = "package.module:loader"`` in it,
+#: and the spec ``"NAME:ARG"`` (e.g. ``"mtsac:runs/demo"``) becomes ``loader(ARG)``. The suite
+#: finds agents this way without importing any of them.
+PLUGIN_GROUP = "compenv.agents"
+
+
+def agent_plugins() -> dict[str, Any]:
+    """The installed agent plugins, ``{name: entry point}``."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
 
 
 class AgentSpecError(ValueError):
@@ -69,13 +81,30 @@ def _is_sb3_model(obj: Any) -> bool:
     return hasattr(obj, "predict") and hasattr(obj, "policy") and not hasattr(obj, "act")
 
 
+def load_plugin(spec: str) -> Any:
+    """The agent of ``"PLUGIN:ARG"``: the plugin's loader called with ``ARG``, with clear errors."""
+    name, _, arg = spec.partition(":")
+    plugins = agent_plugins()
+    if name not in plugins:
+        known = ", ".join(sorted(plugins)) or "none installed"
+        raise AgentSpecError(f"agent spec {spec!r}: no agent plugin {name!r} (plugins: {known})")
+    try:
+        loader = plugins[name].load()
+    except Exception as err:
+        raise AgentSpecError(f"agent spec {spec!r}: cannot load plugin {name!r} ({type(err).__name__}: {err})") from err
+    try:
+        return loader(arg)
+    except Exception as err:
+        raise AgentSpecError(f"agent spec {spec!r}: plugin {name!r} raised {type(err).__name__}: {err}") from err
+
+
 def load_factory(spec: str, **kwargs: Any) -> Any:
     """Import ``MODULE:FACTORY`` and call the factory (with ``kwargs``), with clear errors."""
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:
-        raise AgentSpecError(
-            f"agent spec {spec!r} is not one of {', '.join(BUILTIN_AGENTS)} and not of the form MODULE:FACTORY"
-        )
+        plugins = ", ".join(f"{p}:ARG" for p in sorted(agent_plugins()))
+        allowed = ", ".join(BUILTIN_AGENTS) + (f", {plugins}" if plugins else "")
+        raise AgentSpecError(f"agent spec {spec!r} is not one of {allowed} and not of the form MODULE:FACTORY")
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
@@ -102,6 +131,8 @@ def as_agent(obj: Any, seed: int | None = 0) -> Any:
             return RandomAgent(seed=seed)
         if obj == "expert":
             return ExpertAgent()
+        if obj.partition(":")[0] in agent_plugins():
+            return as_agent(load_plugin(obj), seed=seed)
         return as_agent(load_factory(obj), seed=seed)
     if _is_sb3_model(obj):
         return SB3Agent(obj)

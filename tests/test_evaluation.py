@@ -199,8 +199,32 @@ def test_adapters_callable_and_sb3_model(tiny_split):
     assert sb3.stamp["agent"] == "sb3:PPO" and sb3.episodes[0].length == 250
 
 
+def test_agent_plugins_are_found_by_entry_point_name(tiny_split, monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    from compenv import protocol
+
+    # a plugin whose loader is the factory loader itself: "via:MODULE:FACTORY" -> load_factory("MODULE:FACTORY")
+    plugins = {
+        "via": EntryPoint("via", "compenv.protocol:load_factory", protocol.PLUGIN_GROUP),
+        "broken": EntryPoint("broken", "no_such_module:load", protocol.PLUGIN_GROUP),
+    }
+    monkeypatch.setattr(protocol, "agent_plugins", lambda: plugins)
+    report = compenv.evaluate("via:compenv.reference:RandomAgent", tiny_split, episodes=1, progress=False, **STATE)
+    assert report.stamp["agent"] == "random" and len(report.episodes) == 1
+    with pytest.raises(AgentSpecError, match="cannot load plugin 'broken'"):
+        compenv.evaluate("broken:x", tiny_split, progress=False, **STATE)
+    with pytest.raises(AgentSpecError, match="plugin 'via' raised AgentSpecError"):
+        compenv.evaluate("via:nothing", tiny_split, progress=False, **STATE)
+    with pytest.raises(AgentSpecError, match="not one of random, expert, broken:ARG, via:ARG"):
+        compenv.evaluate("randm", tiny_split, progress=False, **STATE)
+
+
 def test_bad_agents_and_arguments(tiny_split):
-    with pytest.raises(AgentSpecError, match="'randm' is not one of random, expert and not of the form MODULE:FACTORY"):
+    with pytest.raises(
+        AgentSpecError,
+        match="'randm' is not one of random, expert.* and not of the form MODULE:FACTORY",
+    ):
         compenv.evaluate("randm", tiny_split, progress=False, **STATE)
     with pytest.raises(AgentSpecError, match="cannot import module 'no_such_module'"):
         compenv.evaluate("no_such_module:make", tiny_split, progress=False, **STATE)
