@@ -1,0 +1,81 @@
+"""MT-SAC's configuration: one dataclass, filled from ``presets.yaml`` plus ``--set key=value`` overrides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+PRESETS_FILE = Path(__file__).with_name("presets.yaml")
+PRESETS = ("paper", "small", "tiny")
+
+
+@dataclass
+class EncoderConfig:
+    """The pixel encoder (SAC-AE/DrQ style) and the token embedding."""
+
+    channels: int = 32  # filters of every conv layer
+    layers: int = 4  # 3x3 convs: the first with stride 2, the others stride 1
+    features_dim: int = 50  # pixel features after Linear + LayerNorm + tanh
+    token_dim: int = 16  # the multi-hot tokens (verb, object) go through Linear -> this many features
+
+    def __post_init__(self) -> None:
+        for name in ("channels", "layers", "features_dim", "token_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"encoder.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class MTSACConfig:
+    """Everything a run of MT-SAC depends on (written to the run folder, checked on resume)."""
+
+    split: str = "wm3c"
+    train_tasks: list[str] | None = None  # None: every train task of the split
+    test_tasks: list[str] | None = None  # None: every test task of the split (final report, adapt-all)
+    size: int = 64  # observation image is size x size
+    action_repeat: int = 2
+    vectorization_mode: Literal["sync", "async"] = "sync"
+    steps: int = 5_000_000  # environment steps, summed over the tasks
+    buffer_size: int = 1_000_000  # transitions, summed over the tasks
+    batch_size: int = 512
+    learning_starts: int = 10_000  # environment steps of uniform random actions before the first update
+    train_freq: int = 1  # vector steps (one step of every task) between updates
+    gradient_steps: int = 1  # updates each time
+    lr: float = 3e-4  # actor, critic and encoder
+    alpha_lr: float = 1e-4
+    init_temperature: float = 0.1
+    per_task_temperature: bool = True  # one entropy temperature per task (MT-SAC); false: one shared
+    gamma: float = 0.99
+    tau: float = 0.01
+    hidden: list[int] = field(default_factory=lambda: [1024, 1024])
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    aug_pad: int = 4  # random shift of up to this many pixels (0: no augmentation)
+    seed: int = 0
+    torch_threads: int = 1  # CPU threads of torch (0: torch's default); rendering needs the other cores
+    log_every: int = 1_000  # environment steps
+    eval_every: int = 100_000  # environment steps (0: only at the end)
+    eval_episodes: int = 1  # per task, at each periodic evaluation
+    final_eval_episodes: int = 10  # per task, in the final report
+    checkpoint_every: int = 100_000  # environment steps
+    save_replay: bool = True  # keep the replay buffer beside the checkpoint, so that --resume is exact
+    adapt_learning_starts: int = 1_000  # random steps at the start of each adaptation
+    adapt_buffer_size: int = 250_000
+
+    def __post_init__(self) -> None:
+        positive = ("size", "action_repeat", "steps", "buffer_size", "batch_size", "train_freq", "gradient_steps")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("torch_threads", "learning_starts", "log_every", "eval_every", "checkpoint_every", "aug_pad"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.init_temperature <= 0:
+            raise ValueError(f"init_temperature must be > 0, got {self.init_temperature}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be a non-empty list of positive widths, got {self.hidden}")
+        if self.aug_pad * 2 >= self.size:
+            raise ValueError(f"aug_pad={self.aug_pad} is too large for size={self.size}")

@@ -1,0 +1,59 @@
+# MT-SAC presets. `mtsac train --preset NAME --set key=value`; every key is a field of
+# agents.mtsac.config.MTSACConfig (an unknown key is an error).
+
+# The paper's setting (appendix "Experiment Settings"): 5M environment steps over the 18 train tasks,
+# 64x64 pixels; SAC hyperparameters of pixel SAC (DrQ / SAC-AE: 4 conv layers of 32 filters,
+# 50 features, critic tau 0.01, lr 3e-4, init temperature 0.1) with CARE's Meta-World choices
+# (batch of 128 per task would be 2304: we use 1024 to fit a single GPU at 64x64; 1M replay).
+paper:
+  size: 64
+  steps: 5000000
+  buffer_size: 1000000
+  batch_size: 1024
+  learning_starts: 18000
+  hidden: [1024, 1024]
+  encoder: {channels: 32, layers: 4, features_dim: 50, token_dim: 16}
+  aug_pad: 4
+  eval_every: 100000
+  eval_episodes: 1
+  final_eval_episodes: 10
+  checkpoint_every: 100000
+  save_replay: false   # 12 GB of frames; a resumed paper run refills its replay
+  adapt_learning_starts: 1000
+  adapt_buffer_size: 250000
+
+# A CPU-sized run: same architecture, smaller networks and batch, 64x64.
+small:
+  base: paper
+  steps: 200000
+  buffer_size: 100000
+  batch_size: 128
+  learning_starts: 3600
+  hidden: [256, 256]
+  encoder: {channels: 32, layers: 4, features_dim: 50, token_dim: 16}
+  eval_every: 50000
+  checkpoint_every: 20000
+  log_every: 1000
+  save_replay: true
+  adapt_buffer_size: 50000
+
+# For tests and smoke runs: 2 train tasks, 32x32 pixels, tiny networks, a few hundred steps.
+tiny:
+  base: small
+  train_tasks: [button-press, door-close]
+  test_tasks: [door-open]
+  size: 32
+  steps: 400
+  buffer_size: 2000
+  batch_size: 16
+  learning_starts: 100
+  hidden: [32, 32]
+  encoder: {channels: 8, layers: 2, features_dim: 16, token_dim: 8}
+  aug_pad: 2
+  log_every: 50
+  eval_every: 0
+  eval_episodes: 1
+  final_eval_episodes: 1
+  checkpoint_every: 200
+  adapt_learning_starts: 20
+  adapt_buffer_size: 1000

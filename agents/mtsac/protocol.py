@@ -1,0 +1,152 @@
+"""MT-SAC under the suite's agent protocol: ``act(obs, info)``, ``reset(task)``, ``adapt(task, env, steps)``.
+
+``compenv eval --agent mtsac:runs/NAME`` finds :func:`load_agent` through the ``compenv.agents``
+entry point (the suite imports no agent). ``adapt`` is full fine-tuning, as the paper does for
+MT-SAC: every parameter (encoder, token embedding, actor, critics, temperature) is trained on the
+new task with a fresh replay buffer.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import compenv
+from agents.mtsac.config import MTSACConfig
+
+
+class MTSACAgent:
+    """A trained MT-SAC policy acting on pixels and the task's tokens (never a task index)."""
+
+    def __init__(
+        self,
+        policy: Any,
+        cfg: MTSACConfig,
+        source: str = "",
+        step: int | None = None,
+        log_temperatures: th.Tensor | None = None,
+        deterministic: bool = True,
+    ):
+        self.policy, self.cfg, self.source, self.step = policy, cfg, source, step
+        self.log_temperatures = log_temperatures
+        self.deterministic = deterministic
+        self._tokens: np.ndarray | None = None
+        self._adapt_model: Any = None
+        self._adapt_task: str | None = None
+        self.adapted_steps = 0  # fine-tuning steps taken by adapt (0 for the checkpoint as trained)
+
+    def describe(self) -> str:
+        at = f", step {self.step}" if self.step is not None else ""
+        at += f", adapted {self.adapted_steps} steps" if self.adapted_steps else ""
+        return f"mtsac({self.source}{at}, {self.cfg.size}x{self.cfg.size}, hidden {list(self.cfg.hidden)})"
+
+    def clone(self) -> MTSACAgent:
+        """A copy for another env or another test task: shares the (read-only) policy; ``adapt`` copies it."""
+        other = copy.copy(self)
+        other._tokens, other._adapt_model, other._adapt_task, other.adapted_steps = None, None, None, 0
+        return other
+
+    def reset(self, task: compenv.TaskSpec) -> None:
+        self._tokens = np.asarray(task.token_ids, dtype=np.int64)
+
+    # ------------------------------------------------------------------ acting
+    def _pixels_tokens(self, obs: Any, info: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(obs, dict):
+            if "pixels" not in obs:
+                raise ValueError(
+                    f"MT-SAC acts on pixels; the observation has only {sorted(obs)} (use obs_mode='pixels')"
+                )
+            pixels = np.asarray(obs["pixels"])
+            tokens = obs.get("tokens")
+        else:
+            pixels, tokens = np.asarray(obs), None
+        if tokens is None and info is not None and "token_ids" in info:
+            tokens = info["token_ids"]
+        if tokens is None:
+            tokens = self._tokens
+        if tokens is None:
+            raise ValueError("MT-SAC needs the task's tokens: call reset(task) or pass info with 'token_ids'")
+        want = (self.cfg.size, self.cfg.size, 3)
+        if pixels.shape != want:
+            raise ValueError(
+                f"this MT-SAC checkpoint was trained on {want} pixels, got {pixels.shape}; evaluate with size="
+                f"{self.cfg.size}, action_repeat={self.cfg.action_repeat} (compenv eval --env size={self.cfg.size})"
+            )
+        return pixels, np.asarray(tokens, dtype=np.int64)
+
+    def act(self, obs: Any, info: dict[str, Any] | None = None) -> np.ndarray:
+        pixels, tokens = self._pixels_tokens(obs, info)
+        batch = {"pixels": np.moveaxis(pixels, -1, 0)[None], "tokens": tokens[None]}
+        action, _ = self.policy.predict(batch, deterministic=self.deterministic)
+        return np.asarray(action[0], dtype=np.float32)
+
+    # ------------------------------------------------------------------ adaptation
+    def adapt(self, task: compenv.TaskSpec | str, env: gym.Env, steps: int) -> None:
+        """Fine-tune every parameter on ``task`` for ``steps`` environment steps of ``env``.
+
+        Repeated calls on the same task continue the same fine-tuning (replay and optimizers
+        kept), so ``compenv.evaluate_adaptation``'s budgets are cumulative.
+        """
+        from agents.mtsac.envs import SuiteVecEnv, TokenObservation
+        from agents.mtsac.train import build_model
+
+        task = compenv.get_task(task)
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        if steps == 0:
+            return
+        wrapped = TokenObservation(env, task.token_ids, compenv.get_family(task.family).nvec)
+        pixels_shape = wrapped.observation_space["pixels"].shape
+        if pixels_shape != (self.cfg.size, self.cfg.size, 3):
+            raise ValueError(
+                f"adapt: this MT-SAC checkpoint needs {self.cfg.size}x{self.cfg.size} pixels, the env gives "
+                f"{pixels_shape}; make the env with size={self.cfg.size}"
+            )
+        vec = gym.vector.SyncVectorEnv([lambda: wrapped], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        venv = SuiteVecEnv(vec, [task.name])
+        if self._adapt_model is None or self._adapt_task != task.name:
+            cfg = self.cfg
+            model = build_model(
+                cfg,
+                venv,
+                n_temperatures=1,
+                buffer_size=cfg.adapt_buffer_size,
+                learning_starts=cfg.adapt_learning_starts,
+            )
+            model.policy.load_state_dict(copy.deepcopy(self.policy.state_dict()))
+            if self.log_temperatures is not None:  # start from the train tasks' mean temperature
+                with th.no_grad():
+                    model.log_ent_coef.fill_(float(self.log_temperatures.mean()))
+            self._adapt_model, self._adapt_task = model, task.name
+            reset = True
+        else:
+            self._adapt_model.set_env(venv)
+            reset = False
+        self._adapt_model.learn(total_timesteps=int(steps), reset_num_timesteps=reset, log_interval=None)
+        self.policy = self._adapt_model.policy
+        self.adapted_steps += int(steps)
+
+
+def load_agent(arg: str | os.PathLike, deterministic: bool = True) -> MTSACAgent:
+    """The agent of an MT-SAC run folder or checkpoint file (the ``compenv.agents`` entry point)."""
+    from agents.mtsac.networks import MTSACPolicy
+    from agents.mtsac.train import policy_kwargs, read_checkpoint
+
+    payload, cfg, _ = read_checkpoint(arg)
+    extra = payload["extra"]
+    policy = MTSACPolicy(extra["observation_space"], extra["action_space"], lambda _: cfg.lr, **policy_kwargs(cfg))
+    policy.load_state_dict(payload["modules"]["policy"])
+    policy.set_training_mode(False)
+    return MTSACAgent(
+        policy,
+        cfg,
+        source=str(arg),
+        step=int(payload["step"]),
+        log_temperatures=extra["log_ent_coef"],
+        deterministic=deterministic,
+    )
