@@ -1,0 +1,160 @@
+"""The paper's identification experiment on CompSynth (section "Synthetic Data", figure 3).
+
+1. Generate random-policy rollouts of the 24 train tasks of split ``synthetic`` and train the world
+   model offline on them (:func:`agents.wm3c.train.fit`).
+2. **Block R^2 on train tasks**: on held-out train-task episodes, read out each component's block
+   (the posterior class probabilities of its stochastic variables, see
+   :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized baseline) and
+   regress every true component on every block (``compenv.block_r2``).
+3. **Imagination R^2 on the 3 unseen test tasks**: the posterior of the first observation only, then
+   the transition model under the episode's actions and the test task's tokens, no further
+   observations; each imagined block (prior class probabilities) is mapped to the true component by
+   a regressor fitted on train-task posteriors (``compenv.imagination_r2``).
+
+Outputs in the run folder: ``block_r2.json/.png``, ``imagination_r2.json/.png``,
+``identification.json`` (summary), ``plots/losses.png``, the metric logs and the checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+import compenv
+from agents.common import RunDir, config_to_dict, plot_curves
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.train import AGENT, RESUMABLE_KEYS, Sequences, fit
+from agents.wm3c.world_model import WorldModel
+
+SPLIT = "synthetic"
+
+__all__ = ["identify", "rollouts_to_sequences"]
+
+
+def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int) -> Sequences:
+    """CompSynth :class:`Rollouts` in the model's convention (``T + 1`` steps per episode)."""
+    e, t = ro.actions.shape
+    prev_action = torch.zeros(e, t + 1, n_actions)
+    prev_action[:, 1:] = F.one_hot(torch.as_tensor(ro.actions), n_actions).float()
+    reward = torch.zeros(e, t + 1)
+    reward[:, 1:] = torch.as_tensor(ro.rewards)
+    return Sequences(
+        obs=torch.as_tensor(ro.observations, dtype=torch.float32),
+        prev_action=prev_action,
+        reward=reward,
+        cont=torch.ones(e, t + 1),
+        task=torch.as_tensor([task_index.get(name, 0) for name in ro.tasks]),
+        tokens=torch.as_tensor(ro.token_ids),
+    )
+
+
+@torch.no_grad()
+def posterior_blocks(model: WorldModel, data: Sequences, names: tuple[str, ...], chunk: int = 64) -> dict:
+    """Each component's posterior block on every step of ``data``: ``{name: (E * T, d)}``."""
+    model.eval()
+    out = []
+    for i in range(0, len(data), chunk):
+        sl = slice(i, i + chunk)
+        is_first = torch.zeros(data.obs[sl].shape[:2])
+        is_first[:, 0] = 1
+        post, _ = model.observe(data.obs[sl], data.prev_action[sl], is_first, data.tokens[sl], sample=False)
+        out.append(model.component_features(post))
+    feats = torch.cat(out).reshape(-1, model.m, out[0].shape[-1]).numpy()
+    return {name: feats[:, k] for k, name in enumerate(names)}
+
+
+@torch.no_grad()
+def imagined_blocks(model: WorldModel, data: Sequences, horizon: int, names: tuple[str, ...]) -> dict:
+    """Blocks imagined from the first observation only: ``{name: (E, horizon, d)}``."""
+    model.eval()
+    e = len(data)
+    is_first = torch.ones(e, 1)
+    post, _ = model.observe(data.obs[:, :1], data.prev_action[:, :1], is_first, data.tokens, sample=False)
+    start = type(post)(post.deter[:, -1], post.stoch[:, -1], post.logits[:, -1])
+    prior = model.imagine(start, data.prev_action[:, 1 : horizon + 1], data.tokens, sample=False)
+    feats = model.component_features(prior).numpy()  # (E, H, m, d)
+    return {name: feats[:, :, k] for k, name in enumerate(names)}
+
+
+def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train on CompSynth train tasks, then measure block and imagination R^2; write everything to ``out``."""
+    from compenv import synthetic
+
+    if cfg.encoder != "mlp":
+        raise ValueError(f"CompSynth observations are vectors: identify needs encoder=mlp, got {cfg.encoder!r}")
+    if cfg.imagine_horizon > cfg.episode_length:
+        raise ValueError(f"imagine_horizon {cfg.imagine_horizon} exceeds episode_length {cfg.episode_length}")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    run = RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=RESUMABLE_KEYS)
+    split = compenv.load_split(SPLIT)
+    family = compenv.get_family(split.family)
+    train_tasks = [t.name for t in split.tasks("train")]
+    task_index = {name: i for i, name in enumerate(train_tasks)}
+    n_actions = synthetic.N_ACTIONS
+    train_ro = synthetic.rollouts(SPLIT, "train", cfg.episodes, cfg.episode_length, seed=cfg.seed)
+    eval_ro = synthetic.rollouts(SPLIT, "train", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 10_000)
+    test_ro = synthetic.rollouts(SPLIT, "test", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 20_000)
+    data = rollouts_to_sequences(train_ro, task_index, n_actions)
+    model = WorldModel(cfg, (synthetic.OBS_DIM,), n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
+    fit(model, data, cfg, run, resume=resume, progress=progress)
+
+    names = synthetic.COMPONENTS
+    eval_data = rollouts_to_sequences(eval_ro, task_index, n_actions)
+    test_data = rollouts_to_sequences(test_ro, task_index, n_actions)
+    est = posterior_blocks(model, eval_data, names)
+    true = eval_ro.blocks()
+    kind = "factorized" if cfg.factorized else "unfactorized baseline"
+    block = compenv.block_r2(
+        est, true, fit_size=cfg.fit_size, eval_size=cfg.eval_size, seed=cfg.seed, label=f"{kind}, train tasks"
+    )
+    h = cfg.imagine_horizon
+    imagined = imagined_blocks(model, test_data, h, names)
+    imagined_true = {c: b[:, 1 : h + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
+    imagination = compenv.imagination_r2(
+        est, true, imagined, imagined_true, fit_size=cfg.fit_size, seed=cfg.seed, label=f"{kind}, unseen test tasks"
+    )
+    block.save_json(run.path / "block_r2.json")
+    block.plot(run.path / "block_r2.png")
+    imagination.save_json(run.path / "imagination_r2.json")
+    imagination.plot(run.path / "imagination_r2.png")
+    rows = run.metrics()
+    loss_keys = [
+        k
+        for k in (
+            "loss/total",
+            "loss/rep",
+            "loss/obs",
+            "loss/reward",
+            "loss/trans",
+            "loss/kl_dyn",
+            "loss/mi",
+            "loss/spar",
+            "mine/max_mean",
+            "mine/min_mean",
+            "mask/obs_ratio",
+            "mask/reward_ratio",
+        )
+        if any(k in r for r in rows)
+    ]
+    plot_curves(rows, run.plots_dir / "losses.png", keys=loss_keys, smooth=5)
+    summary = {
+        "run": str(run.path),
+        "factorized": cfg.factorized,
+        "seed": cfg.seed,
+        "steps": int(model.step),
+        "block_r2": block.matrix.tolist(),
+        "diagonal": block.diagonal.tolist(),
+        "diagonal_min": float(block.diagonal.min()),
+        "off_diagonal_mean": block.off_diagonal_mean,
+        "off_diagonal_max": block.off_diagonal_max,
+        "imagination_r2_mean": imagination.mean.tolist(),
+        "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
+        "final_metrics": rows[-1] if rows else {},
+    }
+    compenv.atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
+    return {"summary": summary, "block": block, "imagination": imagination}

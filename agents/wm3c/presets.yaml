@@ -1,0 +1,101 @@
+# WM3C presets. Sizes are per component (see agents/wm3c/config.py). Unknown keys are errors.
+# `paper`: the hyperparameter table of the paper (appendix "Hyperparameters", WM3C CNN).
+paper:
+  deter: 512
+  stoch: 16
+  classes: 32
+  hidden: 512
+  units: 512
+  layers: 2
+  encoder: cnn
+  cnn_depth: 48
+  image_size: 64
+  task_dim: 128
+  token_dim: 128
+  batch_size: 50
+  batch_length: 50
+  sparsity_rate: 0.25
+  mine_optimize_after: 0
+  mine_maximize_after: 10000
+  mine_minimize_after: 10000
+  steps: 5000000
+  lr: 1.0e-4
+
+# `small`: a GPU-friendly fraction of `paper`.
+small:
+  base: paper
+  deter: 256
+  stoch: 8
+  classes: 16
+  hidden: 256
+  units: 256
+  cnn_depth: 24
+  task_dim: 64
+  token_dim: 64
+  batch_size: 16
+  batch_length: 32
+  steps: 100000
+  sparsity_warmup: 5000
+  mine_maximize_after: 2000
+  mine_minimize_after: 2000
+  mi_anneal_steps: 5000
+
+# `tiny`: CPU tests and smoke runs (pixels at 16x16).
+tiny:
+  base: paper
+  deter: 16
+  stoch: 2
+  classes: 4
+  hidden: 16
+  units: 16
+  layers: 1
+  cnn_depth: 4
+  image_size: 16
+  task_dim: 8
+  token_dim: 8
+  mine_hidden: 16
+  batch_size: 4
+  batch_length: 8
+  steps: 20
+  episodes: 24
+  eval_episodes: 24
+  episode_length: 16
+  imagine_horizon: 5
+  fit_size: 120
+  eval_size: 60
+  sparsity_warmup: 10
+  mine_maximize_after: 5
+  mine_minimize_after: 5
+  mi_anneal_steps: 10
+  log_every: 5
+  checkpoint_every: 10
+  lr: 1.0e-3
+
+# `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations).
+synthetic:
+  base: paper
+  encoder: mlp
+  deter: 32
+  stoch: 4
+  classes: 8
+  hidden: 64
+  units: 128
+  layers: 2
+  task_dim: 16
+  token_dim: 16
+  mine_hidden: 64
+  mine_lr: 3.0e-4
+  batch_size: 32
+  batch_length: 32
+  lr: 1.0e-3
+  steps: 3000
+  episodes: 480
+  eval_episodes: 96
+  episode_length: 50
+  imagine_horizon: 15
+  sparsity_warmup: 1500
+  mine_maximize_after: 500
+  mine_minimize_after: 500
+  mi_anneal_steps: 1000
+  log_every: 25
+  checkpoint_every: 500

@@ -1,0 +1,138 @@
+"""Offline training of the world model on fixed sequences: batches, the update loop, checkpoints.
+
+Shared by ``wm3c identify`` (CompSynth) and ``wm3c pretrain`` (Meta-World pixels). Sequences are
+held as tensors ``(E, T, ...)`` in the model's convention (``prev_action`` is ``a_{t-1}``, zero at
+the first step; ``reward`` is received on arriving at ``o_t``). A batch is ``batch_size`` windows
+of ``batch_length`` steps at random episodes and offsets; the state is reset at each window start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from agents.common import MetricLogger, RunDir, config_to_dict, load_checkpoint, restore_rng_state, save_checkpoint
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.world_model import WorldModel
+
+AGENT = "wm3c"
+#: keys a resumed run may change (a longer budget, how often it logs)
+RESUMABLE_KEYS = ("steps", "log_every", "checkpoint_every", "eval_every")
+
+__all__ = ["AGENT", "Sequences", "fit", "sample_batch"]
+
+
+@dataclass
+class Sequences:
+    """Episodes for offline training: every field ``(E, T, ...)`` except ``task``/``tokens`` ``(E, ...)``."""
+
+    obs: torch.Tensor
+    prev_action: torch.Tensor
+    reward: torch.Tensor
+    cont: torch.Tensor
+    task: torch.Tensor
+    tokens: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def length(self) -> int:
+        return self.obs.shape[1]
+
+
+def sample_batch(data: Sequences, batch_size: int, length: int, rng: np.random.Generator, device="cpu"):
+    """``batch_size`` random windows of ``length`` steps (``is_first`` set at each window start)."""
+    if length > data.length:
+        raise ValueError(f"batch_length {length} exceeds the episode length {data.length}")
+    episodes = torch.as_tensor(rng.integers(len(data), size=batch_size))
+    starts = torch.as_tensor(rng.integers(data.length - length + 1, size=batch_size))
+    index = starts[:, None] + torch.arange(length)[None]
+    rows = episodes[:, None].expand(-1, length)
+    is_first = torch.zeros(batch_size, length)
+    is_first[:, 0] = 1.0
+    batch = {
+        "obs": data.obs[rows, index],
+        "prev_action": data.prev_action[rows, index],
+        "reward": data.reward[rows, index],
+        "cont": data.cont[rows, index],
+        "is_first": is_first,
+        "task": data.task[episodes],
+        "tokens": data.tokens[episodes],
+    }
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def fit(
+    model: WorldModel,
+    data: Sequences,
+    cfg: WM3CConfig,
+    run: RunDir,
+    resume: bool = False,
+    progress: bool = True,
+    on_eval=None,
+) -> dict[str, Any]:
+    """Train ``model`` for ``cfg.steps`` updates (continuing from ``run``'s checkpoint with ``resume``).
+
+    Logs every ``log_every`` updates, checkpoints every ``checkpoint_every`` and at the end, and calls
+    ``on_eval(step)`` every ``eval_every`` updates (0: never) when given. Returns the last metrics.
+    """
+    optimizers = model.make_optimizers()
+    rng = np.random.default_rng([cfg.seed, 1])
+    config = config_to_dict(cfg)
+    resume_step = None
+    if resume and run.checkpoint_path.exists():
+        payload = load_checkpoint(run.checkpoint_path, agent=AGENT, config=config, ignore_keys=RESUMABLE_KEYS)
+        model.load_state_dict(payload["modules"]["world_model"])
+        for name, opt in optimizers.items():
+            opt.load_state_dict(payload["optimizers"][name])
+        restore_rng_state(payload["rng"])
+        rng.bit_generator.state = payload["extra"]["sampler"]
+        resume_step = int(payload["step"])
+    logger = MetricLogger(run, resume_step=resume_step)
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run.checkpoint_path,
+            agent=AGENT,
+            config=config,
+            step=int(model.step),
+            modules={"world_model": model},
+            optimizers=optimizers,
+            extra={"sampler": rng.bit_generator.state},
+        )
+
+    metrics: dict[str, float] = {}
+    start = int(model.step)
+    bar = tqdm(total=cfg.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
+    try:
+        while int(model.step) < cfg.steps:
+            batch = sample_batch(data, cfg.batch_size, cfg.batch_length, rng, cfg.device)
+            metrics = model.update(batch, optimizers)
+            step = int(model.step)
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                logger.log(step, metrics)
+                bar.set_postfix(rep=f"{metrics['loss/rep']:.3f}", kl=f"{metrics['loss/kl_dyn']:.2f}")
+            if on_eval is not None and cfg.eval_every and step % cfg.eval_every == 0:
+                logger.log(step, on_eval(step))
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                checkpoint()
+        if int(model.step) == start:  # nothing to do (already trained): still leave a checkpoint
+            checkpoint()
+    finally:
+        bar.close()
+        logger.close()
+    return metrics
+
+
+def load_model(path: str | Path, model: WorldModel, cfg: WM3CConfig) -> int:
+    """Load the world model of checkpoint ``path`` (written for ``cfg``) into ``model``; its step."""
+    payload = load_checkpoint(path, agent=AGENT, config=config_to_dict(cfg), ignore_keys=RESUMABLE_KEYS)
+    model.load_state_dict(payload["modules"]["world_model"])
+    return int(payload["step"])

@@ -1,0 +1,409 @@
+"""The WM3C world model: a factorized DreamerV3 RSSM with token-conditioned components.
+
+Latent ``s_t = (c_1,t, ..., c_m,t)``: component ``i`` has its own deterministic state ``h_i,t``
+(a LayerNorm GRU) and its own ``stoch`` categorical variables of ``classes`` classes (1% unimix).
+Every per-component network is a *grouped* layer (:mod:`agents.wm3c.networks`), so the ``m``
+components run as one batched op:
+
+- transition model ``p(c_i,t | e_i, s_{t-1}, a_{t-1})``: ``h_i,t = GRU_i(h_i,t-1, Dense_i([z_{t-1},
+  a_{t-1}, e_i]))`` with ``z_{t-1}`` the stochastic parts of *all* components, then prior logits
+  from ``h_i,t``;
+- representation model ``q(c_i,t | x_t, e_i, s_{t-1}, a_{t-1})``: posterior logits from
+  ``[h_i,t, x_t, e_i]``, ``x_t`` the observation embedding (the paper's ``h_t``);
+- component-wise KL: ``sum_i KL(q_i || p_i)`` with DreamerV3's balancing (``kl_dyn`` on the prior,
+  ``kl_rep`` on the posterior) and free bits applied per component (``free_bits / m`` each, so
+  the total allowance equals the baseline's);
+- decoders (observation, two-hot reward, Bernoulli continuation) read ``[m_o * h, z, task z]``,
+  where the masks act on the deterministic part ``h = (h_1, ..., h_m)`` only;
+- MINE constraints (:mod:`agents.wm3c.mine`) on the posterior probabilities of each component.
+
+``factorized: false`` is the DreamerV3-like baseline: one component of ``m * deter`` units and
+``m * stoch`` variables, no token embeddings, no task embedding, no MI terms (masks follow
+their own switch).
+
+**Estimated blocks** (:meth:`WorldModel.component_features`): block ``i`` is the posterior (or,
+when imagining, prior) class probabilities of component ``i``'s ``stoch`` variables, ``stoch *
+classes`` features. For the baseline, the ``m * stoch`` variables of its one latent are cut into
+``m`` equal contiguous slices of ``stoch`` variables each, the paper's comparison.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
+from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
+from agents.wm3c.networks import (
+    BernoulliHead,
+    GroupLayerNorm,
+    GroupLinear,
+    ImageDecoder,
+    ImageEncoder,
+    TwoHotHead,
+    VectorDecoder,
+    VectorEncoder,
+)
+
+__all__ = ["State", "WorldModel", "categorical_kl"]
+
+
+@dataclass
+class State:
+    """RSSM state, batched: ``deter (..., G, D)``, ``stoch`` one-hot samples and ``logits`` ``(..., G, S, K)``."""
+
+    deter: torch.Tensor
+    stoch: torch.Tensor
+    logits: torch.Tensor
+
+    def probs(self) -> torch.Tensor:
+        return self.logits.softmax(-1)
+
+    def stack(states: list[State], dim: int = 1) -> State:  # type: ignore[misc]
+        return State(*(torch.stack([getattr(s, f) for s in states], dim) for f in ("deter", "stoch", "logits")))
+
+
+def categorical_kl(lhs_logits: torch.Tensor, rhs_logits: torch.Tensor) -> torch.Tensor:
+    """``KL(lhs || rhs)`` of independent categoricals ``(..., G, S, K)``, summed over ``S``: ``(..., G)``."""
+    lp, rp = lhs_logits.log_softmax(-1), rhs_logits.log_softmax(-1)
+    return (lp.exp() * (lp - rp)).sum(-1).sum(-1)
+
+
+class WorldModel(nn.Module):
+    """WM3C's world model for observations of ``obs_shape`` and ``action_dim``-dim actions.
+
+    Args:
+        cfg: the config (sizes per component, switches, loss scales).
+        obs_shape: ``(d,)`` for vectors (MLP encoder) or ``(H, W, C)`` images (CNN).
+        action_dim: size of the (one-hot or continuous) action vector.
+        n_tasks: number of tasks (rows of the task embedding).
+        token_vocab: vocabulary size of each language component (``m`` entries).
+    """
+
+    def __init__(self, cfg: WM3CConfig, obs_shape: tuple[int, ...], action_dim: int, n_tasks: int, token_vocab):
+        super().__init__()
+        self.cfg = cfg
+        self.obs_shape, self.action_dim, self.n_tasks = tuple(obs_shape), int(action_dim), int(n_tasks)
+        self.token_vocab = [int(v) for v in token_vocab]
+        self.m = m = len(self.token_vocab)
+        if m < 1:
+            raise ValueError("token_vocab needs at least one language component")
+        self.groups = g = m if cfg.factorized else 1
+        self.deter_dim = cfg.deter if cfg.factorized else m * cfg.deter
+        self.stoch_dim = cfg.stoch if cfg.factorized else m * cfg.stoch
+        k, s, d, h = cfg.classes, self.stoch_dim, self.deter_dim, cfg.hidden
+        tok = cfg.token_dim if cfg.use_tokens else 0
+        # encoders / decoders
+        if cfg.encoder == "mlp":
+            if len(self.obs_shape) != 1:
+                raise ValueError(f"the mlp encoder needs vector observations, got shape {self.obs_shape}")
+            self.encoder: nn.Module = VectorEncoder(self.obs_shape[0], cfg.units, cfg.layers)
+        else:
+            if len(self.obs_shape) != 3 or self.obs_shape[0] != cfg.image_size:
+                size = cfg.image_size
+                raise ValueError(f"the cnn encoder needs ({size}, {size}, C) images, got {obs_shape}")
+            self.encoder = ImageEncoder(cfg.image_size, cfg.cnn_depth, self.obs_shape[-1])
+        embed = self.encoder.out_dim
+        # language and task conditioning
+        if cfg.use_tokens:
+            self.token_embedding = nn.Embedding(sum(self.token_vocab), cfg.token_dim)
+            offsets = torch.tensor([0] + self.token_vocab[:-1]).cumsum(0)
+            self.register_buffer("token_offsets", offsets, persistent=False)
+        if cfg.use_task_embedding:
+            self.task_embedding = nn.Embedding(self.n_tasks, cfg.task_dim)
+        # RSSM, one group per component. Inputs shared by every component (z_{t-1}, a_{t-1}, x_t) go
+        # through one dense layer of G * hidden outputs; per-component weights are grouped layers.
+        self.img_shared = nn.Linear(g * s * k + self.action_dim, g * h, bias=False)
+        self.img_token = GroupLinear(g, tok, h, bias=False) if tok else None
+        self.img_norm = GroupLayerNorm(g, h)
+        self.gru_linear = GroupLinear(g, h + d, 3 * d, bias=False)
+        self.gru_norm = GroupLayerNorm(g, 3 * d)
+        self.prior_hidden = GroupLinear(g, d, h, bias=False)
+        self.prior_norm = GroupLayerNorm(g, h)
+        self.prior_out = GroupLinear(g, h, s * k)
+        self.post_embed = nn.Linear(embed, g * h, bias=False)
+        self.post_deter = GroupLinear(g, d, h, bias=False)
+        self.post_token = GroupLinear(g, tok, h, bias=False) if tok else None
+        self.post_norm = GroupLayerNorm(g, h)
+        self.post_out = GroupLinear(g, h, s * k)
+        # decoders on [masked deter, stoch, task]
+        feat = g * d + g * s * k + (cfg.task_dim if cfg.use_task_embedding else 0)
+        if cfg.encoder == "mlp":
+            self.obs_decoder: nn.Module = VectorDecoder(feat, self.obs_shape[0], cfg.units, cfg.layers)
+        else:
+            self.obs_decoder = ImageDecoder(feat, cfg.image_size, cfg.cnn_depth, self.obs_shape[-1])
+        self.reward_head = TwoHotHead(feat, cfg.units, cfg.layers, cfg.reward_bins)
+        self.cont_head = BernoulliHead(feat, cfg.units, cfg.layers)
+        if cfg.masks:
+            self.masks = nn.ModuleDict({name: GatedMask(g * d) for name in ("obs", "reward", "cont")})
+        if cfg.use_mi:
+            vmax = max(self.token_vocab)
+            self.mine = MINEGroup(
+                m * m, vmax, s * k + vmax, g * s * k + self.action_dim, cfg.mine_hidden, cfg.mine_ma_rate
+            )
+        self.register_buffer("step", torch.zeros((), dtype=torch.long))
+
+    # ------------------------------------------------------------------ parameter groups
+    def world_model_parameters(self) -> list[nn.Parameter]:
+        """Everything the world-model optimizer trains (all but the MINE estimators)."""
+        mine = {id(p) for p in self.mine.parameters()} if hasattr(self, "mine") else set()
+        return [p for p in self.parameters() if id(p) not in mine]
+
+    def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """Adam for the world model and, with MI on, a second Adam for the estimators."""
+        opts = {"model": torch.optim.Adam(self.world_model_parameters(), lr=self.cfg.lr, eps=self.cfg.eps)}
+        if hasattr(self, "mine"):
+            opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine_lr, eps=self.cfg.eps)
+        return opts
+
+    # ------------------------------------------------------------------ RSSM
+    def initial(self, batch: int) -> State:
+        g, s, k, d = self.groups, self.stoch_dim, self.cfg.classes, self.deter_dim
+        dev = self.step.device
+        return State(
+            torch.zeros(batch, g, d, device=dev),
+            torch.zeros(batch, g, s, k, device=dev),
+            torch.zeros(batch, g, s, k, device=dev),
+        )
+
+    def tokens(self, token_ids: torch.Tensor) -> torch.Tensor | None:
+        """Token embeddings ``e_i``: ``(B, m)`` ids to ``(B, m, token_dim)`` (None for the baseline)."""
+        if not self.cfg.use_tokens:
+            return None
+        return self.token_embedding(token_ids.long() + self.token_offsets)
+
+    def _logits(self, raw: torch.Tensor) -> torch.Tensor:
+        shape = (*raw.shape[:-1], self.stoch_dim, self.cfg.classes)
+        probs = raw.reshape(shape).softmax(-1)
+        if self.cfg.unimix > 0:
+            probs = (1 - self.cfg.unimix) * probs + self.cfg.unimix / self.cfg.classes
+        return torch.log(probs)
+
+    @staticmethod
+    def _sample(logits: torch.Tensor, sample: bool = True) -> torch.Tensor:
+        probs = logits.softmax(-1)
+        if sample:
+            index = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1).reshape(probs.shape[:-1])
+        else:
+            index = probs.argmax(-1)
+        onehot = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
+        return onehot + probs - probs.detach()  # straight-through gradients
+
+    def context(self, token_ids: torch.Tensor | None, batch: int) -> dict[str, Any]:
+        """What stays fixed along a sequence: block-diagonal weights and the token terms ``e_i``."""
+        g, h = self.groups, self.cfg.hidden
+        ctx: dict[str, Any] = {
+            "gru": self.gru_linear.block(),
+            "prior_hidden": self.prior_hidden.block(),
+            "prior_out": self.prior_out.block(),
+            "post_deter": self.post_deter.block(),
+            "post_out": self.post_out.block(),
+            "img_tok": 0.0,
+            "post_tok": 0.0,
+        }
+        tokens = self.tokens(token_ids) if token_ids is not None else None
+        if tokens is not None:
+            ctx["img_tok"] = self.img_token(tokens).reshape(batch, g * h)
+            ctx["post_tok"] = self.post_token(tokens).reshape(batch, g * h)
+        return ctx
+
+    def _norm_silu(self, norm: GroupLayerNorm, x: torch.Tensor) -> torch.Tensor:
+        b = x.shape[0]
+        return F.silu(norm(x.reshape(b, self.groups, -1)))
+
+    def img_step(self, prev: State, prev_action: torch.Tensor, ctx: dict[str, Any], sample: bool = True) -> State:
+        """Transition: the prior state at ``t`` from ``s_{t-1}`` and ``a_{t-1}`` (and ``e_i`` via ``ctx``)."""
+        b, g, d = prev_action.shape[0], self.groups, self.deter_dim
+        x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
+        x = self._norm_silu(self.img_norm, x)  # (B, G, H)
+        parts = self.gru_norm((torch.cat([x, prev.deter], -1).reshape(b, -1) @ ctx["gru"]).reshape(b, g, 3 * d))
+        reset, cand, update = parts.chunk(3, -1)
+        cand = torch.tanh(torch.sigmoid(reset) * cand)
+        update = torch.sigmoid(update - 1.0)
+        deter = update * cand + (1.0 - update) * prev.deter
+        hidden = self._norm_silu(self.prior_norm, deter.reshape(b, -1) @ ctx["prior_hidden"])
+        logits = self._logits(self.prior_out.flat(hidden.reshape(b, -1), ctx["prior_out"]).reshape(b, g, -1))
+        return State(deter, self._sample(logits, sample), logits)
+
+    def obs_step(self, prior: State, embed_proj: torch.Tensor, ctx: dict[str, Any], sample: bool = True) -> State:
+        """Representation: the posterior at ``t`` from the prior's ``h_t`` and the projected observation embedding."""
+        b, g = embed_proj.shape[0], self.groups
+        x = prior.deter.reshape(b, -1) @ ctx["post_deter"] + embed_proj + ctx["post_tok"]
+        hidden = self._norm_silu(self.post_norm, x)
+        logits = self._logits(self.post_out.flat(hidden.reshape(b, -1), ctx["post_out"]).reshape(b, g, -1))
+        return State(prior.deter, self._sample(logits, sample), logits)
+
+    def observe(self, obs, prev_action, is_first, token_ids, state: State | None = None, sample: bool = True):
+        """Posterior and prior states over a sequence: ``obs (B, T, ...)``, ``prev_action (B, T, A)``."""
+        b, t_len = prev_action.shape[:2]
+        embed_proj = self.post_embed(self.encoder(obs))
+        ctx = self.context(token_ids, b)
+        state = state if state is not None else self.initial(b)
+        posts, priors = [], []
+        for t in range(t_len):
+            keep = (1.0 - is_first[:, t].float()).reshape(b, 1, 1)
+            state = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
+            prior = self.img_step(state, prev_action[:, t] * keep.reshape(b, 1), ctx, sample)
+            state = self.obs_step(prior, embed_proj[:, t], ctx, sample)
+            posts.append(state)
+            priors.append(prior)
+        return State.stack(posts), State.stack(priors)
+
+    def imagine(self, start: State, actions: torch.Tensor, token_ids, sample: bool = True) -> State:
+        """Prior rollout from ``start`` under ``actions (B, H, A)`` without observations: ``H`` states."""
+        ctx = self.context(token_ids, actions.shape[0])
+        state, out = start, []
+        for t in range(actions.shape[1]):
+            state = self.img_step(state, actions[:, t], ctx, sample)
+            out.append(state)
+        return State.stack(out)
+
+    # ------------------------------------------------------------------ decoding
+    def features(self, state: State, task: torch.Tensor | None) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Decoder inputs per head (``obs``, ``reward``, ``cont``) and the masks' L1 terms and ratios."""
+        lead = state.deter.shape[:-2]
+        deter = state.deter.reshape(*lead, -1)
+        rest = [state.stoch.reshape(*lead, -1)]
+        if self.cfg.use_task_embedding:
+            z = self.task_embedding(task.long())
+            rest.append(z.reshape(z.shape[0], *([1] * (len(lead) - 1)), -1).expand(*lead, -1))
+        feats, mask_info = {}, {}
+        for name in ("obs", "reward", "cont"):
+            if self.cfg.masks:
+                masked, l1, ratio = self.masks[name](deter)
+                mask_info[name] = (l1, ratio)
+            else:
+                masked = deter
+            feats[name] = torch.cat([masked, *rest], -1)
+        return feats, mask_info
+
+    def decode(self, state: State, task: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Predicted observation (decoded), reward mean and continuation probability."""
+        feats, _ = self.features(state, task)
+        return {
+            "obs": self.obs_decoder.decode(self.obs_decoder(feats["obs"])),
+            "reward": self.reward_head.mean(self.reward_head(feats["reward"])),
+            "cont": torch.sigmoid(self.cont_head(feats["cont"])),
+        }
+
+    def component_features(self, state: State) -> torch.Tensor:
+        """Estimated blocks ``(..., m, stoch * classes)``: class probabilities per component (see module doc)."""
+        probs = state.probs()
+        lead = probs.shape[:-3]
+        return probs.reshape(*lead, self.m, -1)
+
+    # ------------------------------------------------------------------ losses
+    def schedules(self, step: int) -> dict[str, float]:
+        """The scheduled quantities at ``step``: sparsity threshold, MI coefficient and switches."""
+        cfg = self.cfg
+        out = {"threshold": cosine_schedule(step, cfg.sparsity_warmup, 0.0, cfg.sparsity_rate)}
+        maximize = cfg.use_mi and step >= cfg.mine_maximize_after
+        minimize = cfg.use_mi and step >= cfg.mine_minimize_after
+        start = min(cfg.mine_maximize_after, cfg.mine_minimize_after)
+        out["mi_coef"] = cosine_schedule(step - start, cfg.mi_anneal_steps, 0.0, cfg.mi_scale) if cfg.use_mi else 0.0
+        out["maximize"], out["minimize"] = float(maximize), float(minimize)
+        out["optimize_mine"] = float(cfg.use_mi and step >= cfg.mine_optimize_after)
+        return out
+
+    def loss(self, batch: dict[str, torch.Tensor], step: int | None = None):
+        """The total loss and every term, at ``step`` (default: the model's own update count).
+
+        ``batch``: ``obs (B, T, ...)``, ``prev_action (B, T, A)`` (``a_{t-1}``, zero at a first step),
+        ``reward (B, T)`` (received on arriving at ``o_t``), ``cont (B, T)``, ``is_first (B, T)``,
+        ``task (B,)``, ``tokens (B, m)``.
+        Returns ``(total, metrics, extras)``; ``extras["mine_inputs"]`` holds the detached
+        estimator inputs when MI is on.
+        """
+        cfg = self.cfg
+        step = int(self.step) if step is None else int(step)
+        sched = self.schedules(step)
+        post, prior = self.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"])
+        feats, mask_info = self.features(post, batch["task"])
+        obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), batch["obs"]).mean()
+        reward_loss = self.reward_head.loss(self.reward_head(feats["reward"]), batch["reward"]).mean()
+        cont_loss = self.cont_head.loss(self.cont_head(feats["cont"]), batch["cont"]).mean()
+        l_rep = obs_loss + reward_loss + cont_loss
+        # component-wise KL (B, T, G), balanced, free bits per component
+        kl_dyn = categorical_kl(post.logits.detach(), prior.logits)
+        kl_rep = categorical_kl(post.logits, prior.logits.detach())
+        free = cfg.free_bits / self.groups
+        dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
+        rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
+        l_trans = cfg.kl_dyn * dyn + cfg.kl_rep * rep
+        metrics: dict[str, float] = {
+            "loss/obs": obs_loss.item(),
+            "loss/reward": reward_loss.item(),
+            "loss/cont": cont_loss.item(),
+            "loss/rep": l_rep.item(),
+            "loss/trans": l_trans.item(),
+            "loss/kl_dyn": dyn.item(),
+            "loss/kl_rep": rep.item(),
+        }
+        for i, value in enumerate(kl_dyn.mean((0, 1)).tolist()):
+            metrics[f"kl/component{i}"] = value
+        # sparsity
+        l_spar = torch.zeros((), device=l_rep.device)
+        for name, (l1, ratio) in mask_info.items():
+            l_spar = l_spar + sparsity_penalty(l1, ratio, sched["threshold"])
+            metrics[f"mask/{name}_ratio"] = float(ratio)
+            metrics[f"mask/{name}_l1"] = l1.item()
+        metrics["mask/threshold"] = sched["threshold"]
+        metrics["loss/spar"] = l_spar.item()
+        # mutual information
+        l_mi = torch.zeros((), device=l_rep.device)
+        extras: dict[str, Any] = {"post": post, "prior": prior}
+        if cfg.use_mi:
+            b, t_len = batch["prev_action"].shape[:2]
+            comp = self.component_features(post)  # (B, T, m, S*K), with gradients
+            prev = torch.cat([torch.zeros_like(comp[:, :1]), comp[:, :-1]], 1).detach()  # s_{t-1}, stop-gradient
+            prev = prev * (1.0 - batch["is_first"].float()).reshape(b, t_len, 1, 1)
+            onehot = token_onehot(batch["tokens"], max(self.token_vocab)).unsqueeze(1).expand(b, t_len, self.m, -1)
+            n = min(b * t_len, cfg.mine_samples)
+            pick = torch.randperm(b * t_len, device=comp.device)[:n]  # a random subset of the (b, t) samples
+            perm = torch.randperm(n, device=comp.device)
+            label, x, shared = build_inputs(
+                onehot.reshape(b * t_len, self.m, -1)[pick],
+                comp.reshape(b * t_len, self.m, -1)[pick],
+                prev.reshape(b * t_len, -1)[pick],
+                batch["prev_action"].reshape(b * t_len, -1)[pick],
+            )
+            extras["mine_inputs"] = (label, x.detach(), shared, perm)
+            if sched["maximize"] or sched["minimize"]:
+                bounds = self.mine.frozen_bound(label, x, shared, perm)
+                l_mi, sums = mi_objective(bounds, self.m, bool(sched["maximize"]), bool(sched["minimize"]))
+                metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.tolist()
+            metrics["mi/coef"] = sched["mi_coef"]
+        metrics["loss/mi"] = l_mi.item()
+        total = cfg.rep_scale * l_rep + cfg.trans_scale * l_trans + sched["mi_coef"] * l_mi
+        total = total + cfg.sparsity_scale * l_spar
+        metrics["loss/total"] = total.item()
+        return total, metrics, extras
+
+    def update(self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, float]:
+        """One training step of the world model (and of the MINE estimators); advances ``step``."""
+        self.train()
+        step = int(self.step)
+        total, metrics, extras = self.loss(batch, step)
+        opt = optimizers["model"]
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        metrics["grad/model_norm"] = float(nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.grad_clip))
+        opt.step()
+        if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
+            mine_loss, bounds = self.mine.estimator_loss(*extras["mine_inputs"])
+            optimizers["mine"].zero_grad(set_to_none=True)
+            mine_loss.backward()
+            nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.grad_clip)
+            optimizers["mine"].step()
+            metrics["mine/loss"] = mine_loss.item()
+            grid = bounds.reshape(self.m, self.m)
+            eye = torch.eye(self.m, dtype=torch.bool, device=grid.device)
+            metrics["mine/max_mean"] = grid[eye].mean().item()
+            metrics["mine/min_mean"] = grid[~eye].mean().item() if self.m > 1 else 0.0
+        self.step += 1
+        return metrics
