@@ -1,0 +1,172 @@
+"""MT-SAC end to end on real pixel Meta-World (tiny preset: 2 tasks, 32x32, a few hundred steps)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+
+import compenv
+from agents.common import CheckpointError, ConfigError, RunDirError, load_config, save_checkpoint
+from agents.mtsac import cli
+from agents.mtsac.config import PRESETS, PRESETS_FILE, MTSACConfig
+from agents.mtsac.envs import make_train_env
+from agents.mtsac.protocol import MTSACAgent, load_agent
+from agents.mtsac.train import build_model, read_checkpoint, restore
+
+TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mtsac") / "tiny"
+    args = ["train", "--split", "wm3c", "--preset", "tiny", "--steps", "160", "--out", str(out)]
+    assert cli.main(args + [a for s in TINY for a in ("--set", s)]) == 0
+    return out
+
+
+def test_presets_load_and_reject_unknown_keys():
+    for preset in PRESETS:
+        cfg = load_config(MTSACConfig, PRESETS_FILE, preset)
+        assert cfg.split == "wm3c"
+    assert load_config(MTSACConfig, PRESETS_FILE, "paper").steps == 5_000_000
+    with pytest.raises(ConfigError, match="encoder.depth"):
+        load_config(MTSACConfig, PRESETS_FILE, "tiny", ["encoder.depth=3"])
+    with pytest.raises(ConfigError, match="size"):
+        load_config(MTSACConfig, PRESETS_FILE, "tiny", ["size=2"])
+
+
+def test_tiny_run_writes_its_report(run_dir):
+    for name in ("run.json", "config.yaml", "checkpoint.pt", "replay.npz", "metrics.jsonl", "metrics.csv"):
+        assert (run_dir / name).exists(), name
+    assert any((run_dir / "tb").iterdir())
+    assert (run_dir / "plots" / "losses.png").stat().st_size > 1000
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    trained = [r for r in rows if r.get("train/critic") is not None]
+    assert trained and all(np.isfinite(r["train/critic"]) for r in trained)
+    assert {"temperature/button-press", "temperature/door-close"} <= set(trained[-1])
+    train_report = compenv.Report.from_json(run_dir / "eval" / "train.json")
+    assert train_report.tasks == ["button-press", "door-close"]
+    test_report = compenv.Report.from_json(run_dir / "eval" / "test.json")
+    assert test_report.tasks == ["door-open"] and test_report.stamp["agent"].startswith("mtsac(")
+    assert "door-open" in (run_dir / "eval" / "test.md").read_text()
+    payload, cfg, _ = read_checkpoint(run_dir)
+    assert payload["step"] == 160 and cfg.size == 32
+    # one temperature per task, and they moved away from their common start
+    assert payload["extra"]["log_ent_coef"].shape == (2,)
+    assert not th.allclose(payload["extra"]["log_ent_coef"], th.log(th.tensor(cfg.init_temperature)))
+
+
+def test_save_load_round_trips_the_policy(run_dir):
+    payload, cfg, run = read_checkpoint(run_dir)
+    env = make_train_env(cfg.train_tasks, cfg.size, cfg.action_repeat)
+    try:
+        model = build_model(cfg, env, n_temperatures=2)
+        fresh = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        restore(model, payload, run)
+        assert model.replay_buffer.size() == 80  # 160 steps over 2 tasks, restored with the checkpoint
+    finally:
+        env.close()
+    restored = model.policy.state_dict()
+    assert any(not th.equal(fresh[k], restored[k]) for k in fresh), "checkpoint equals a fresh init"
+    agent = load_agent(str(run_dir))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+        info = {"token_ids": np.array([3, 5])}
+        expected, _ = model.policy.predict(
+            {"pixels": obs.transpose(2, 0, 1)[None], "tokens": np.array([[3, 5]])}, deterministic=True
+        )
+        np.testing.assert_allclose(agent.act(obs, info), expected[0], atol=1e-6)
+
+
+def test_tokens_reach_the_policy(run_dir):
+    agent = load_agent(run_dir)
+    obs = compenv.make("button-press", size=32).reset(seed=0)[0]
+    actions = {}
+    for task in ("button-press", "door-close", "door-open", "faucet-close"):
+        agent.reset(compenv.get_task(task))
+        actions[task] = agent.act(obs, {})
+    names = list(actions)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            assert not np.allclose(actions[a], actions[b], atol=1e-4), f"{a} and {b} act the same"
+    # the tokens of the observation (include_tokens=True) win over the last reset
+    dict_obs = {"pixels": obs, "tokens": np.asarray(compenv.get_task("door-open").token_ids)}
+    np.testing.assert_allclose(agent.act(dict_obs, {}), actions["door-open"], atol=1e-6)
+
+
+def test_resume_continues_and_refuses_another_config(run_dir):
+    assert (
+        cli.main(
+            ["train", "--preset", "tiny", "--steps", "200", "--out", str(run_dir), "--resume"]
+            + [a for s in TINY for a in ("--set", s)]
+        )
+        == 0
+    )
+    payload, _, _ = read_checkpoint(run_dir)
+    assert payload["step"] == 200
+    steps = [json.loads(line)["step"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and steps[-1] == 200
+    from agents.mtsac.train import train
+
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", [*TINY, "steps=300", "batch_size=8"])
+    with pytest.raises(RunDirError, match="batch_size"):
+        train(cfg, run_dir, resume=True)
+    with pytest.raises(RunDirError, match="already holds a run"):
+        train(cfg, run_dir)
+
+
+def test_adapt_fine_tunes_every_parameter(run_dir):
+    base = load_agent(run_dir)
+    before = {k: v.clone() for k, v in base.policy.state_dict().items()}
+    learner = base.clone()
+    env = compenv.make("door-open", size=32)
+    try:
+        learner.adapt(compenv.get_task("door-open"), env, 60)
+        learner.adapt(compenv.get_task("door-open"), env, 30)  # continues the same fine-tuning
+    finally:
+        env.close()
+    assert learner.adapted_steps == 90 and learner._adapt_model.num_timesteps == 90
+    after = learner.policy.state_dict()
+    changed = {k.split(".")[0] + "." + k.split(".")[1] for k in after if not th.equal(after[k], before[k])}
+    assert {"actor.latent_pi", "critic.qf0", "critic.features_extractor"} <= changed
+    assert all(th.equal(v, base.policy.state_dict()[k]) for k, v in before.items()), "adapt changed the base agent"
+
+
+def test_adapt_cli_runs_the_adaptation_protocol(run_dir, tmp_path):
+    out = tmp_path / "adapt"
+    args = ["adapt", "--checkpoint", str(run_dir), "--task", "door-open", "--steps", "40", "--episodes", "1"]
+    assert cli.main([*args, "--out", str(out)]) == 0
+    data = json.loads((out / "adaptation.json").read_text())
+    assert data["adapted"] is True
+    assert [row["budget"] for row in data["curves"]["door-open"]] == [0, 40]
+
+
+def test_compenv_evaluates_a_run_through_the_plugin(run_dir):
+    report = compenv.evaluate(f"mtsac:{run_dir}", "wm3c", phase="test", tasks=["door-open"], episodes=1, size=32)
+    assert report.tasks == ["door-open"] and report.stamp["agent"].startswith("mtsac(")
+
+
+def test_bad_input_gives_clear_errors(run_dir, tmp_path):
+    with pytest.raises(RunDirError, match="not a run folder"):
+        load_agent(tmp_path)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_agent(tmp_path / "missing.pt")
+    other = save_checkpoint(tmp_path / "wm3c.pt", agent="wm3c", config={"a": 1}, step=0)
+    with pytest.raises(CheckpointError, match="agent 'wm3c', not of 'mtsac'"):
+        load_agent(other)
+    assert cli.main(["adapt", "--checkpoint", str(other), "--task", "door-open", "--steps", "10"]) == 2
+    agent = load_agent(run_dir)
+    with pytest.raises(ValueError, match="size=32"):
+        agent.act(np.zeros((64, 64, 3), dtype=np.uint8), {"token_ids": np.array([1, 2])})
+    with pytest.raises(ValueError, match="tokens"):
+        agent.clone().act(np.zeros((32, 32, 3), dtype=np.uint8), {})
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", ["train_tasks=[door-open]"])
+    from agents.mtsac.train import train
+
+    with pytest.raises(ValueError, match="not train tasks of split 'wm3c'"):
+        train(cfg, tmp_path / "bad")
+    assert isinstance(agent, MTSACAgent)

@@ -1,0 +1,131 @@
+"""MT-SAC's replay (each frame stored once, next observations rebuilt, task-balanced) and augmentation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer
+
+from agents.mtsac.networks import random_shift
+from agents.mtsac.replay import FrameReplayBuffer
+
+N_ENVS, SIZE = 3, 8
+OBS_SPACE = spaces.Dict(
+    {"pixels": spaces.Box(0, 255, (3, SIZE, SIZE), dtype=np.uint8), "tokens": spaces.MultiDiscrete([20, 22])}
+)
+ACT_SPACE = spaces.Box(-1, 1, (4,), dtype=np.float32)
+
+
+def frame(step: int, env: int) -> np.ndarray:
+    """A frame that names its (step, env), so that a rebuilt next observation can be checked."""
+    out = np.zeros((3, SIZE, SIZE), dtype=np.uint8)
+    out[0, 0, 0], out[1, 0, 0] = step % 256, env
+    out[2, 0, 0] = step // 256
+    return out
+
+
+def frame_id(pixels: np.ndarray) -> tuple[int, int]:
+    return int(pixels[2, 0, 0]) * 256 + int(pixels[0, 0, 0]), int(pixels[1, 0, 0])
+
+
+def fill(buffer: FrameReplayBuffer, steps: int, episode: int) -> dict[tuple[int, int], tuple[int, int]]:
+    """Runs ``steps`` vector steps with episodes of ``episode`` steps; returns (step, env) -> next frame id.
+
+    A final frame (before the reset) is frame ``10_000 + step``; the reset frame is ``step + 1``.
+    """
+    expected = {}
+    for t in range(steps):
+        obs = {
+            "pixels": np.stack([frame(t, e) for e in range(N_ENVS)]),
+            "tokens": np.tile([e for e in (1, 2)], (N_ENVS, 1)),
+        }
+        done = np.full(N_ENVS, (t + 1) % episode == 0)
+        nxt = np.stack([frame(10_000 + t if done[e] else t + 1, e) for e in range(N_ENVS)])
+        infos = [{"TimeLimit.truncated": bool(d)} for d in done]
+        buffer.add(
+            obs,
+            {"pixels": nxt, "tokens": obs["tokens"]},
+            np.full((N_ENVS, 4), t / 1000),
+            np.full(N_ENVS, t),
+            done,
+            infos,
+        )
+        for e in range(N_ENVS):
+            expected[(t, e)] = (10_000 + t if done[e] else t + 1, e)
+    return expected
+
+
+@pytest.mark.parametrize("steps", [7, 23, 40])  # not full, just wrapped, wrapped twice
+def test_next_observations_are_rebuilt_exactly(steps):
+    buffer = FrameReplayBuffer(16 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS, min_episode_length=5)
+    expected = fill(buffer, steps, episode=5)
+    np.random.seed(0)
+    for _ in range(20):
+        batch = buffer.sample(30)
+        obs = batch.observations["pixels"].numpy()
+        nxt = batch.next_observations["pixels"].numpy()
+        for i in range(len(obs)):
+            t, e = frame_id(obs[i])
+            assert e == int(batch.task_indices[i])
+            assert t > steps - 1 - 16, "sampled a transition that the ring has overwritten"
+            assert frame_id(nxt[i]) == expected[(t, e)]
+            assert float(batch.rewards[i]) == t
+            # episodes end by truncation only: no done reaches the TD target
+            assert float(batch.dones[i]) == 0.0
+        assert batch.observations["tokens"].dtype == th.int64
+
+
+def test_sampling_is_task_balanced():
+    buffer = FrameReplayBuffer(30 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS)
+    fill(buffer, 30, episode=50)
+    counts = np.bincount(buffer.sample(31).task_indices.numpy(), minlength=N_ENVS)
+    assert counts.sum() == 31 and counts.min() >= 31 // N_ENVS and counts.max() <= 31 // N_ENVS + 1
+
+
+def test_each_frame_is_stored_once():
+    size = 64
+    space = spaces.Dict(
+        {"pixels": spaces.Box(0, 255, (3, size, size), dtype=np.uint8), "tokens": spaces.MultiDiscrete([20, 22])}
+    )
+    n = 10_000
+    ours = FrameReplayBuffer(n, space, ACT_SPACE, device="cpu", n_envs=2)
+    sb3 = DictReplayBuffer(n, space, ACT_SPACE, device="cpu", n_envs=2)
+    sb3_bytes = sum(a.nbytes for a in (*sb3.observations.values(), *sb3.next_observations.values()))
+    sb3_bytes += sb3.actions.nbytes + sb3.rewards.nbytes + sb3.dones.nbytes + sb3.timeouts.nbytes
+    frame_bytes = 3 * size * size
+    assert frame_bytes < ours.bytes_per_transition < 1.05 * frame_bytes
+    assert sb3_bytes / n > 2 * frame_bytes
+    assert ours.bytes_per_transition < 0.55 * sb3_bytes / n
+
+
+def test_state_round_trip():
+    buffer = FrameReplayBuffer(16 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS, min_episode_length=5)
+    fill(buffer, 21, episode=5)
+    other = FrameReplayBuffer(16 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS, min_episode_length=5)
+    other.load_state(buffer.state())
+    np.random.seed(1)
+    a = buffer.sample(12)
+    np.random.seed(1)
+    b = other.sample(12)
+    assert th.equal(a.next_observations["pixels"], b.next_observations["pixels"]) and other.pos == buffer.pos
+    small = FrameReplayBuffer(4 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS)
+    with pytest.raises(ValueError, match="shape"):
+        small.load_state(buffer.state())
+
+
+def test_random_shift_crops_the_padded_image():
+    th.manual_seed(0)
+    images = th.randint(0, 256, (16, 3, 12, 12), dtype=th.uint8)
+    assert th.equal(random_shift(images, 0), images.float())
+    shifted = random_shift(images, 2)
+    assert shifted.shape == (16, 3, 12, 12)
+    padded = th.nn.functional.pad(images.float(), (2, 2, 2, 2), mode="replicate")
+    moved = 0
+    for i in range(16):
+        crops = [padded[i, :, dy : dy + 12, dx : dx + 12] for dy in range(5) for dx in range(5)]
+        match = [k for k, c in enumerate(crops) if th.allclose(c, shifted[i], atol=1e-3)]
+        assert match, "the shifted image is not an integer crop of the padded image"
+        moved += match[0] != 12  # index 12 is the unshifted crop
+    assert moved >= 8
