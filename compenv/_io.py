@@ -9,10 +9,18 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
-def _umask_mode() -> int:
+def _read_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
-    return 0o666 & ~mask
+    return mask
+
+
+#: Read once at import (reading the umask means setting it for a moment, process-wide).
+_UMASK = _read_umask()
+
+
+def _umask_mode() -> int:
+    return 0o666 & ~_UMASK
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -49,6 +57,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         os.chmod(tmp, _umask_mode())
         yield Path(tmp)
+        with open(tmp, "rb+") as f:  # the writer closed it: flush its data to disk before the rename
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)

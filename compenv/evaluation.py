@@ -52,6 +52,16 @@ def env_class(family: str) -> type:
 _NOT_SETTINGS = ("self", "task", "render_mode", "render_size")
 
 
+def _check_success_family(split: Split) -> None:
+    """The protocol scores success: refuse a family whose environments report none."""
+    if not getattr(env_class(split.family), "reports_success", True):
+        raise ValueError(
+            f"split {split.name!r} is of family {split.family!r}, whose environments report no success: the "
+            "evaluation protocol measures success on CompMW splits; score CompSynth models by identification "
+            "(compenv.block_r2, compenv.imagination_r2)"
+        )
+
+
 def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -> dict[str, Any]:
     """Every environment setting that affects results: the given ones over the env's defaults."""
     params = inspect.signature(env_class(family).__init__).parameters
@@ -250,6 +260,7 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     sp = load_split(split)
+    _check_success_family(sp)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     agent = as_agent(agent, seed=seed)
@@ -261,6 +272,7 @@ def evaluate(
         seeds=[seed],
         episodes_per_task=episodes,
         vectorization_mode=vectorization_mode,
+        num_envs=len(specs) if num_envs is None else num_envs,
     )
     records = run_episodes(
         agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, **env_kwargs
@@ -282,7 +294,10 @@ def evaluate_adaptation(
     up to each budget (on a fresh env of that task only), evaluating after each.
 
     Every test task starts from a copy of the agent as given, so no test task's data reaches
-    another. Agents without ``adapt`` are evaluated zero-shot only, and the report says so.
+    another, and each evaluation runs on a copy of the adapted agent, so evaluation episodes never
+    reach its adaptation. The env handed to ``adapt`` has been reset with a seed derived from the
+    split, task, budget and ``seed`` (never one of the evaluation episodes' seeds). Agents without
+    ``adapt`` are evaluated zero-shot only, and the report says so.
     """
     budgets = [int(b) for b in budgets]
     if any(b < 0 for b in budgets) or budgets != sorted(set(budgets)):
@@ -290,6 +305,7 @@ def evaluate_adaptation(
     if not budgets or budgets[0] != 0:
         budgets = [0, *budgets]
     sp = load_split(split)
+    _check_success_family(sp)
     specs = _phase_tasks(sp, "test", tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     base = as_agent(agent, seed=seed)
@@ -306,6 +322,8 @@ def evaluate_adaptation(
             for budget in plan:
                 if budget > done_steps:
                     env = compenv.make(spec.name, **env_kwargs)
+                    # seeded, and apart from every evaluation episode's seed: reproducible curves
+                    env.reset(seed=episode_seed(sp.digest, f"adapt|{spec.name}", budget, seed))
                     try:
                         learner.adapt(spec, env, budget - done_steps)
                     finally:
@@ -313,7 +331,7 @@ def evaluate_adaptation(
                     done_steps = budget
                 records = run_episodes(learner, [spec], episodes, seed, sp.digest, progress=bar, **env_kwargs)
                 successes = np.array([float(r.success) for r in records])
-                boot = _bootstrap_task_rates({spec.name: successes}, np.random.default_rng(0))[spec.name]
+                boot = _bootstrap_task_rates({spec.name: successes}, salt=0)[spec.name]
                 rows.append(
                     {
                         "budget": budget,

@@ -95,8 +95,25 @@ def _standardizer(fit: np.ndarray, what: str, name: str, allow_constant: bool) -
     return mean, std
 
 
+def _group_folds(groups: np.ndarray, cv: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``cv`` folds that keep each group (e.g. episode) whole, groups dealt to folds at random."""
+    unique = np.unique(groups)
+    if unique.size < cv:
+        raise ValueError(f"{cv}-fold CV by group needs >= {cv} groups in the fit set, got {unique.size}")
+    dealt = np.random.default_rng(seed).permutation(unique).tolist()
+    fold_of = dict(zip(dealt, (np.arange(unique.size) % cv).tolist(), strict=True))
+    fold = np.array([fold_of[g] for g in groups.tolist()])
+    return [(np.flatnonzero(fold != k), np.flatnonzero(fold == k)) for k in range(cv)]
+
+
 def _select_and_fit(
-    x: np.ndarray, targets: Sequence[np.ndarray], alphas: tuple, gamma_scales: tuple, cv: int, seed: int
+    x: np.ndarray,
+    targets: Sequence[np.ndarray],
+    alphas: tuple,
+    gamma_scales: tuple,
+    cv: int,
+    seed: int,
+    groups: np.ndarray | None = None,
 ) -> list[tuple[Any, dict[str, float]]]:
     """Per target, RBF kernel ridge with ``(alpha, gamma)`` chosen by ``cv``-fold cross-validated R^2.
 
@@ -104,14 +121,18 @@ def _select_and_fit(
     cv=KFold(cv, shuffle=True, random_state=seed), scoring="r2")`` (same folds, same grid order,
     the first best on ties), done faster: each fold's kernel is eigendecomposed once per ``gamma``
     and serves every ``alpha`` and every target, since they share the input ``x``. The chosen
-    model is then refitted on all of ``x`` with scikit-learn's ``KernelRidge``.
+    model is then refitted on all of ``x`` with scikit-learn's ``KernelRidge``. With ``groups``,
+    the folds keep each group whole instead (:func:`_group_folds`).
     """
     from sklearn.kernel_ridge import KernelRidge
     from sklearn.metrics.pairwise import rbf_kernel
     from sklearn.model_selection import KFold
 
     gammas = [scale / x.shape[1] for scale in gamma_scales]
-    folds = list(KFold(cv, shuffle=True, random_state=seed).split(x))
+    if groups is None:
+        folds = list(KFold(cv, shuffle=True, random_state=seed).split(x))
+    else:
+        folds = _group_folds(groups, cv, seed)
     # scores[t][a, g]: mean over folds of the R^2 of target t for alphas[a], gammas[g]
     scores = [np.zeros((len(alphas), len(gammas))) for _ in targets]
     for g, gamma in enumerate(gammas):
@@ -239,6 +260,8 @@ class BlockR2(_Result):
     seed: int
     best_params: dict[str, dict[str, float]] = field(default_factory=dict)
     label: str = ""
+    #: whether fit/eval sets and CV folds kept groups (episodes) whole
+    grouped: bool = False
 
     def _square(self) -> None:
         if len(self.estimated) != len(self.true):
@@ -281,6 +304,7 @@ class BlockR2(_Result):
         """The matrix as a text table: rows estimated blocks, columns true blocks, then the sizes."""
         head = f"block R^2{f' ({self.label})' if self.label else ''}: rows estimated, columns true"
         sizes = f"fit {self.fit_size}, eval {self.eval_size} of {self.n_samples} samples, {self.cv}-fold CV"
+        sizes += ", split by episode" if self.grouped else ", split by sample"
         summary = ""
         if len(self.estimated) == len(self.true) and len(self.true) > 1:
             summary = f"\ndiagonal mean {self.diagonal_mean:.3f}, off-diagonal max {self.off_diagonal_max:.3f}"
@@ -355,6 +379,31 @@ class ImaginationR2(_Result):
 
 
 # ------------------------------------------------------------------------------------ metrics
+def _check_groups(groups: Any, n: int) -> np.ndarray | None:
+    if groups is None:
+        return None
+    groups = np.asarray(groups)
+    if groups.shape != (n,):
+        raise ValueError(f"groups must hold one id per sample, shape ({n},), got {groups.shape}")
+    return groups
+
+
+def _grouped_fit_and_eval_indices(
+    groups: np.ndarray, fit_size: int, eval_size: int, cv: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fit and eval indices from disjoint groups (groups dealt at random, in proportion to the sizes)."""
+    unique = rng.permutation(np.unique(groups))
+    if unique.size < cv + 1:
+        raise ValueError(f"{unique.size} groups are too few: the fit set needs >= {cv} ({cv}-fold CV), the eval set 1")
+    n_fit_groups = min(unique.size - 1, max(cv, round(unique.size * fit_size / (fit_size + eval_size))))
+    in_fit = np.isin(groups, unique[:n_fit_groups])
+    fit_pool, eval_pool = rng.permutation(np.flatnonzero(in_fit)), rng.permutation(np.flatnonzero(~in_fit))
+    fit_idx, eval_idx = fit_pool[:fit_size], eval_pool[:eval_size]
+    if fit_idx.size < 2 * cv or eval_idx.size < 2:
+        raise ValueError(f"too few samples: fit {fit_idx.size} (needs >= {2 * cv}), eval {eval_idx.size} (needs >= 2)")
+    return fit_idx, eval_idx
+
+
 def _fit_and_eval_indices(n: int, fit_size: int, eval_size: int, cv: int, rng: np.random.Generator):
     """Disjoint random fit and eval indices; with fewer than ``fit + eval`` samples, shares of ``n``."""
     if n >= fit_size + eval_size:
@@ -379,6 +428,7 @@ def block_r2(
     cv: int = DEFAULT_CV,
     seed: int = 0,
     label: str = "",
+    groups: np.ndarray | Sequence[int] | None = None,
 ) -> BlockR2:
     """The matrix of R^2 of predicting each true block from each estimated block.
 
@@ -393,12 +443,23 @@ def block_r2(
         cv: folds of the cross-validation choosing ``(alpha, gamma)`` by R^2.
         seed: the subsampling and fold seed (the same indices serve every pair).
         label: a name for the result (e.g. ``"train tasks"``).
+        groups: ``(N,)`` ids of the samples' groups, e.g. their episode (``Rollouts.episode_ids()``).
+            Given, the fit and eval sets and the CV folds keep each group whole, so that neighbouring
+            steps of one episode never sit on both sides of a split (the regressor could interpolate
+            between them, which inflates every R^2, the off-diagonal included). Recommended for
+            time series.
     """
     est_blocks, true_blocks = _as_blocks(estimated, "estimated"), _as_blocks(true, "true")
     (n,) = _same_leading([("estimated", est_blocks), ("true", true_blocks)], axes=1)
     fit_size, eval_size = _check_size("fit_size", fit_size), _check_size("eval_size", eval_size)
     alphas, gamma_scales, cv = _check_grid(alphas, gamma_scales, cv)
-    fit_idx, eval_idx = _fit_and_eval_indices(n, fit_size, eval_size, cv, np.random.default_rng(seed))
+    group_ids = _check_groups(groups, n)
+    rng = np.random.default_rng(seed)
+    if group_ids is None:
+        fit_idx, eval_idx = _fit_and_eval_indices(n, fit_size, eval_size, cv, rng)
+    else:
+        fit_idx, eval_idx = _grouped_fit_and_eval_indices(group_ids, fit_size, eval_size, cv, rng)
+    fit_groups = None if group_ids is None else group_ids[fit_idx]
 
     def standardized(blocks: dict[str, np.ndarray], what: str, allow_constant: bool) -> dict[str, tuple]:
         out = {}
@@ -411,7 +472,8 @@ def block_r2(
     matrix = np.zeros((len(xs), len(ys)))
     best: dict[str, dict[str, float]] = {}
     for i, (est_name, (x_fit, x_eval)) in enumerate(xs.items()):
-        fitted = _select_and_fit(x_fit, [y_fit for y_fit, _ in ys.values()], alphas, gamma_scales, cv, seed)
+        targets = [y_fit for y_fit, _ in ys.values()]
+        fitted = _select_and_fit(x_fit, targets, alphas, gamma_scales, cv, seed, groups=fit_groups)
         for j, (true_name, (_, y_eval)) in enumerate(ys.items()):
             model, best[f"{est_name}->{true_name}"] = fitted[j]
             matrix[i, j] = _r2(y_eval, model.predict(x_eval))
@@ -428,6 +490,7 @@ def block_r2(
         seed=int(seed),
         best_params=best,
         label=label,
+        grouped=group_ids is not None,
     )
 
 
@@ -464,6 +527,7 @@ def imagination_r2(
     cv: int = DEFAULT_CV,
     seed: int = 0,
     label: str = "",
+    fit_groups: np.ndarray | Sequence[int] | None = None,
 ) -> ImaginationR2:
     """R^2 per horizon step of imagined latents against the true latents (the paper's figure 3, right).
 
@@ -475,7 +539,8 @@ def imagination_r2(
     episodes.
 
     ``pairs`` maps estimated to true block names; by default blocks of the same name are paired,
-    or else blocks at the same position.
+    or else blocks at the same position. ``fit_groups`` (``(N,)`` episode ids of the fit samples)
+    makes the cross-validation folds keep episodes whole, as in :func:`block_r2`.
     """
     fit_est, fit_tru = _as_blocks(fit_estimated, "fit_estimated"), _as_blocks(fit_true, "fit_true")
     ima_est, ima_tru = _as_blocks(imagined, "imagined", ndim=3), _as_blocks(imagined_true, "imagined_true", ndim=3)
@@ -500,8 +565,10 @@ def imagination_r2(
     alphas, gamma_scales, cv = _check_grid(alphas, gamma_scales, cv)
     if n < 2 * cv:
         raise ValueError(f"{n} fit samples are too few for {cv}-fold CV (need >= {2 * cv})")
+    fit_group_ids = _check_groups(fit_groups, n)
     rng = np.random.default_rng(seed)
     fit_idx = rng.permutation(n)[: min(n, fit_size)]
+    cv_groups = None if fit_group_ids is None else fit_group_ids[fit_idx]
     matrix = np.zeros((len(matched), horizon))
     best: dict[str, dict[str, float]] = {}
     for i, (est_name, true_name) in enumerate(matched):
@@ -509,7 +576,7 @@ def imagination_r2(
         x_mean, x_std = _standardizer(x, "fit_estimated", est_name, allow_constant=True)
         y_mean, y_std = _standardizer(y, "fit_true", true_name, allow_constant=False)
         [(model, best[f"{est_name}->{true_name}"])] = _select_and_fit(
-            (x - x_mean) / x_std, [(y - y_mean) / y_std], alphas, gamma_scales, cv, seed
+            (x - x_mean) / x_std, [(y - y_mean) / y_std], alphas, gamma_scales, cv, seed, groups=cv_groups
         )
         x_ima = (ima_est[est_name] - x_mean) / x_std
         y_ima = (ima_tru[true_name] - y_mean) / y_std

@@ -155,8 +155,12 @@ def describe(agent: Any) -> str:
 
 
 def per_env_copies(agent: Any, n: int) -> list[Any]:
-    """One agent per parallel environment: stateful agents (with ``reset``) are copied."""
-    if n == 1 or not hasattr(agent, "reset"):
+    """One agent per parallel environment: stateful agents (with ``reset``) are copied.
+
+    They are copied even for one environment, so that evaluating never changes the caller's agent
+    and every task starts from the agent as given, whatever ``num_envs`` groups it with.
+    """
+    if not hasattr(agent, "reset"):
         return [agent] * n
     if hasattr(agent, "clone"):
         return [agent.clone() for _ in range(n)]

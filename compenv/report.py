@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -61,10 +62,16 @@ def _ci(samples: np.ndarray) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-def _bootstrap_task_rates(successes: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Bootstrap distribution of each task's success rate: ``N_BOOTSTRAP`` resamples of its episodes."""
+def _bootstrap_task_rates(successes: dict[str, np.ndarray], salt: int) -> dict[str, np.ndarray]:
+    """Bootstrap distribution of each task's success rate: ``N_BOOTSTRAP`` resamples of its episodes.
+
+    Each task's resampling has its own generator, seeded by ``salt`` and the task's name, so a
+    task's CI depends on its own episodes only (not on which other tasks the report holds, nor on
+    the order reports were merged in); ``successes`` must be in (seed, episode) order.
+    """
     out = {}
     for task, s in successes.items():
+        rng = np.random.default_rng([salt, zlib.crc32(task.encode())])
         idx = rng.integers(0, s.size, size=(N_BOOTSTRAP, s.size))
         out[task] = s[idx].mean(axis=1)
     return out
@@ -112,17 +119,17 @@ class Report:
         return self.split["kinds"][task]
 
     def _successes(self) -> dict[str, np.ndarray]:
+        """Each task's successes in (seed, episode) order, whatever order the records are in."""
         out: dict[str, list[float]] = {}
-        for e in self.episodes:
+        for e in sorted(self.episodes, key=lambda e: (e.seed, e.episode)):
             out.setdefault(e.task, []).append(float(e.success))
         return {t: np.asarray(v) for t, v in out.items()}
 
     # ------------------------------------------------------------------------ summaries
     def per_task(self) -> dict[str, dict[str, Any]]:
         """Success rate with its 95% CI, mean return, episodes and kind, for each task."""
-        rng = np.random.default_rng(0)
         successes = self._successes()
-        boot = _bootstrap_task_rates(successes, rng)
+        boot = _bootstrap_task_rates(successes, salt=0)
         out = {}
         for task in self.tasks:
             eps = [e for e in self.episodes if e.task == task]
@@ -166,9 +173,8 @@ class Report:
 
         The gap is mean test success (recombination and novel tasks) over mean train success.
         """
-        rng = np.random.default_rng(1)
         successes = self._successes()
-        boot = _bootstrap_task_rates(successes, rng)
+        boot = _bootstrap_task_rates(successes, salt=1)
         groups: dict[str, list[str]] = {g: [t for t in self.tasks if self.kind(t) == g] for g in GROUPS}
         groups["test"] = groups["recombination"] + groups["novel"]
         out: dict[str, Any] = {}
@@ -179,7 +185,7 @@ class Report:
             rates = [float(successes[t].mean()) for t in tasks]
             stacked = np.stack([boot[t] for t in tasks])  # (tasks, N_BOOTSTRAP)
             means_boot[g] = stacked.mean(axis=0)
-            iqm_boot = np.array([interquartile_mean(stacked[:, b]) for b in range(0, N_BOOTSTRAP, 4)])
+            iqm_boot = np.array([interquartile_mean(stacked[:, b]) for b in range(N_BOOTSTRAP)])
             out[g] = {
                 "tasks": len(tasks),
                 "mean": float(np.mean(rates)),
@@ -194,6 +200,8 @@ class Report:
             out["gap"] = {
                 "test_over_train": out["test"]["mean"] / train_mean if train_mean > 0 else None,
                 "ci": _ci(ratio_boot),
+                # resamples whose train success is 0 have no ratio: the CI is over the others
+                "ci_undefined_fraction": float(np.mean(~np.isfinite(ratio_boot))),
             }
         return out
 

@@ -558,6 +558,8 @@ class CompSynthEnv(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
+    #: CompSynth tasks have no goal: the evaluation protocol (which scores success) refuses them.
+    reports_success = False
 
     def __init__(
         self,
@@ -676,6 +678,10 @@ class Rollouts:
     def blocks(self) -> dict[str, np.ndarray]:
         """The true latents of every step as blocks ``{"c1": (E * (T + 1), 2), ...}`` (for ``block_r2``)."""
         return {c: b.reshape(-1, COMPONENT_DIM) for c, b in latent_blocks(self.latents).items()}
+
+    def episode_ids(self) -> np.ndarray:
+        """The episode of each row of :meth:`blocks` ``(E * (T + 1),)``: ``block_r2(..., groups=...)``."""
+        return np.repeat(np.arange(len(self.tasks)), self.latents.shape[1])
 
 
 def _split_tasks(split: str | Split, phase: str | None) -> tuple[Split, list[TaskSpec]]:

@@ -146,3 +146,22 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     assert not list(tmp_path.glob(".*"))  # the atomic save left no temporary file
     json.dumps(payload["config"])
     assert np.isfinite(payload["modules"]["m"]["weight"].numpy()).all()
+
+
+def test_override_values_read_as_their_field_wants(presets):
+    cfg = load_config(Cfg, presets, "tiny", ["lr=3e-4", "name=123", "steps=1_000"])
+    assert cfg.lr == 3e-4 and cfg.name == "123" and cfg.steps == 1000  # YAML 1.1 reads 3e-4 as a string
+    assert load_config(Cfg, presets, "tiny", ["name=on"]).name == "on"  # a str field gets the text
+    assert load_config(Cfg, presets, "tiny", ["name=null"]).name is None
+    with pytest.raises(ConfigError, match=r"name: \[1\] is not a str or NoneType"):
+        load_config(Cfg, presets, "tiny", {"name": [1]})
+
+
+@dataclasses.dataclass(frozen=True)
+class WithPlainDefault:
+    inner: Inner = Inner(width=16)
+
+
+def test_a_partial_nested_override_keeps_a_plain_default():
+    cfg = config_from_dict(WithPlainDefault, {"inner": {"act": "relu"}})
+    assert cfg.inner == Inner(width=16, act="relu")

@@ -290,3 +290,45 @@ def test_area_under_curve():
     rows = [{"budget": 0, "success": 0.0}, {"budget": 50, "success": 1.0}, {"budget": 100, "success": 1.0}]
     assert AdaptationReport.area_under_curve(rows) == pytest.approx(0.75)
     assert AdaptationReport.area_under_curve(rows[:1]) == 0.0
+
+
+def test_a_task_ci_depends_on_its_own_episodes_only():
+    kinds = {"door-open": "train", "door-close": "recombination", "lid-close": "novel"}
+    a = _report({"door-open": [1, 0, 1, 1, 0, 1, 0], "door-close": [0, 1, 1, 0, 1, 0, 0]}, kinds, seed=0)
+    b = _report({"door-open": [0, 0, 1, 1, 1, 0, 1], "lid-close": [1, 0, 0]}, kinds, seed=1)
+    ab, ba = Report.merge([a, b]), Report.merge([b, a])
+    assert ab.per_task()["door-open"]["ci"] == ba.per_task()["door-open"]["ci"]
+    alone = _report({"door-open": [1, 0, 1, 1, 0, 1, 0]}, {"door-open": "train"}, seed=0)
+    assert alone.per_task()["door-open"]["ci"] == a.per_task()["door-open"]["ci"]  # other tasks do not matter
+    assert ab.aggregates() == ba.aggregates()
+
+
+def test_evaluation_copies_stateful_agents_and_seeds_the_adaptation_env(tiny_split):
+    class Counting:
+        def __init__(self):
+            self.resets = 0
+
+        def reset(self, task):
+            self.resets += 1
+
+        def act(self, obs, info):
+            return np.zeros(4)
+
+        def adapt(self, task, env, steps):
+            Counting.adapt_seeds.append(env.unwrapped.np_random_seed)
+
+    Counting.adapt_seeds = []
+    agent = Counting()
+    compenv.evaluate(agent, tiny_split, episodes=2, num_envs=1, progress=False, **STATE)
+    assert agent.resets == 0  # one env or many, the caller's agent is left as it was
+    report = compenv.evaluate(agent, tiny_split, phase="all", episodes=1, num_envs=2, progress=False, **STATE)
+    assert report.stamp["num_envs"] == 2
+    for _ in range(2):
+        compenv.evaluate_adaptation(agent, tiny_split, budgets=(0, 5, 10), episodes=1, progress=False, **STATE)
+    first, second = Counting.adapt_seeds[:2], Counting.adapt_seeds[2:]
+    assert first == second and len(set(first)) == 2 and all(s is not None and s >= 0 for s in first)
+    assert agent.resets == 0  # adaptation learned on copies; evaluations ran on copies of those
+    with pytest.raises(ValueError, match="family 'synthetic', whose environments report no success"):
+        compenv.evaluate("random", "synthetic", progress=False)
+    with pytest.raises(ValueError, match="report no success"):
+        compenv.evaluate_adaptation("random", "synthetic", progress=False)

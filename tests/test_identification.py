@@ -139,3 +139,26 @@ def test_imagination_r2_per_horizon_step(train_blocks):
 def test_metrics_are_reachable_from_the_package():
     assert compenv.block_r2 is block_r2 and compenv.imagination_r2 is imagination_r2
     assert compenv.synthetic.rollouts is S.rollouts
+
+
+def test_grouped_splits_keep_episodes_whole_and_remove_the_leak():
+    data = S.rollouts("synthetic", "train", episodes=240, length=S.DEFAULT_LENGTH, seed=0)
+    blocks, ids = data.blocks(), data.episode_ids()
+    assert ids.shape == (240 * 51,) and np.array_equal(np.unique(ids), np.arange(240))
+    from compenv.identification import _group_folds, _grouped_fit_and_eval_indices
+
+    fit, held_out = _grouped_fit_and_eval_indices(ids, 700, 500, 3, np.random.default_rng(0))
+    assert not set(ids[fit]) & set(ids[held_out]) and (len(fit), len(held_out)) == (700, 500)
+    for train, test in _group_folds(ids[fit], 3, seed=0):
+        assert not set(ids[fit][train]) & set(ids[fit][test])
+    # a per-episode tag says nothing about the latents of another episode; split by sample, the
+    # regressor learns each episode's (task's) mean from its neighbouring steps and scores > 0
+    tag = np.random.default_rng(0).normal(size=(240, 2))[ids]
+    leaky = block_r2({"tag": tag}, blocks, **SMALL)
+    grouped = block_r2({"tag": tag}, blocks, groups=ids, **SMALL)
+    assert leaky.matrix.max() > 0.08 and not leaky.grouped, str(leaky)
+    assert grouped.matrix.max() < 0.03 and grouped.grouped and "split by episode" in str(grouped), str(grouped)
+    truth = block_r2(blocks, blocks, groups=ids, **SMALL)
+    assert truth.diagonal.min() > 0.98 and truth.off_diagonal_max < 0.1
+    with pytest.raises(ValueError, match=r"groups must hold one id per sample"):
+        block_r2(blocks, blocks, groups=ids[:-1])

@@ -106,6 +106,10 @@ def load_checkpoint(
         raise CheckpointError(f"{str(path)!r} is not a readable checkpoint ({type(err).__name__}: {err})") from None
     if not isinstance(payload, dict) or "format" not in payload or "agent" not in payload:
         raise CheckpointError(f"{str(path)!r} is not a compenv agent checkpoint")
+    if payload["format"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{str(path)!r} has checkpoint format {payload['format']!r}; this version reads format {FORMAT_VERSION}"
+        )
     if payload["agent"] != agent:
         raise CheckpointError(f"{str(path)!r} is a checkpoint of agent {payload['agent']!r}, not of {agent!r}")
     if config is not None:

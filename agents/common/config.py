@@ -40,6 +40,14 @@ class ConfigError(ValueError):
     """A bad preset name, key or value."""
 
 
+@dataclasses.dataclass(frozen=True)
+class _Override:
+    """A command-line value: its text (what a ``str`` field gets) and its YAML reading (the others)."""
+
+    text: str
+    value: Any
+
+
 def load_presets(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """The presets of a YAML file, each resolved through its ``base`` chain."""
     path = Path(path)
@@ -90,7 +98,7 @@ def parse_overrides(overrides: Sequence[str] | Mapping[str, Any] | None) -> dict
                 value = yaml.safe_load(text) if text.strip() else ""
             except yaml.YAMLError:
                 value = text
-            items.append((key.strip(), value))
+            items.append((key.strip(), _Override(text, value)))
     nested: dict[str, Any] = {}
     for key, value in items:
         parts = str(key).split(".")
@@ -112,6 +120,13 @@ def _type_name(tp: Any) -> str:
 def _coerce(value: Any, tp: Any, key: str) -> Any:
     """``value`` checked (and lightly converted: int -> float, list -> tuple) against type ``tp``."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if isinstance(value, _Override):
+        if tp is str:
+            return value.text
+        if value.value is None and (tp is Any or type(None) in args):
+            return None
+        if origin not in (typing.Union, types.UnionType):
+            value = value.value
     if tp is Any:
         return value
     if origin in (typing.Union, types.UnionType):
@@ -125,7 +140,8 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
                 return _coerce(value, arg, key)
             except ConfigError as err:
                 errors.append(str(err))
-        raise ConfigError(f"{key}: {value!r} is not a {_type_name(tp)}")
+        shown = value.text if isinstance(value, _Override) else value
+        raise ConfigError(f"{key}: {shown!r} is not a {' or '.join(map(_type_name, args))} ({'; '.join(errors)})")
     if origin is typing.Literal:
         if value not in args:
             raise ConfigError(f"{key}: {value!r} is not allowed; allowed: {', '.join(map(repr, args))}")
@@ -152,10 +168,20 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             raise ConfigError(f"{key}: expected true or false, got {value!r}")
         return value
     if tp is int:
+        if isinstance(value, str):  # "1_000" and the like, which YAML 1.1 leaves as strings
+            try:
+                value = int(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{key}: expected an int, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str):  # "3e-4": YAML 1.1 reads it as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
         return float(value)
@@ -183,10 +209,9 @@ def config_from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") ->
         field_type = hints[name]
         if dataclasses.is_dataclass(field_type) and isinstance(value, Mapping):
             # a partial mapping updates the field's default rather than replacing it
-            default = (
-                fields[name].default_factory() if fields[name].default_factory is not dataclasses.MISSING else None
-            )
-            base = config_to_dict(default) if default is not None else {}
+            f = fields[name]
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            base = config_to_dict(default) if dataclasses.is_dataclass(default) else {}
             value = _merge(base, value)
         values[name] = _coerce(value, field_type, prefix + name)
     try:

@@ -88,8 +88,9 @@ class RunDir:
             "command": sys.argv,
             "versions": _versions(),
         }
-        compenv.atomic_write_text(run.info_path, json.dumps(info, indent=2) + "\n")
+        # run.json last: a folder with it always has its config too
         compenv.atomic_write_text(run.config_path, yaml.safe_dump(dict(config), sort_keys=False))
+        compenv.atomic_write_text(run.info_path, json.dumps(info, indent=2) + "\n")
         return run
 
     @classmethod
