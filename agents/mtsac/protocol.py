@@ -41,9 +41,14 @@ class MTSACAgent:
         self.adapted_steps = 0  # fine-tuning steps taken by adapt (0 for the checkpoint as trained)
 
     def describe(self) -> str:
-        at = f", step {self.step}" if self.step is not None else ""
-        at += f", adapted {self.adapted_steps} steps" if self.adapted_steps else ""
-        return f"mtsac({self.source}{at}, {self.cfg.size}x{self.cfg.size}, hidden {list(self.cfg.hidden)})"
+        """The agent and the config keys that define it, without the run path, seed or step, so that
+        the reports of several seeds of one config merge (``compenv.Report.merge`` compares this)."""
+        cfg = self.cfg
+        steps = f"{cfg.steps // 1000}k" if cfg.steps >= 1000 else str(cfg.steps)
+        return (
+            f"mtsac({steps} steps, {cfg.size}x{cfg.size}, hidden {list(cfg.hidden)}, "
+            f"encoder {cfg.encoder.layers}x{cfg.encoder.channels}, batch {cfg.batch_size})"
+        )
 
     def clone(self) -> MTSACAgent:
         """A copy for another env or another test task: shares the (read-only) policy; ``adapt`` copies it."""

@@ -81,7 +81,7 @@ def build_model(
         gradient_steps=cfg.gradient_steps,
         ent_coef=f"auto_{cfg.init_temperature}",
         replay_buffer_class=FrameReplayBuffer,
-        replay_buffer_kwargs={"min_episode_length": max(2, min(episode_length, 50))},
+        replay_buffer_kwargs={"min_episode_length": max(2, episode_length)},
         policy_kwargs=policy_kwargs(cfg),
         seed=cfg.seed,
         device="auto",
