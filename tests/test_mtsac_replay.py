@@ -57,10 +57,12 @@ def fill(buffer: FrameReplayBuffer, steps: int, episode: int) -> dict[tuple[int,
     return expected
 
 
-@pytest.mark.parametrize("steps", [7, 23, 40])  # not full, just wrapped, wrapped twice
-def test_next_observations_are_rebuilt_exactly(steps):
+# not full, just wrapped, wrapped twice; and episodes shorter than promised (side store overflows)
+@pytest.mark.parametrize(("steps", "episode"), [(7, 5), (23, 5), (40, 5), (40, 2)])
+def test_next_observations_are_rebuilt_exactly(steps, episode):
     buffer = FrameReplayBuffer(16 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS, min_episode_length=5)
-    expected = fill(buffer, steps, episode=5)
+    expected = fill(buffer, steps, episode=episode)
+    assert buffer.orphaned.any() == (episode < 5)
     np.random.seed(0)
     for _ in range(20):
         batch = buffer.sample(30)
