@@ -16,7 +16,7 @@ from agents.mtsac.envs import make_train_env
 from agents.mtsac.protocol import MTSACAgent, load_agent
 from agents.mtsac.train import build_model, read_checkpoint, restore
 
-TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100"]
+TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100", "eval_every=150"]
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,11 @@ def test_tiny_run_writes_its_report(run_dir):
     trained = [r for r in rows if r.get("train/critic") is not None]
     assert trained and all(np.isfinite(r["train/critic"]) for r in trained)
     assert {"temperature/button-press", "temperature/door-close"} <= set(trained[-1])
+    # the periodic evaluation (compenv.evaluate on the train tasks) ran once, at step 150
+    evaluated = [r for r in rows if "eval/train_success" in r]
+    assert [r["step"] for r in evaluated] == [150]
+    assert {"eval_success/button-press", "eval_success/door-close"} <= set(evaluated[0])
+    assert (run_dir / "plots" / "rollout.png").exists()
     train_report = compenv.Report.from_json(run_dir / "eval" / "train.json")
     assert train_report.tasks == ["button-press", "door-close"]
     test_report = compenv.Report.from_json(run_dir / "eval" / "test.json")

@@ -101,6 +101,8 @@ class MTSACAgent:
         from agents.mtsac.train import build_model
 
         task = compenv.get_task(task)
+        if self.cfg.torch_threads > 0:  # as in training: torch threads would starve the CPU renderer
+            th.set_num_threads(self.cfg.torch_threads)
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
         if steps == 0:
@@ -138,11 +140,17 @@ class MTSACAgent:
 
 
 def load_agent(arg: str | os.PathLike, deterministic: bool = True) -> MTSACAgent:
-    """The agent of an MT-SAC run folder or checkpoint file (the ``compenv.agents`` entry point)."""
+    """The agent of an MT-SAC run folder or checkpoint file (the ``compenv.agents`` entry point).
+
+    Applies the run's ``torch_threads`` (1 in every preset) to this process, as training does: on a
+    CPU machine torch's threads otherwise compete with the software renderer for the cores.
+    """
     from agents.mtsac.networks import MTSACPolicy
     from agents.mtsac.train import policy_kwargs, read_checkpoint
 
     payload, cfg, _ = read_checkpoint(arg)
+    if cfg.torch_threads > 0:
+        th.set_num_threads(cfg.torch_threads)
     extra = payload["extra"]
     policy = MTSACPolicy(extra["observation_space"], extra["action_space"], lambda _: cfg.lr, **policy_kwargs(cfg))
     policy.load_state_dict(payload["modules"]["policy"])

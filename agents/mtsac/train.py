@@ -203,8 +203,11 @@ class _RunCallback(BaseCallback):
             self.log_row()
         if self._due("eval", self.cfg.eval_every):
             report = evaluate_policy_model(model, self.cfg, self.tasks, "train", self.cfg.eval_episodes)
-            agg = report.aggregates()
-            self.metrics.log(step, {"eval/train_success": _mean_success(report), **_flat("eval", agg)})
+            row = {"eval/train_success": _mean_success(report)}
+            row["eval/train_return"] = float(np.mean([r.episode_return for r in report.episodes]))
+            for task, stats in report.per_task().items():
+                row[f"eval_success/{task}"] = float(stats["success"])
+            self.metrics.log(step, row)
         if self._due("ckpt", self.cfg.checkpoint_every):
             save(model, self.cfg, self.run, self.tasks)
         return True
@@ -227,14 +230,6 @@ class _RunCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.bar.close()
-
-
-def _flat(prefix: str, mapping: dict[str, Any]) -> dict[str, float]:
-    out = {}
-    for key, value in mapping.items():
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            out[f"{prefix}/{key}"] = float(value)
-    return out
 
 
 def _mean_success(report: compenv.Report) -> float:
@@ -312,7 +307,7 @@ def write_curves(run: RunDir) -> list[Path]:
     written = []
     groups = {
         "losses": ["train/critic", "train/actor", "train/alpha_loss", "train/q", "train/entropy"],
-        "rollout": ["rollout/return", "rollout/success", "eval/train_success"],
+        "rollout": ["rollout/return", "rollout/success", "eval/train_success", "eval/train_return"],
         "speed": ["speed/env_steps_per_s", "speed/grad_steps_per_s"],
     }
     for name, keys in groups.items():
