@@ -39,6 +39,9 @@ class WM3CConfig:
     task_dim: int = 128
     token_dim: int = 128
     unimix: float = 0.01
+    # what each component's transition model reads of s_{t-1}: "all" components' stochastic parts
+    # (the paper's p(c_i,t | e_i, s_{t-1}, a_{t-1})) or only its "own" (no cross-component dynamics)
+    transition_inputs: Literal["all", "own"] = "all"
     reward_bins: int = 255
     # ---- world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar
     rep_scale: float = 1.0  # alpha
@@ -53,6 +56,8 @@ class WM3CConfig:
     sparsity_warmup: int = 10000
     # ---- MINE
     mine_hidden: int = 128
+    mine_past: bool = True  # condition the estimators on s_{t-1}, a_{t-1} (the paper's tau = 1); false: tau = 0
+    mine_updates: int = 1  # estimator steps per world-model update (they must keep up with the latents)
     mine_samples: int = 512  # (batch, time) samples per update fed to the estimators
     mine_lr: float = 1e-4
     mine_ma_rate: float = 0.01
@@ -83,7 +88,7 @@ class WM3CConfig:
     def __post_init__(self) -> None:
         positive = (
             "deter stoch classes hidden units layers cnn_depth image_size task_dim token_dim reward_bins "
-            "mine_hidden mine_samples batch_size batch_length steps episodes eval_episodes episode_length "
+            "mine_hidden mine_updates mine_samples batch_size batch_length steps episodes eval_episodes episode_length "
             "imagine_horizon fit_size eval_size log_every checkpoint_every"
         ).split()
         for name in positive:

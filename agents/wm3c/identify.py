@@ -8,8 +8,11 @@
    regress every true component on every block (``compenv.block_r2``).
 3. **Imagination R^2 on the 3 unseen test tasks**: the posterior of the first observation only, then
    the transition model under the episode's actions and the test task's tokens, no further
-   observations; each imagined block (prior class probabilities) is mapped to the true component by
-   a regressor fitted on train-task posteriors (``compenv.imagination_r2``).
+   observations; each imagined block is mapped to the true component by a regressor fitted on
+   train-task posteriors (``compenv.imagination_r2``). Both sides use the *most likely class* of
+   each variable (one-hot): prior probabilities are spread out where posterior ones are sharp, and
+   a regressor fitted on one lies off the other (R^2 far below 0 in our runs), while the modes of
+   both live on the same one-hot corners.
 
 Outputs in the run folder: ``block_r2.json/.png``, ``imagination_r2.json/.png``,
 ``identification.json`` (summary), ``plots/losses.png``, the metric logs and the checkpoint.
@@ -53,8 +56,10 @@ def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int) -> Seq
 
 
 @torch.no_grad()
-def posterior_blocks(model: WorldModel, data: Sequences, names: tuple[str, ...], chunk: int = 64) -> dict:
-    """Each component's posterior block on every step of ``data``: ``{name: (E * T, d)}``."""
+def posterior_blocks(
+    model: WorldModel, data: Sequences, names: tuple[str, ...], mode: bool = False, chunk: int = 64
+) -> dict:
+    """Each component's posterior block on every step of ``data``: ``{name: (E * T, d)}`` (``mode``: one-hot)."""
     model.eval()
     out = []
     for i in range(0, len(data), chunk):
@@ -62,7 +67,7 @@ def posterior_blocks(model: WorldModel, data: Sequences, names: tuple[str, ...],
         is_first = torch.zeros(data.obs[sl].shape[:2])
         is_first[:, 0] = 1
         post, _ = model.observe(data.obs[sl], data.prev_action[sl], is_first, data.tokens[sl], sample=False)
-        out.append(model.component_features(post))
+        out.append(model.component_features(post, mode=mode))
     feats = torch.cat(out).reshape(-1, model.m, out[0].shape[-1]).numpy()
     return {name: feats[:, k] for k, name in enumerate(names)}
 
@@ -76,7 +81,7 @@ def imagined_blocks(model: WorldModel, data: Sequences, horizon: int, names: tup
     post, _ = model.observe(data.obs[:, :1], data.prev_action[:, :1], is_first, data.tokens, sample=False)
     start = type(post)(post.deter[:, -1], post.stoch[:, -1], post.logits[:, -1])
     prior = model.imagine(start, data.prev_action[:, 1 : horizon + 1], data.tokens, sample=False)
-    feats = model.component_features(prior).numpy()  # (E, H, m, d)
+    feats = model.component_features(prior, mode=True).numpy()  # (E, H, m, d)
     return {name: feats[:, :, k] for k, name in enumerate(names)}
 
 
@@ -115,8 +120,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     h = cfg.imagine_horizon
     imagined = imagined_blocks(model, test_data, h, names)
     imagined_true = {c: b[:, 1 : h + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
+    est_mode = posterior_blocks(model, eval_data, names, mode=True)
     imagination = compenv.imagination_r2(
-        est, true, imagined, imagined_true, fit_size=cfg.fit_size, seed=cfg.seed, label=f"{kind}, unseen test tasks"
+        est_mode,
+        true,
+        imagined,
+        imagined_true,
+        fit_size=cfg.fit_size,
+        seed=cfg.seed,
+        label=f"{kind}, unseen test tasks",
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")

@@ -118,7 +118,11 @@ class WorldModel(nn.Module):
             self.task_embedding = nn.Embedding(self.n_tasks, cfg.task_dim)
         # RSSM, one group per component. Inputs shared by every component (z_{t-1}, a_{t-1}, x_t) go
         # through one dense layer of G * hidden outputs; per-component weights are grouped layers.
-        self.img_shared = nn.Linear(g * s * k + self.action_dim, g * h, bias=False)
+        if cfg.transition_inputs == "all":
+            self.img_shared = nn.Linear(g * s * k + self.action_dim, g * h, bias=False)
+        else:  # each component reads its own z_{i,t-1} (grouped) and the action (shared)
+            self.img_own = GroupLinear(g, s * k, h, bias=False)
+            self.img_shared = nn.Linear(self.action_dim, g * h, bias=False)
         self.img_token = GroupLinear(g, tok, h, bias=False) if tok else None
         self.img_norm = GroupLayerNorm(g, h)
         self.gru_linear = GroupLinear(g, h + d, 3 * d, bias=False)
@@ -143,9 +147,8 @@ class WorldModel(nn.Module):
             self.masks = nn.ModuleDict({name: GatedMask(g * d) for name in ("obs", "reward", "cont")})
         if cfg.use_mi:
             vmax = max(self.token_vocab)
-            self.mine = MINEGroup(
-                m * m, vmax, s * k + vmax, g * s * k + self.action_dim, cfg.mine_hidden, cfg.mine_ma_rate
-            )
+            past = g * s * k + self.action_dim if cfg.mine_past else 0
+            self.mine = MINEGroup(m * m, vmax, s * k + vmax, past, cfg.mine_hidden, cfg.mine_ma_rate)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ parameter groups
@@ -206,6 +209,8 @@ class WorldModel(nn.Module):
             "img_tok": 0.0,
             "post_tok": 0.0,
         }
+        if self.cfg.transition_inputs == "own":
+            ctx["img_own"] = self.img_own.block()
         tokens = self.tokens(token_ids) if token_ids is not None else None
         if tokens is not None:
             ctx["img_tok"] = self.img_token(tokens).reshape(batch, g * h)
@@ -219,7 +224,10 @@ class WorldModel(nn.Module):
     def img_step(self, prev: State, prev_action: torch.Tensor, ctx: dict[str, Any], sample: bool = True) -> State:
         """Transition: the prior state at ``t`` from ``s_{t-1}`` and ``a_{t-1}`` (and ``e_i`` via ``ctx``)."""
         b, g, d = prev_action.shape[0], self.groups, self.deter_dim
-        x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
+        if "img_own" in ctx:
+            x = self.img_shared(prev_action) + prev.stoch.reshape(b, -1) @ ctx["img_own"] + ctx["img_tok"]
+        else:
+            x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
         x = self._norm_silu(self.img_norm, x)  # (B, G, H)
         parts = self.gru_norm((torch.cat([x, prev.deter], -1).reshape(b, -1) @ ctx["gru"]).reshape(b, g, 3 * d))
         reset, cand, update = parts.chunk(3, -1)
@@ -291,9 +299,15 @@ class WorldModel(nn.Module):
             "cont": torch.sigmoid(self.cont_head(feats["cont"])),
         }
 
-    def component_features(self, state: State) -> torch.Tensor:
-        """Estimated blocks ``(..., m, stoch * classes)``: class probabilities per component (see module doc)."""
+    def component_features(self, state: State, mode: bool = False) -> torch.Tensor:
+        """Estimated blocks ``(..., m, stoch * classes)``: class probabilities per component (see module doc).
+
+        ``mode``: the one-hot most likely class instead (used for imagined states, whose spread-out
+        prior probabilities lie off the posterior features the regressors are fitted on).
+        """
         probs = state.probs()
+        if mode:
+            probs = F.one_hot(probs.argmax(-1), probs.shape[-1]).to(probs.dtype)
         lead = probs.shape[:-3]
         return probs.reshape(*lead, self.m, -1)
 
@@ -362,6 +376,8 @@ class WorldModel(nn.Module):
             comp = self.component_features(post)  # (B, T, m, S*K), with gradients
             prev = torch.cat([torch.zeros_like(comp[:, :1]), comp[:, :-1]], 1).detach()  # s_{t-1}, stop-gradient
             prev = prev * (1.0 - batch["is_first"].float()).reshape(b, t_len, 1, 1)
+            if not cfg.mine_past:
+                prev = prev[..., :0]
             onehot = token_onehot(batch["tokens"], max(self.token_vocab)).unsqueeze(1).expand(b, t_len, self.m, -1)
             n = min(b * t_len, cfg.mine_samples)
             pick = torch.randperm(b * t_len, device=comp.device)[:n]  # a random subset of the (b, t) samples
@@ -372,7 +388,7 @@ class WorldModel(nn.Module):
                 prev.reshape(b * t_len, -1)[pick],
                 batch["prev_action"].reshape(b * t_len, -1)[pick],
             )
-            extras["mine_inputs"] = (label, x.detach(), shared, perm)
+            extras["mine_inputs"] = (label, x.detach(), shared.detach(), perm)
             if sched["maximize"] or sched["minimize"]:
                 bounds = self.mine.frozen_bound(label, x, shared, perm)
                 l_mi, sums = mi_objective(bounds, self.m, bool(sched["maximize"]), bool(sched["minimize"]))
@@ -395,11 +411,14 @@ class WorldModel(nn.Module):
         metrics["grad/model_norm"] = float(nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.grad_clip))
         opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
-            mine_loss, bounds = self.mine.estimator_loss(*extras["mine_inputs"])
-            optimizers["mine"].zero_grad(set_to_none=True)
-            mine_loss.backward()
-            nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.grad_clip)
-            optimizers["mine"].step()
+            label, x, shared, _ = extras["mine_inputs"]
+            for _ in range(self.cfg.mine_updates):  # a fresh shuffle of the labels each time
+                perm = torch.randperm(x.shape[0], device=x.device)
+                mine_loss, bounds = self.mine.estimator_loss(label, x, shared, perm)
+                optimizers["mine"].zero_grad(set_to_none=True)
+                mine_loss.backward()
+                nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.grad_clip)
+                optimizers["mine"].step()
             metrics["mine/loss"] = mine_loss.item()
             grid = bounds.reshape(self.m, self.m)
             eye = torch.eye(self.m, dtype=torch.bool, device=grid.device)

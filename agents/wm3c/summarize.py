@@ -1,0 +1,101 @@
+"""Aggregate several ``wm3c identify`` runs into one table (mean and spread over seeds), JSON + markdown.
+
+    wm3c summarize RUN_DIR [RUN_DIR ...] --out results.json
+
+Runs are grouped by variant (factorized or not); for each group the block R^2 matrix, its diagonal
+minimum, off-diagonal mean and the imagination R^2 (mean over blocks) at steps 1, 5 and the last are
+reported as mean +- standard deviation over the runs (population std, ``ddof=0``) with min and max.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import compenv
+
+
+def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """The ``identification.json`` summary of each run folder (a clear error for a folder without one)."""
+    out = []
+    for path in paths:
+        file = Path(path) / "identification.json"
+        if not file.exists():
+            raise ValueError(f"{str(path)!r} holds no identification.json (not a finished `wm3c identify` run)")
+        out.append(json.loads(file.read_text()))
+    return out
+
+
+def _stat(values: Sequence[float]) -> dict[str, float]:
+    arr = np.asarray(values, dtype=float)
+    return {"mean": float(arr.mean()), "std": float(arr.std()), "min": float(arr.min()), "max": float(arr.max())}
+
+
+def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Per variant: seeds, matrix mean/std, and the scalar statistics."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        groups.setdefault("factorized" if run["factorized"] else "unfactorized", []).append(run)
+    out: dict[str, Any] = {}
+    for name, group in groups.items():
+        mats = np.asarray([r["block_r2"] for r in group])
+        ima = np.asarray([r["imagination_r2_mean"] for r in group])
+        out[name] = {
+            "runs": [r["run"] for r in group],
+            "seeds": [r["seed"] for r in group],
+            "steps": [r["steps"] for r in group],
+            "matrix_mean": mats.mean(0).tolist(),
+            "matrix_std": mats.std(0).tolist(),
+            "diagonal_min": _stat([r["diagonal_min"] for r in group]),
+            "diagonal_mean": _stat([float(np.mean(r["diagonal"])) for r in group]),
+            "off_diagonal_mean": _stat([r["off_diagonal_mean"] for r in group]),
+            "off_diagonal_max": _stat([r["off_diagonal_max"] for r in group]),
+            "imagination_step1": _stat(ima[:, 0]),
+            "imagination_step5": _stat(ima[:, min(4, ima.shape[1] - 1)]),
+            "imagination_last": _stat(ima[:, -1]),
+            "target_met": [bool(r["target_met"]) for r in group],
+        }
+    return out
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    """The summary as markdown tables."""
+    lines = [
+        "| variant | seeds | diagonal min | diagonal mean | off-diagonal mean | off-diagonal max | "
+        "imagination R^2 step 1 | step 5 | last step | target met |",
+        "|---" * 10 + "|",
+    ]
+    for name, s in summary.items():
+
+        def f(key: str, s: dict[str, Any] = s) -> str:
+            return f"{s[key]['mean']:.3f} +- {s[key]['std']:.3f}"
+
+        met = sum(s["target_met"])
+        lines.append(
+            f"| {name} | {', '.join(map(str, s['seeds']))} | {f('diagonal_min')} | {f('diagonal_mean')} | "
+            f"{f('off_diagonal_mean')} | {f('off_diagonal_max')} | {f('imagination_step1')} | "
+            f"{f('imagination_step5')} | {f('imagination_last')} | {met}/{len(s['target_met'])} |"
+        )
+    for name, s in summary.items():
+        lines += [
+            "",
+            f"Block R^2, {name} (mean +- std over seeds; rows estimated, columns true):",
+            "",
+            "| est \\ true | c1 | c2 | c3 |",
+            "|---|---|---|---|",
+        ]
+        for i, (row, srow) in enumerate(zip(s["matrix_mean"], s["matrix_std"], strict=True)):
+            cells = " | ".join(f"{v:.3f} +- {e:.3f}" for v, e in zip(row, srow, strict=True))
+            lines.append(f"| c{i + 1} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def write(summary: dict[str, Any], out: str | Path) -> None:
+    """``out`` (JSON) and the same name with ``.md``."""
+    out = Path(out)
+    compenv.atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
+    compenv.atomic_write_text(out.with_suffix(".md"), markdown(summary))

@@ -1,0 +1,271 @@
+"""WM3C world model: shapes, losses, KL, masks, schedules, MINE, ablations, checkpoints, identify."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
+from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
+from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
+from agents.wm3c.mine import MINEGroup
+from agents.wm3c.networks import TwoHotHead
+from agents.wm3c.train import Sequences, fit
+
+VOCAB = [3, 3, 3]
+
+
+def _model(preset="tiny", **overrides):
+    cfg = load_wm3c_config(preset, overrides)
+    shape = (6,) if cfg.encoder == "mlp" else (cfg.image_size, cfg.image_size, 3)
+    torch.manual_seed(0)
+    return WorldModel(cfg, shape, 3, 5, VOCAB), cfg
+
+
+def _batch(model, b=3, t=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    shape = model.obs_shape
+    obs = torch.randn(b, t, *shape, generator=g) if len(shape) == 1 else torch.randint(0, 256, (b, t, *shape))
+    actions = F.one_hot(torch.randint(0, 3, (b, t), generator=g), 3).float()
+    is_first = torch.zeros(b, t)
+    is_first[:, 0] = 1
+    return {
+        "obs": obs,
+        "prev_action": actions,
+        "reward": torch.randn(b, t, generator=g),
+        "cont": torch.ones(b, t),
+        "is_first": is_first,
+        "task": torch.randint(0, 5, (b,), generator=g),
+        "tokens": torch.randint(0, 3, (b, 3), generator=g),
+    }
+
+
+@pytest.mark.parametrize("preset", ["paper", "small", "tiny", "synthetic"])
+def test_shapes_for_each_preset(preset):
+    model, cfg = _model(preset)
+    batch = _batch(model, b=2, t=2)
+    with torch.no_grad():
+        post, prior = model.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"])
+        out = model.decode(post, batch["task"])
+    assert post.deter.shape == (2, 2, 3, cfg.deter)
+    assert post.stoch.shape == prior.logits.shape == (2, 2, 3, cfg.stoch, cfg.classes)
+    assert torch.allclose(post.stoch.sum(-1), torch.ones(2, 2, 3, cfg.stoch))  # one-hot samples
+    assert out["obs"].shape == batch["obs"].shape
+    assert out["reward"].shape == out["cont"].shape == (2, 2)
+    assert model.component_features(post).shape == (2, 2, 3, cfg.stoch * cfg.classes)
+
+
+def test_paper_preset_matches_the_table():
+    cfg = load_wm3c_config("paper")
+    assert (cfg.deter, cfg.stoch, cfg.classes, cfg.cnn_depth) == (512, 16, 32, 48)
+    assert (cfg.task_dim, cfg.token_dim, cfg.batch_size, cfg.batch_length) == (128, 128, 50, 50)
+    assert cfg.sparsity_rate == 0.25 and cfg.mine_maximize_after == cfg.mine_minimize_after == 10000
+
+
+def test_unknown_key_and_bad_value_are_errors():
+    with pytest.raises(ConfigError, match="bogus"):
+        load_wm3c_config("tiny", ["bogus=1"])
+    with pytest.raises(ConfigError, match="sparsity_rate"):
+        load_wm3c_config("tiny", ["sparsity_rate=1.5"])
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load_wm3c_config("huge")
+
+
+def test_every_loss_term_is_finite_and_logged():
+    model, cfg = _model("tiny", encoder="mlp")
+    total, metrics, _ = model.loss(_batch(model), step=cfg.mine_maximize_after + 1)
+    assert torch.isfinite(total)
+    for key in (
+        "loss/rep",
+        "loss/obs",
+        "loss/reward",
+        "loss/cont",
+        "loss/trans",
+        "loss/mi",
+        "loss/spar",
+        "loss/total",
+        "mi/max_sum",
+        "mi/min_sum",
+    ):
+        assert key in metrics and math.isfinite(metrics[key]), key
+    total.backward()
+    grads = [p.grad for p in model.world_model_parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    # the MINE estimators are not trained by the world-model loss
+    assert all(p.grad is None for p in model.mine.parameters())
+
+
+def test_overfitting_a_fixed_batch_drives_the_representation_loss_down():
+    model, _ = _model("tiny", encoder="mlp", lr=3e-3)
+    opts = model.make_optimizers()
+    batch = _batch(model, b=4, t=6)
+    first = model.update(batch, opts)["loss/rep"]
+    for _ in range(150):
+        last = model.update(batch, opts)["loss/rep"]
+    assert last < 0.5 * first, (first, last)
+    assert int(model.step) == 151
+
+
+def test_component_wise_kl_is_the_sum_of_per_component_kls():
+    g = torch.Generator().manual_seed(1)
+    post, prior = torch.randn(5, 3, 4, 6, generator=g), torch.randn(5, 3, 4, 6, generator=g)
+    kl = categorical_kl(post, prior)  # (5, 3): one KL per component
+    for i in range(3):
+        dist_q = torch.distributions.Categorical(logits=post[:, i])
+        dist_p = torch.distributions.Categorical(logits=prior[:, i])
+        per = torch.distributions.kl_divergence(dist_q, dist_p).sum(-1)
+        assert torch.allclose(kl[:, i], per, atol=1e-5)
+    joint = torch.distributions.kl_divergence(
+        torch.distributions.Categorical(logits=post.reshape(5, -1, 6)),
+        torch.distributions.Categorical(logits=prior.reshape(5, -1, 6)),
+    ).sum(-1)
+    assert torch.allclose(kl.sum(-1), joint, atol=1e-5)
+
+
+def test_gate_passes_and_blocks_and_l1_is_switched_by_the_ratio():
+    mask = GatedMask(4)
+    with torch.no_grad():
+        mask.b_gate.copy_(torch.tensor([-1.0, -1.0, 0.5, 0.5]))
+        mask.r_mag.copy_(torch.log(torch.tensor([2.0, 2.0, 2.0, 2.0])))
+        mask.b_mag.copy_(torch.tensor([0.1, 0.1, 0.1, 0.1]))
+    x = torch.tensor([[2.0, 0.5, -0.2, 0.0]])  # |x| + b: 1, -0.5, 0.7, 0.5
+    out, l1, ratio = mask(x)
+    assert torch.allclose(out, torch.tensor([[4.1, 0.0, -0.3, 0.1]]))
+    assert ratio.item() == pytest.approx(0.25)
+    assert l1.item() == pytest.approx((1.0 + 0.0 + 0.7 + 0.5) / 4)
+    assert sparsity_penalty(l1, ratio, threshold=0.3).item() == pytest.approx(l1.item())  # below: active
+    assert sparsity_penalty(l1, ratio, threshold=0.25).item() == 0.0  # not below: off
+    assert sparsity_penalty(l1, ratio, threshold=0.1).item() == 0.0
+    # straight-through: the gate's parameter gets a gradient although the gate is a step function
+    out.sum().backward()
+    assert mask.b_gate.grad is not None and torch.all(mask.b_gate.grad != 0)
+
+
+def test_cosine_schedule_hits_its_endpoints():
+    assert cosine_schedule(0, 100, 0.0, 0.25) == 0.0
+    assert cosine_schedule(100, 100, 0.0, 0.25) == pytest.approx(0.25)
+    assert cosine_schedule(500, 100, 0.0, 0.25) == pytest.approx(0.25)
+    assert cosine_schedule(50, 100, 0.0, 0.25) == pytest.approx(0.125)
+    assert cosine_schedule(0, 100, 1.0, 0.0) == pytest.approx(1.0)
+    assert cosine_schedule(100, 100, 1.0, 0.0) == pytest.approx(0.0)
+    assert cosine_schedule(5, 0, 0.0, 2.0) == 2.0
+    model, cfg = _model("tiny")
+    assert model.schedules(0)["threshold"] == 0.0 and model.schedules(0)["mi_coef"] == 0.0
+    end = model.schedules(cfg.sparsity_warmup + cfg.mine_maximize_after + cfg.mi_anneal_steps)
+    assert end["threshold"] == pytest.approx(cfg.sparsity_rate) and end["mi_coef"] == pytest.approx(cfg.mi_scale)
+    assert model.schedules(cfg.mine_maximize_after - 1)["maximize"] == 0.0
+    assert model.schedules(cfg.mine_maximize_after)["maximize"] == 1.0
+
+
+def _mine_estimate(rho: float, steps: int = 1500, n: int = 512) -> float:
+    torch.manual_seed(0)
+    mine = MINEGroup(1, 1, 1, 0, 64, ma_rate=0.01)
+    opt = torch.optim.Adam(mine.parameters(), lr=1e-3)
+    estimates = []
+    for step in range(steps):
+        x = torch.randn(n, 1, 1)
+        y = rho * x + math.sqrt(1 - rho**2) * torch.randn(n, 1, 1)
+        loss, bound = mine.estimator_loss(x, y, torch.zeros(n, 0), torch.randperm(n))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step >= steps - 200:
+            estimates.append(bound.item())
+    return float(np.mean(estimates))
+
+
+def test_mine_separates_correlated_from_independent_gaussians():
+    rho = 0.8
+    analytic = -0.5 * math.log(1 - rho**2)  # 0.511 nats
+    correlated, independent = _mine_estimate(rho), _mine_estimate(0.0)
+    assert abs(correlated - analytic) < 0.15, (correlated, analytic)
+    assert independent < 0.05 and correlated > independent + 0.3
+
+
+def test_ablation_switches_change_the_parameter_set():
+    def names(**kw):
+        return {n.split(".")[0] for n, _ in _model("tiny", **kw)[0].named_parameters()}
+
+    full = names()
+    assert {"token_embedding", "task_embedding", "mine", "masks"} <= full
+    assert "mine" not in names(mutual_information=False)
+    assert "masks" not in names(masks=False)
+    assert "task_embedding" not in names(task_embedding=False)
+    base = names(factorized=False)
+    assert not base & {"token_embedding", "task_embedding", "mine"}
+    # the baseline's latent has the same total size, as one component
+    model, cfg = _model("tiny", factorized=False)
+    assert model.groups == 1 and model.deter_dim == 3 * cfg.deter and model.stoch_dim == 3 * cfg.stoch
+    post, _ = model.observe(*(_batch(model)[k] for k in ("obs", "prev_action", "is_first", "tokens")))
+    assert model.component_features(post).shape[-2:] == (3, cfg.stoch * cfg.classes)  # 3 contiguous slices
+
+
+def test_two_hot_encodes_the_symlog_value():
+    head = TwoHotHead(4, 8, 1, bins=255)
+    target = torch.tensor([0.0, 1.5, -3.0, 100.0])
+    enc = head.two_hot(target)
+    assert torch.allclose(enc.sum(-1), torch.ones(4))
+    logits = torch.log(enc.clamp(min=1e-12))
+    assert torch.allclose(head.mean(logits), target, rtol=1e-3, atol=1e-4)
+
+
+def _sequences(e=6, t=10):
+    g = torch.Generator().manual_seed(3)
+    return Sequences(
+        obs=torch.randn(e, t, 6, generator=g),
+        prev_action=F.one_hot(torch.randint(0, 3, (e, t), generator=g), 3).float(),
+        reward=torch.randn(e, t, generator=g),
+        cont=torch.ones(e, t),
+        task=torch.randint(0, 5, (e,), generator=g),
+        tokens=torch.randint(0, 3, (e, 3), generator=g),
+    )
+
+
+def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp_path):
+    data = _sequences()
+    straight, cfg20 = _model("tiny", encoder="mlp", steps=20)
+    fit(
+        straight, data, cfg20, RunDir.create(tmp_path / "a", agent="wm3c", config=config_to_dict(cfg20)), progress=False
+    )
+    first, cfg10 = _model("tiny", encoder="mlp", steps=10)
+    run = RunDir.create(tmp_path / "b", agent="wm3c", config=config_to_dict(cfg10))
+    fit(first, data, cfg10, run, progress=False)
+    assert int(first.step) == 10
+    resumed, _ = _model("tiny", encoder="mlp", steps=20)
+    fit(
+        resumed,
+        data,
+        cfg20,
+        RunDir.create(tmp_path / "b", agent="wm3c", config=config_to_dict(cfg20), resume=True, ignore_keys=("steps",)),
+        resume=True,
+        progress=False,
+    )
+    assert int(resumed.step) == 20
+    for (name, a), (_, b) in zip(straight.state_dict().items(), resumed.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
+    steps = [r["step"] for r in run.metrics()]
+    assert steps == sorted(steps) and steps[-1] == 20
+    # a checkpoint from another config is refused, naming the key
+    other, cfg_other = _model("tiny", encoder="mlp", steps=20, deter=8)
+    with pytest.raises(CheckpointError, match="deter"):
+        fit(other, data, cfg_other, run, resume=True, progress=False)
+
+
+def test_identify_on_tiny_sizes_completes(tmp_path):
+    from agents.wm3c.cli import main
+
+    out = tmp_path / "ident"
+    assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "identification.json").read_text())
+    assert np.asarray(summary["block_r2"]).shape == (3, 3)
+    assert len(summary["imagination_r2_mean"]) == 5
+    for name in ("block_r2.png", "imagination_r2.png", "plots/losses.png", "checkpoint.pt", "metrics.csv"):
+        assert (out / name).exists(), name
+    # the same folder again without --resume is refused
+    assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 2
+    assert main(["identify", "--preset", "tiny", "--set", "bogus=1", "--out", str(tmp_path / "x")]) == 2
