@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 import torch as th
 
 import compenv
-from agents.common import CheckpointError, ConfigError, RunDirError, load_config, save_checkpoint
+from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, load_config, save_checkpoint
 from agents.mtsac import cli
 from agents.mtsac.config import PRESETS, PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
@@ -64,7 +65,7 @@ def test_tiny_run_writes_its_report(run_dir):
     assert not th.allclose(payload["extra"]["log_ent_coef"], th.log(th.tensor(cfg.init_temperature)))
 
 
-def test_save_load_round_trips_the_policy(run_dir):
+def test_save_load_round_trips_the_policy(run_dir, tmp_path):
     payload, cfg, run = read_checkpoint(run_dir)
     env = make_train_env(cfg.train_tasks, cfg.size, cfg.action_repeat)
     try:
@@ -72,6 +73,16 @@ def test_save_load_round_trips_the_policy(run_dir):
         fresh = {k: v.clone() for k, v in model.policy.state_dict().items()}
         restore(model, payload, run)
         assert model.replay_buffer.size() == 80  # 160 steps over 2 tasks, restored with the checkpoint
+        # a replay newer than the checkpoint (a crash between the two writes) is not used
+        stale_run = tmp_path / "stale"
+        shutil.copytree(run_dir, stale_run)
+        with np.load(stale_run / "replay.npz") as data:
+            state = {k: data[k] for k in data.files}
+        np.savez(stale_run / "replay.npz", **{**state, "checkpoint_step": np.asarray(payload["step"] + 2)})
+        stale = build_model(cfg, env, n_temperatures=2)
+        with pytest.warns(UserWarning, match="empty replay"):
+            restore(stale, payload, RunDir.open(stale_run))
+        assert stale.replay_buffer.size() == 0
     finally:
         env.close()
     restored = model.policy.state_dict()

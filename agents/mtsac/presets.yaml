@@ -1,10 +1,12 @@
 # MT-SAC presets. `mtsac train --preset NAME --set key=value`; every key is a field of
 # agents.mtsac.config.MTSACConfig (an unknown key is an error).
 
-# The paper's setting (appendix "Experiment Settings"): 5M environment steps over the 18 train tasks,
-# 64x64 pixels; SAC hyperparameters of pixel SAC (DrQ / SAC-AE: 4 conv layers of 32 filters,
-# 50 features, critic tau 0.01, lr 3e-4, init temperature 0.1) with CARE's Meta-World choices
-# (batch of 128 per task would be 2304: we use 1024 to fit a single GPU at 64x64; 1M replay).
+# The paper's setting (appendix "Experiment Settings"): 5M environment steps over the 18 train
+# tasks at 64x64 pixels. The paper's MT-SAC is RL-Visual-Continuous-Control's pixel SAC with a
+# task-language embedding and CARE's Meta-World hyperparameters; its exact values are not given, so
+# these follow pixel SAC (SAC-AE/DrQ: 4 conv layers of 32 filters, 50 features, lr 3e-4, critic
+# tau 0.01, initial temperature 0.1, 1024-wide hidden layers) and multi-task SAC (one update per
+# step of every task, one temperature per task, 1M replay). Batch 1024 (about 57 per task).
 paper:
   size: 64
   steps: 5000000

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -119,7 +120,7 @@ def save(model: MultiTaskSAC, cfg: MTSACConfig, run: RunDir, tasks: list[str]) -
     """Checkpoint the model (and, with ``save_replay``, its replay buffer) into the run folder."""
     if cfg.save_replay:
         with compenv.atomic_path(replay_path(run)) as tmp, open(tmp, "wb") as handle:
-            np.savez(handle, **model.replay_buffer.state())
+            np.savez(handle, checkpoint_step=model.num_timesteps, **model.replay_buffer.state())
     save_checkpoint(
         run.checkpoint_path,
         agent=AGENT,
@@ -154,7 +155,15 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
     model._n_updates = int(payload["extra"]["n_updates"])
     if payload["extra"].get("replay_step") == payload["step"] and replay_path(run).exists():
         with np.load(replay_path(run)) as data:
-            model.replay_buffer.load_state({k: data[k] for k in data.files})
+            # the replay is written just before the checkpoint: a crash between the two leaves a newer one
+            if int(data["checkpoint_step"]) == payload["step"]:
+                model.replay_buffer.load_state({k: data[k] for k in data.files})
+            else:
+                warnings.warn(
+                    f"{replay_path(run)} is of step {int(data['checkpoint_step'])}, the checkpoint of step "
+                    f"{payload['step']}: resuming with an empty replay",
+                    stacklevel=2,
+                )
     restore_rng_state(payload["rng"])
 
 
