@@ -114,14 +114,10 @@ def test_tokens_reach_the_policy(run_dir):
     np.testing.assert_allclose(agent.act(dict_obs, {}), actions["door-open"], atol=1e-6)
 
 
-def test_resume_continues_and_refuses_another_config(run_dir):
-    assert (
-        cli.main(
-            ["train", "--preset", "tiny", "--steps", "200", "--out", str(run_dir), "--resume"]
-            + [a for s in TINY for a in ("--set", s)]
-        )
-        == 0
-    )
+def test_resume_continues_and_refuses_another_config(run_dir, tmp_path):
+    run_dir = shutil.copytree(run_dir, tmp_path / "resumed")  # the other tests keep the 160-step run
+    args = ["train", "--preset", "tiny", "--steps", "200", "--out", str(run_dir), "--resume"]
+    assert cli.main(args + [a for s in TINY for a in ("--set", s)]) == 0
     payload, _, _ = read_checkpoint(run_dir)
     assert payload["step"] == 200
     steps = [json.loads(line)["step"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
