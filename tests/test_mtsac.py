@@ -181,4 +181,7 @@ def test_bad_input_gives_clear_errors(run_dir, tmp_path):
 
     with pytest.raises(ValueError, match="not train tasks of split 'wm3c'"):
         train(cfg, tmp_path / "bad")
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", ["split=synthetic", "train_tasks=null", "test_tasks=null"])
+    with pytest.raises(ValueError, match="family 'synthetic', not 'metaworld'"):
+        train(cfg, tmp_path / "bad")
     assert isinstance(agent, MTSACAgent)

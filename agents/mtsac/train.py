@@ -93,6 +93,8 @@ def build_model(
 def resolve_tasks(cfg: MTSACConfig, phase: str) -> list[str]:
     """The config's train or test tasks, checked against the split."""
     split = compenv.load_split(cfg.split)
+    if split.family != "metaworld":
+        raise ValueError(f"MT-SAC acts on pixels: split {cfg.split!r} is of family {split.family!r}, not 'metaworld'")
     allowed = list(split.train if phase == "train" else split.test)
     chosen = cfg.train_tasks if phase == "train" else cfg.test_tasks
     if chosen is None:
