@@ -17,7 +17,7 @@ from compenv.catalog import TaskSpec, UnknownTaskError, get_family, get_task, ta
 from compenv.evaluation import evaluate, evaluate_adaptation
 from compenv.report import AdaptationReport, Report
 from compenv.splits import Split, SplitError, available_splits, leave_combinations_out, load_split
-from compenv.vector import make_split_vec
+from compenv.vector import make_split_vec, make_task_vec
 
 __version__ = "0.1.0"
 
@@ -45,6 +45,7 @@ __all__ = [
     "load_split",
     "make",
     "make_split_vec",
+    "make_task_vec",
     "register_envs",
     "synthetic",
     "tasks",

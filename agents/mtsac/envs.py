@@ -18,7 +18,6 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 import compenv
-from compenv.vector import make_task_vec
 
 
 def convert_obs(obs: Any) -> dict[str, np.ndarray]:
@@ -112,7 +111,7 @@ def make_train_env(
 ) -> SuiteVecEnv:
     """The suite's vector env over ``tasks`` (one sub-env each, tokens included) for SB3."""
     names = [compenv.get_task(t).name for t in tasks]
-    vec = make_task_vec(
+    vec = compenv.make_task_vec(
         names,
         vectorization_mode,
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
