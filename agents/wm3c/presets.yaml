@@ -88,7 +88,7 @@ synthetic:
   batch_size: 32
   batch_length: 32
   lr: 1.0e-3
-  steps: 3000
+  steps: 1200
   episodes: 480
   eval_episodes: 96
   episode_length: 50
