@@ -269,3 +269,18 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     # the same folder again without --resume is refused
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 2
     assert main(["identify", "--preset", "tiny", "--set", "bogus=1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):
+    from agents.wm3c.cli import main
+
+    out = tmp_path / "pix"
+    args = ["pretrain", "--preset", "tiny", "--split", "wm3c", "--episodes", "2", "--set", "steps=4", "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    episodes = np.load(out / "episodes.npz")
+    assert episodes["obs"].shape == (2, 16, 16, 16, 3) and episodes["obs"].dtype == np.uint8
+    assert list(episodes["tasks"]) == ["box-close", "bin-picking"]
+    grid = tmp_path / "grid.png"
+    assert main(["intervene", str(out), "box-close", "bin-picking", "--out", str(grid), "--context", "3"]) == 0
+    assert grid.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["intervene", str(out), "box-close", "no-such-task"]) == 2
