@@ -196,6 +196,13 @@ def test_ablation_switches_change_the_parameter_set():
     assert "mine" not in names(mutual_information=False)
     assert "masks" not in names(masks=False)
     assert "task_embedding" not in names(task_embedding=False)
+    full_layers = {n.split(".")[0] for n, _ in _model("tiny")[0].named_parameters()}
+    assert "post_token" in full_layers
+    assert "post_token" not in {
+        n.split(".")[0] for n, _ in _model("tiny", posterior_tokens=False)[0].named_parameters()
+    }
+    own = {n.split(".")[0] for n, _ in _model("tiny", transition_inputs="own")[0].named_parameters()}
+    assert "img_own" in own and "img_own" not in full_layers
     base = names(factorized=False)
     assert not base & {"token_embedding", "task_embedding", "mine"}
     # the baseline's latent has the same total size, as one component

@@ -42,6 +42,8 @@ class WM3CConfig:
     # what each component's transition model reads of s_{t-1}: "all" components' stochastic parts
     # (the paper's p(c_i,t | e_i, s_{t-1}, a_{t-1})) or only its "own" (no cross-component dynamics)
     transition_inputs: Literal["all", "own"] = "all"
+    # whether the representation model reads the token embedding e_i (the paper's q(c_i | h_t, e_i, ...))
+    posterior_tokens: bool = True
     reward_bins: int = 255
     # ---- world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar
     rep_scale: float = 1.0  # alpha

@@ -132,7 +132,7 @@ class WorldModel(nn.Module):
         self.prior_out = GroupLinear(g, h, s * k)
         self.post_embed = nn.Linear(embed, g * h, bias=False)
         self.post_deter = GroupLinear(g, d, h, bias=False)
-        self.post_token = GroupLinear(g, tok, h, bias=False) if tok else None
+        self.post_token = GroupLinear(g, tok, h, bias=False) if tok and cfg.posterior_tokens else None
         self.post_norm = GroupLayerNorm(g, h)
         self.post_out = GroupLinear(g, h, s * k)
         # decoders on [masked deter, stoch, task]
@@ -214,7 +214,8 @@ class WorldModel(nn.Module):
         tokens = self.tokens(token_ids) if token_ids is not None else None
         if tokens is not None:
             ctx["img_tok"] = self.img_token(tokens).reshape(batch, g * h)
-            ctx["post_tok"] = self.post_token(tokens).reshape(batch, g * h)
+            if self.post_token is not None:
+                ctx["post_tok"] = self.post_token(tokens).reshape(batch, g * h)
         return ctx
 
     def _norm_silu(self, norm: GroupLayerNorm, x: torch.Tensor) -> torch.Tensor:
