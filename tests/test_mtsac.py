@@ -73,6 +73,10 @@ def test_save_load_round_trips_the_policy(run_dir, tmp_path):
         fresh = {k: v.clone() for k, v in model.policy.state_dict().items()}
         restore(model, payload, run)
         assert model.replay_buffer.size() == 80  # 160 steps over 2 tasks, restored with the checkpoint
+        # learn will reset the env: the newest saved transition ends its episode as a truncation
+        replay = model.replay_buffer
+        assert replay.dones[79].all() and replay.timeouts[79].all() and (replay.final_index[79] >= 0).all()
+        assert not replay.dones[78].any()
         # a replay newer than the checkpoint (a crash between the two writes) is not used
         stale_run = tmp_path / "stale"
         shutil.copytree(run_dir, stale_run)
@@ -142,6 +146,10 @@ def test_adapt_fine_tunes_every_parameter(run_dir):
     finally:
         env.close()
     assert learner.adapted_steps == 90 and learner._adapt_model.num_timesteps == 90
+    # the env was reset between the two calls: step 60 ended the first episode (a truncation)
+    replay = learner._adapt_model.replay_buffer
+    assert replay.dones[59, 0] == 1 and replay.timeouts[59, 0] == 1 and replay.final_index[59, 0] >= 0
+    assert replay.dones[:59, 0].sum() == 0 and replay.dones[60:90, 0].sum() == 0
     after = learner.policy.state_dict()
     changed = {k.split(".")[0] + "." + k.split(".")[1] for k in after if not th.equal(after[k], before[k])}
     assert {"actor.latent_pi", "critic.qf0", "critic.features_extractor"} <= changed

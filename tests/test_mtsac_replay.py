@@ -131,3 +131,42 @@ def test_random_shift_crops_the_padded_image():
         assert match, "the shifted image is not an integer crop of the padded image"
         moved += match[0] != 12  # index 12 is the unshifted crop
     assert moved >= 8
+
+
+def _add(buffer: FrameReplayBuffer, t: int, nxt: int, done: bool = False) -> None:
+    """One vector step from frame ``t`` to frame ``nxt`` in every env."""
+    obs = {"pixels": np.stack([frame(t, e) for e in range(N_ENVS)]), "tokens": np.tile([1, 2], (N_ENVS, 1))}
+    nxt_obs = {"pixels": np.stack([frame(nxt, e) for e in range(N_ENVS)]), "tokens": obs["tokens"]}
+    infos = [{"TimeLimit.truncated": done} for _ in range(N_ENVS)]
+    buffer.add(obs, nxt_obs, np.zeros((N_ENVS, 4)), np.zeros(N_ENVS), np.full(N_ENVS, done), infos)
+
+
+@pytest.mark.parametrize("steps", [3, 4])  # 4: the ring wraps, pos is 0 at the cut
+def test_truncate_last_keeps_an_env_reset_out_of_the_old_episode(steps):
+    """After a reset mid-episode (a resumed run, a re-seeded adaptation env), the new episode's first
+    frame must not become the next observation of the old episode's last transition."""
+    buffer = FrameReplayBuffer(4 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS, min_episode_length=2)
+    for t in range(steps):
+        _add(buffer, t, t + 1)  # 0 -> 1 -> 2 -> 3 (-> 4)
+    last = (buffer.pos - 1) % buffer.buffer_size
+    buffer.truncate_last()
+    _add(buffer, 50, 51)  # the env was reset: a new episode starts at frame 50
+    buffer.truncate_last()  # twice in a row: the second only cuts the new episode
+    _add(buffer, 70, 71)
+    envs = np.arange(N_ENVS)
+    batch = buffer._get_samples(np.full(N_ENVS, last), envs)
+    assert [frame_id(p)[0] for p in batch.next_observations["pixels"].numpy()] == [steps] * N_ENVS
+    # a truncation: the TD target still bootstraps from that last frame
+    assert batch.dones.flatten().tolist() == [0.0] * N_ENVS
+    assert buffer.dones[last].tolist() == [1.0] * N_ENVS and buffer.timeouts[last].tolist() == [1.0] * N_ENVS
+    reset_slot = (last + 1) % buffer.buffer_size
+    batch = buffer._get_samples(np.full(N_ENVS, reset_slot), envs)
+    assert [frame_id(p)[0] for p in batch.next_observations["pixels"].numpy()] == [51] * N_ENVS
+    # a transition that already ended its episode is left as it is; an empty buffer is a no-op
+    done_buffer = FrameReplayBuffer(4 * N_ENVS, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=N_ENVS)
+    done_buffer.truncate_last()
+    assert done_buffer.size() == 0 and not done_buffer.dones.any()
+    _add(done_buffer, 0, 10_000, done=True)
+    index = done_buffer.final_index.copy()
+    done_buffer.truncate_last()
+    assert np.array_equal(done_buffer.final_index, index)

@@ -132,7 +132,8 @@ class MTSACAgent:
             self._adapt_model, self._adapt_task = model, task.name
             reset = True
         else:
-            self._adapt_model.set_env(venv)
+            self._adapt_model.set_env(venv)  # learn resets it: the last episode ends where it stopped
+            self._adapt_model.replay_buffer.truncate_last()
             reset = False
         self._adapt_model.learn(total_timesteps=int(steps), reset_num_timesteps=reset, log_interval=None)
         self.policy = self._adapt_model.policy

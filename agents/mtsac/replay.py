@@ -4,7 +4,8 @@ SB3's ``DictReplayBuffer`` keeps ``obs`` and ``next_obs`` as two full copies, so
 stored twice. Here sub-env ``e`` (one task) writes its steps to column ``e`` of a ring, and the
 next observation of slot ``t`` is the observation of slot ``t + 1``, except at an episode's end,
 where the final frame (the one before the reset) is kept in a small side store, and for the newest
-transition, whose successor is not written yet (kept per env until the next step).
+transition, whose successor is not written yet (kept per env until the next step; before an env
+reset that cuts an episode, :meth:`FrameReplayBuffer.truncate_last` ends it there as a truncation).
 
 Sampling is task-balanced: each batch takes ``batch_size / n_tasks`` transitions of every task
 (the remainder spread at random), so a task whose episodes are cheap never crowds out the others.
@@ -115,22 +116,46 @@ class FrameReplayBuffer(BaseBuffer):
         self.final_index[pos] = -1
         self.orphaned[pos] = False
         for env in np.flatnonzero(np.asarray(done, dtype=bool)):
-            k = int(self._final_next[env])
-            self._final_next[env] = (k + 1) % self.n_final
-            owner = self.final_owner[k, env]
-            if owner >= 0 and self.final_index[owner, env] == k:
-                self.final_index[owner, env] = -1  # cannot happen for episodes >= min_episode_length
-                self.orphaned[owner, env] = True
-            self.final_pixels[k, env] = next_obs["pixels"][env]
-            self.final_tokens[k, env] = next_obs["tokens"][env]
-            self.final_owner[k, env] = pos
-            self.final_index[pos, env] = k
+            self._store_final(pos, int(env), next_obs["pixels"][env], next_obs["tokens"][env])
         self.pending_pixels[:] = next_obs["pixels"]
         self.pending_tokens[:] = next_obs["tokens"]
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
             self.pos = 0
+
+    def _store_final(self, slot: int, env: int, pixels: np.ndarray, tokens: np.ndarray) -> None:
+        """Keep the final frame of the episode ending at ``slot`` of ``env`` in the side store."""
+        k = int(self._final_next[env])
+        self._final_next[env] = (k + 1) % self.n_final
+        owner = self.final_owner[k, env]
+        if owner >= 0 and self.final_index[owner, env] == k:
+            self.final_index[owner, env] = -1  # cannot happen for episodes >= min_episode_length
+            self.orphaned[owner, env] = True
+        self.final_pixels[k, env] = pixels
+        self.final_tokens[k, env] = tokens
+        self.final_owner[k, env] = slot
+        self.final_index[slot, env] = k
+
+    def truncate_last(self) -> None:
+        """End the newest transition's episode there, as a truncation (the env is about to be reset).
+
+        The newest transition's next observation is kept only until the next :meth:`add` writes slot
+        ``pos``; after a reset that slot holds a new episode's first frame, which would become the
+        successor of a transition of the old episode. This moves the pending next observation into
+        the final-frame store and marks the transition done by time limit (its target still
+        bootstraps from that next observation). Call it before an env reset that cuts an episode
+        (resuming a run, fine-tuning again on a re-seeded env); a no-op on an empty buffer.
+        """
+        if self.size() == 0:
+            return
+        slot = (self.pos - 1) % self.buffer_size
+        for env in range(self.n_envs):
+            if self.dones[slot, env] and self.final_index[slot, env] >= 0:
+                continue  # the episode ended there already, its final frame is stored
+            self._store_final(slot, env, self.pending_pixels[env], self.pending_tokens[env])
+            self.dones[slot, env] = 1.0
+            self.timeouts[slot, env] = 1.0
 
     # ------------------------------------------------------------------ reading
     def size(self) -> int:

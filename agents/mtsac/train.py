@@ -160,6 +160,8 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
             # the replay is written just before the checkpoint: a crash between the two leaves a newer one
             if int(data["checkpoint_step"]) == payload["step"]:
                 model.replay_buffer.load_state({k: data[k] for k in data.files})
+                # learn resets the env: the saved newest transition's episode ends there
+                model.replay_buffer.truncate_last()
             else:
                 warnings.warn(
                     f"{replay_path(run)} is of step {int(data['checkpoint_step'])}, the checkpoint of step "
