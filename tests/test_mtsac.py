@@ -87,6 +87,11 @@ def test_save_load_round_trips_the_policy(run_dir, tmp_path):
         with pytest.warns(UserWarning, match="empty replay"):
             restore(stale, payload, RunDir.open(stale_run))
         assert stale.replay_buffer.size() == 0
+        # without its replay, a resumed run acts with its policy but updates only once the replay holds
+        # learning_starts (60) transitions: 40 vector steps of 2 tasks, updates from the 30th on
+        n_updates = stale._n_updates
+        stale.learn(total_timesteps=80, reset_num_timesteps=False, log_interval=None)
+        assert stale.replay_buffer.size() == 40 and stale._n_updates == n_updates + 11
     finally:
         env.close()
     restored = model.policy.state_dict()

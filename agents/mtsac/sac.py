@@ -33,6 +33,10 @@ class MultiTaskSAC(SAC):
         self.aug_pad = int(aug_pad)
         self.alpha_lr = float(alpha_lr)
         self.last_losses: dict[str, float] = {}
+        # no update until the replay holds this many transitions (summed over the tasks); set when a
+        # run resumes without its replay, so that it refills before learning (SB3's learning_starts
+        # counts env steps since the run began, and would update on an almost empty buffer)
+        self.replay_warmup = 0
         super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -66,6 +70,8 @@ class MultiTaskSAC(SAC):
         return critic.extract_features(obs, critic.features_extractor)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.replay_buffer.size() * self.n_envs < self.replay_warmup:  # type: ignore[union-attr]
+            return  # refilling the replay of a resumed run (the policy acts meanwhile)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         history: dict[str, list[float]] = {"actor": [], "critic": [], "alpha_loss": [], "q": [], "entropy": []}

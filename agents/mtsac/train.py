@@ -155,6 +155,7 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
     model.ent_coef_optimizer.load_state_dict(payload["optimizers"]["temperature"])
     model.num_timesteps = int(payload["step"])
     model._n_updates = int(payload["extra"]["n_updates"])
+    restored = False
     if payload["extra"].get("replay_step") == payload["step"] and replay_path(run).exists():
         with np.load(replay_path(run)) as data:
             # the replay is written just before the checkpoint: a crash between the two leaves a newer one
@@ -162,12 +163,15 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
                 model.replay_buffer.load_state({k: data[k] for k in data.files})
                 # learn resets the env: the saved newest transition's episode ends there
                 model.replay_buffer.truncate_last()
+                restored = True
             else:
                 warnings.warn(
                     f"{replay_path(run)} is of step {int(data['checkpoint_step'])}, the checkpoint of step "
                     f"{payload['step']}: resuming with an empty replay",
                     stacklevel=2,
                 )
+    if not restored:  # an empty replay (save_replay: false, or a stale one): refill it before updating
+        model.replay_warmup = model.learning_starts
     restore_rng_state(payload["rng"])
 
 
