@@ -140,16 +140,29 @@ def test_resume_continues_and_refuses_another_config(run_dir, tmp_path):
         train(cfg, run_dir)
 
 
+def _state(policy) -> dict[str, th.Tensor]:
+    return {k: v.clone() for k, v in policy.state_dict().items()}
+
+
+def _same(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
+    return all(th.equal(a[k], b[k]) for k in a)
+
+
 def test_adapt_fine_tunes_every_parameter(run_dir):
     base = load_agent(run_dir)
-    before = {k: v.clone() for k, v in base.policy.state_dict().items()}
+    before = _state(base.policy)
     learner = base.clone()
     env = compenv.make("door-open", size=32)
     try:
         learner.adapt(compenv.get_task("door-open"), env, 60)
+        snapshot = learner.clone()  # what evaluate_adaptation evaluates at budget 60
+        at_60 = _state(snapshot.policy)
         learner.adapt(compenv.get_task("door-open"), env, 30)  # continues the same fine-tuning
     finally:
         env.close()
+    # the clone taken at 60 steps did not move with the learner
+    assert _same(_state(snapshot.policy), at_60) and not _same(_state(learner.policy), at_60)
+    assert snapshot.adapted_steps == 60
     assert learner.adapted_steps == 90 and learner._adapt_model.num_timesteps == 90
     # the env was reset between the two calls: step 60 ended the first episode (a truncation)
     replay = learner._adapt_model.replay_buffer
@@ -159,6 +172,34 @@ def test_adapt_fine_tunes_every_parameter(run_dir):
     changed = {k.split(".")[0] + "." + k.split(".")[1] for k in after if not th.equal(after[k], before[k])}
     assert {"actor.latent_pi", "critic.qf0", "critic.features_extractor"} <= changed
     assert all(th.equal(v, base.policy.state_dict()[k]) for k, v in before.items()), "adapt changed the base agent"
+    # another task starts again from the checkpoint (5 steps < adapt_learning_starts: no update yet)
+    other = compenv.make("door-close", size=32)
+    try:
+        learner.adapt(compenv.get_task("door-close"), other, 5)
+    finally:
+        other.close()
+    assert learner.adapted_steps == 5 and _same(_state(learner.policy), before)
+
+
+def test_adapt_follows_the_env_seed_not_the_config_seed(run_dir):
+    """The env handed to adapt was reset with the protocol's seed: the fine-tuning keeps it (its frames
+    and the random actions of adapt_learning_starts depend on it), and one seed gives one run."""
+    base = load_agent(run_dir)
+    runs = []
+    for seed in (1, 1, 2):
+        learner = base.clone()
+        env = compenv.make("door-open", size=32)
+        try:
+            env.reset(seed=seed)
+            learner.adapt("door-open", env, 4)
+        finally:
+            env.close()
+        replay = learner._adapt_model.replay_buffer
+        runs.append((replay.pixels[:4, 0].copy(), replay.actions[:4, 0].copy()))
+    (frames1, actions1), (frames1b, actions1b), (frames2, actions2) = runs
+    assert np.array_equal(frames1, frames1b) and np.array_equal(actions1, actions1b)
+    assert not np.array_equal(frames1[0], frames2[0]), "the env was reset with another seed than the protocol's"
+    assert not np.allclose(actions1, actions2)
 
 
 def test_adapt_cli_runs_the_adaptation_protocol(run_dir, tmp_path):

@@ -38,7 +38,9 @@ class MTSACAgent:
         self._tokens: np.ndarray | None = None
         self._adapt_model: Any = None
         self._adapt_task: str | None = None
-        self.adapted_steps = 0  # fine-tuning steps taken by adapt (0 for the checkpoint as trained)
+        # the checkpoint's policy, never trained here: every new task's fine-tuning starts from it
+        self._base_policy = policy
+        self.adapted_steps = 0  # fine-tuning steps behind self.policy (0 for the checkpoint as trained)
 
     def describe(self) -> str:
         """The agent and the config keys that define it, without the run path, seed or step, so that
@@ -51,9 +53,15 @@ class MTSACAgent:
         )
 
     def clone(self) -> MTSACAgent:
-        """A copy for another env or another test task: shares the (read-only) policy; ``adapt`` copies it."""
+        """A snapshot for another env or another test task, acting as this agent acts now.
+
+        It shares ``self.policy``, which nothing changes in place (``adapt`` trains its own model and
+        ends with a copy of its policy), so the snapshot stays as it is while this agent adapts on. It
+        does not carry the fine-tuning state (replay, optimizers): ``adapt`` on a clone starts a new
+        fine-tuning from the checkpoint.
+        """
         other = copy.copy(self)
-        other._tokens, other._adapt_model, other._adapt_task, other.adapted_steps = None, None, None, 0
+        other._tokens, other._adapt_model, other._adapt_task = None, None, None
         return other
 
     def reset(self, task: compenv.TaskSpec) -> None:
@@ -95,8 +103,13 @@ class MTSACAgent:
         """Fine-tune every parameter on ``task`` for ``steps`` environment steps of ``env``.
 
         Repeated calls on the same task continue the same fine-tuning (replay and optimizers
-        kept), so ``compenv.evaluate_adaptation``'s budgets are cumulative.
+        kept), so ``compenv.evaluate_adaptation``'s budgets are cumulative; a call on another task
+        starts a new fine-tuning from the checkpoint's policy. ``env`` keeps the seed it was reset
+        with (the protocol's), and the RNGs of the fine-tuning (global numpy/torch/random, random
+        actions) are seeded from ``env``'s generator, so each task and budget gets its own stream.
         """
+        from stable_baselines3.common.utils import set_random_seed
+
         from agents.mtsac.envs import SuiteVecEnv, TokenObservation
         from agents.mtsac.train import build_model
 
@@ -114,6 +127,8 @@ class MTSACAgent:
                 f"adapt: this MT-SAC checkpoint needs {self.cfg.size}x{self.cfg.size} pixels, the env gives "
                 f"{pixels_shape}; make the env with size={self.cfg.size}"
             )
+        # drawn before SB3 resets the env (with no seed: it goes on from the protocol's reset seed)
+        seed = int(env.unwrapped.np_random.integers(2**31 - 1))
         vec = gym.vector.SyncVectorEnv([lambda: wrapped], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         venv = SuiteVecEnv(vec, [task.name])
         if self._adapt_model is None or self._adapt_task != task.name:
@@ -124,20 +139,36 @@ class MTSACAgent:
                 n_temperatures=1,
                 buffer_size=cfg.adapt_buffer_size,
                 learning_starts=cfg.adapt_learning_starts,
+                seeded=False,
             )
-            model.policy.load_state_dict(copy.deepcopy(self.policy.state_dict()))
+            model.policy.load_state_dict(copy.deepcopy(self._base_policy.state_dict()))
             if self.log_temperatures is not None:  # start from the train tasks' mean temperature
                 with th.no_grad():
                     model.log_ent_coef.fill_(float(self.log_temperatures.mean()))
             self._adapt_model, self._adapt_task = model, task.name
+            self.adapted_steps = 0
             reset = True
         else:
             self._adapt_model.set_env(venv)  # learn resets it: the last episode ends where it stopped
             self._adapt_model.replay_buffer.truncate_last()
             reset = False
+        set_random_seed(seed)
+        self._adapt_model.action_space.seed(seed)  # SB3's random actions before adapt_learning_starts
         self._adapt_model.learn(total_timesteps=int(steps), reset_num_timesteps=reset, log_interval=None)
-        self.policy = self._adapt_model.policy
+        # a copy: the fine-tuned model trains on at the next call, clones taken now must not change
+        self.policy = _policy_copy(self._adapt_model.policy, self.cfg)
         self.adapted_steps += int(steps)
+
+
+def _policy_copy(policy: Any, cfg: MTSACConfig) -> Any:
+    """A new policy (in eval mode) with ``policy``'s parameters (a deepcopy fails on SB3's cached tensors)."""
+    from agents.mtsac.networks import MTSACPolicy
+    from agents.mtsac.train import policy_kwargs
+
+    other = MTSACPolicy(policy.observation_space, policy.action_space, lambda _: cfg.lr, **policy_kwargs(cfg))
+    other.load_state_dict(policy.state_dict())
+    other.set_training_mode(False)
+    return other.to(policy.device)
 
 
 def load_agent(arg: str | os.PathLike, deterministic: bool = True) -> MTSACAgent:

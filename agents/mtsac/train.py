@@ -62,8 +62,13 @@ def build_model(
     n_temperatures: int,
     buffer_size: int | None = None,
     learning_starts: int | None = None,
+    seeded: bool = True,
 ) -> MultiTaskSAC:
-    """A ``MultiTaskSAC`` on ``env`` for ``cfg`` (``buffer_size`` and ``learning_starts`` in env steps)."""
+    """A ``MultiTaskSAC`` on ``env`` for ``cfg`` (``buffer_size`` and ``learning_starts`` in env steps).
+
+    ``seeded``: SB3 seeds the global RNGs, the action space and ``env`` with ``cfg.seed`` (training);
+    false: it seeds nothing and ``env`` keeps the seed it was reset with (the caller seeds the rest).
+    """
     episode_length = 500 // cfg.action_repeat
     return MultiTaskSAC(
         MTSACPolicy,
@@ -84,7 +89,7 @@ def build_model(
         replay_buffer_class=FrameReplayBuffer,
         replay_buffer_kwargs={"min_episode_length": max(2, episode_length)},
         policy_kwargs=policy_kwargs(cfg),
-        seed=cfg.seed,
+        seed=cfg.seed if seeded else None,
         device="auto",
         verbose=0,
     )
