@@ -1,13 +1,15 @@
-"""MT-SAC's replay (each frame stored once, next observations rebuilt, task-balanced) and augmentation."""
+"""MT-SAC's replay (each frame stored once, next observations rebuilt, task-balanced), augmentation, env success."""
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer
 
+from agents.mtsac.envs import SuiteVecEnv
 from agents.mtsac.networks import random_shift
 from agents.mtsac.replay import FrameReplayBuffer
 
@@ -170,3 +172,46 @@ def test_truncate_last_keeps_an_env_reset_out_of_the_old_episode(steps):
     index = done_buffer.final_index.copy()
     done_buffer.truncate_last()
     assert np.array_equal(done_buffer.final_index, index)
+
+
+class _LastStepSuccess(gym.Env):
+    """A 3-step episode of blank frames that succeeds at its last step only (or never)."""
+
+    observation_space = spaces.Dict(
+        {"pixels": spaces.Box(0, 255, (SIZE, SIZE, 3), dtype=np.uint8), "tokens": spaces.MultiDiscrete([20, 22])}
+    )
+    action_space = ACT_SPACE
+
+    def __init__(self, succeeds: bool):
+        self.succeeds, self.t = succeeds, 0
+
+    def _obs(self):
+        return {"pixels": np.full((SIZE, SIZE, 3), self.t, dtype=np.uint8), "tokens": np.array([1, 2])}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {"success": False}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), 0.0, False, self.t == 3, {"success": self.succeeds and self.t == 3}
+
+
+def test_a_success_at_the_last_step_counts():
+    """In SAME_STEP autoreset the info of a finished env is its reset's: the last step's success is
+    in final_info, and must reach the episode's ``is_success`` and the rollout statistics."""
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: _LastStepSuccess(True), lambda: _LastStepSuccess(False)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    env = SuiteVecEnv(vec, ["yes", "no"])
+    env.reset()
+    for _ in range(3):
+        env.step_async(np.zeros((2, 4), dtype=np.float32))
+        _, _, dones, infos = env.step_wait()
+    env.close()
+    assert dones.tolist() == [True, True]
+    assert [info["is_success"] for info in infos] == [True, False]
+    assert [info["success"] for info in infos] == [True, False]
+    assert [s for _, _, s in env.finished] == [True, False]

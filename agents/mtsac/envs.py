@@ -66,7 +66,12 @@ class SuiteVecEnv(VecEnv):
     def step_wait(self):
         obs, rewards, terminated, truncated, info = self.vec.step(self._actions)
         dones = np.logical_or(terminated, truncated)
-        success = np.asarray(info.get("success", np.zeros(self.num_envs)), dtype=bool)
+        success = np.array(info.get("success", np.zeros(self.num_envs)), dtype=bool)
+        # SAME_STEP autoreset: a finished env's info is its reset's; its last step's is in final_info
+        final_info = info.get("final_info", {})
+        if dones.any() and "success" in final_info:
+            last = np.asarray(final_info["success"], dtype=bool) & dones
+            success |= last & np.asarray(final_info.get("_success", dones), dtype=bool)
         self._episode_success |= success
         self._episode_return += rewards
         infos: list[dict[str, Any]] = [{"success": bool(s)} for s in success]
