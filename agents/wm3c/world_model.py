@@ -64,7 +64,9 @@ class State:
     def probs(self) -> torch.Tensor:
         return self.logits.softmax(-1)
 
-    def stack(states: list[State], dim: int = 1) -> State:  # type: ignore[misc]
+    @staticmethod
+    def stack(states: list[State], dim: int = 1) -> State:
+        """States of one time step each, stacked along ``dim`` (time)."""
         return State(*(torch.stack([getattr(s, f) for s in states], dim) for f in ("deter", "stoch", "logits")))
 
 
