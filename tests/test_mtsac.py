@@ -39,6 +39,27 @@ def test_presets_load_and_reject_unknown_keys():
         load_config(MTSACConfig, PRESETS_FILE, "tiny", ["size=2"])
 
 
+def test_describe_names_every_key_that_shapes_the_policy():
+    """Report.merge compares describe(): ablations must differ, seeds of one config must not."""
+
+    def describe(*overrides: str) -> str:
+        return MTSACAgent(None, load_config(MTSACConfig, PRESETS_FILE, "tiny", list(overrides))).describe()
+
+    base = describe()
+    for key in ("per_task_temperature=false", "aug_pad=0", "lr=1e-3", "tau=0.05", "init_temperature=1.0"):
+        assert describe(key) != base, key
+    for key in ("action_repeat=1", "encoder.token_dim=4", "adapt_buffer_size=500", "gamma=0.9", "alpha_lr=1e-3"):
+        assert describe(key) != base, key
+    assert describe("seed=3", "log_every=7", "torch_threads=2", "checkpoint_every=9") == base
+    from agents.common import config_to_dict
+    from agents.mtsac.protocol import NOT_DESCRIBED
+
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny")
+    keys = [k for k, v in config_to_dict(cfg).items() if not isinstance(v, dict)] + ["encoder.channels"]
+    missing = [k for k in keys if k not in NOT_DESCRIBED and f"{k}=" not in base]
+    assert not missing, f"describe() leaves out {missing}"
+
+
 def test_tiny_run_writes_its_report(run_dir):
     for name in ("run.json", "config.yaml", "checkpoint.pt", "replay.npz", "metrics.jsonl", "metrics.csv"):
         assert (run_dir / name).exists(), name

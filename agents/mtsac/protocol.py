@@ -17,7 +17,40 @@ import numpy as np
 import torch as th
 
 import compenv
+from agents.common import config_to_dict
 from agents.mtsac.config import MTSACConfig
+
+#: config keys left out of :meth:`MTSACAgent.describe`: they do not change the learned policy
+NOT_DESCRIBED = frozenset(
+    {
+        "seed",
+        "test_tasks",
+        "vectorization_mode",
+        "torch_threads",
+        "log_every",
+        "eval_every",
+        "eval_episodes",
+        "final_eval_episodes",
+        "checkpoint_every",
+        "save_replay",
+    }
+)
+
+
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(str(v) for v in value) + "]"
+    return "all" if value is None else str(value)
 
 
 class MTSACAgent:
@@ -43,14 +76,12 @@ class MTSACAgent:
         self.adapted_steps = 0  # fine-tuning steps behind self.policy (0 for the checkpoint as trained)
 
     def describe(self) -> str:
-        """The agent and the config keys that define it, without the run path, seed or step, so that
-        the reports of several seeds of one config merge (``compenv.Report.merge`` compares this)."""
-        cfg = self.cfg
-        steps = f"{cfg.steps // 1000}k" if cfg.steps >= 1000 else str(cfg.steps)
-        return (
-            f"mtsac({steps} steps, {cfg.size}x{cfg.size}, hidden {list(cfg.hidden)}, "
-            f"encoder {cfg.encoder.layers}x{cfg.encoder.channels}, batch {cfg.batch_size})"
-        )
+        """The agent and every config key that shapes its policy (training and fine-tuning), so that
+        ``compenv.Report.merge`` (which compares this) merges the seeds of one config and refuses to
+        merge ablations; without the run path and the keys that do not change what is learned
+        (:data:`NOT_DESCRIBED`: the seed, the test tasks, logging, evaluation, checkpointing, threads)."""
+        items = _flat(config_to_dict(self.cfg))
+        return "mtsac(" + ", ".join(f"{k}={_short(v)}" for k, v in items.items() if k not in NOT_DESCRIBED) + ")"
 
     def clone(self) -> MTSACAgent:
         """A snapshot for another env or another test task, acting as this agent acts now.
@@ -142,7 +173,9 @@ class MTSACAgent:
                 seeded=False,
             )
             model.policy.load_state_dict(copy.deepcopy(self._base_policy.state_dict()))
-            if self.log_temperatures is not None:  # start from the train tasks' mean temperature
+            if (
+                self.log_temperatures is not None
+            ):  # start from the train tasks' geometric-mean temperature (mean of the logs)
                 with th.no_grad():
                     model.log_ent_coef.fill_(float(self.log_temperatures.mean()))
             self._adapt_model, self._adapt_task = model, task.name
