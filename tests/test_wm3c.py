@@ -76,10 +76,15 @@ def test_unknown_key_and_bad_value_are_errors():
         load_wm3c_config("huge")
 
 
-def test_every_loss_term_is_finite_and_logged():
-    model, cfg = _model("tiny", encoder="mlp")
-    total, metrics, _ = model.loss(_batch(model), step=cfg.mine_maximize_after + 1)
+@pytest.mark.parametrize("unimix", [0.01, 0.0])
+def test_every_loss_term_is_finite_and_logged(unimix):
+    model, cfg = _model("tiny", encoder="mlp", unimix=unimix)
+    # sequences that start mid-episode (no is_first at t=0) and a large raw logit: no NaN anywhere
+    batch = _batch(model)
+    batch["is_first"][:, 0] = 0
+    total, metrics, _ = model.loss(batch, step=cfg.mine_maximize_after + 1)
     assert torch.isfinite(total)
+    assert torch.isfinite(model._logits(torch.full((2, model.stoch_dim * cfg.classes), 200.0))).all()
     for key in (
         "loss/rep",
         "loss/obs",

@@ -184,9 +184,10 @@ class WorldModel(nn.Module):
 
     def _logits(self, raw: torch.Tensor) -> torch.Tensor:
         shape = (*raw.shape[:-1], self.stoch_dim, self.cfg.classes)
+        if self.cfg.unimix <= 0:  # log_softmax: log(softmax) underflows to -inf, and the KL to NaN
+            return raw.reshape(shape).log_softmax(-1)
         probs = raw.reshape(shape).softmax(-1)
-        if self.cfg.unimix > 0:
-            probs = (1 - self.cfg.unimix) * probs + self.cfg.unimix / self.cfg.classes
+        probs = (1 - self.cfg.unimix) * probs + self.cfg.unimix / self.cfg.classes
         return torch.log(probs)
 
     @staticmethod
@@ -382,8 +383,14 @@ class WorldModel(nn.Module):
             if not cfg.mine_past:
                 prev = prev[..., :0]
             onehot = token_onehot(batch["tokens"], max(self.token_vocab)).unsqueeze(1).expand(b, t_len, self.m, -1)
-            n = min(b * t_len, cfg.mine_samples)
-            pick = torch.randperm(b * t_len, device=comp.device)[:n]  # a random subset of the (b, t) samples
+            # samples whose s_{t-1} is known: not the first step of a batch sequence, unless it starts an episode
+            known = batch["is_first"].reshape(b, t_len).bool().clone()
+            known[:, 1:] = True
+            if not cfg.mine_past:
+                known[:] = True  # no s_{t-1} in the conditioning: every step serves
+            candidates = known.reshape(-1).nonzero().squeeze(1)
+            n = min(candidates.numel(), cfg.mine_samples)
+            pick = candidates[torch.randperm(candidates.numel(), device=comp.device)[:n]]  # a random subset
             perm = torch.randperm(n, device=comp.device)
             label, x, shared = build_inputs(
                 onehot.reshape(b * t_len, self.m, -1)[pick],
