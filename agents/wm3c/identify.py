@@ -5,7 +5,8 @@
 2. **Block R^2 on train tasks**: on held-out train-task episodes, read out each component's block
    (the posterior class probabilities of its stochastic variables, see
    :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized baseline) and
-   regress every true component on every block (``compenv.block_r2``).
+   regress every true component on every block (``compenv.block_r2``, with fit and held-out sets
+   and CV folds that keep each episode whole, so neighbouring steps never straddle a split).
 3. **Imagination R^2 on the 3 unseen test tasks**: the posterior of the first observation only, then
    the transition model under the episode's actions and the test task's tokens, no further
    observations; each imagined block is mapped to the true component by a regressor fitted on
@@ -114,8 +115,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     est = posterior_blocks(model, eval_data, names)
     true = eval_ro.blocks()
     kind = "factorized" if cfg.factorized else "unfactorized baseline"
+    episodes = eval_ro.episode_ids()  # fit/eval sets and CV folds keep episodes whole
     block = compenv.block_r2(
-        est, true, fit_size=cfg.fit_size, eval_size=cfg.eval_size, seed=cfg.seed, label=f"{kind}, train tasks"
+        est,
+        true,
+        fit_size=cfg.fit_size,
+        eval_size=cfg.eval_size,
+        seed=cfg.seed,
+        label=f"{kind}, train tasks",
+        groups=episodes,
     )
     h = cfg.imagine_horizon
     imagined = imagined_blocks(model, test_data, h, names)
@@ -129,6 +137,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         fit_size=cfg.fit_size,
         seed=cfg.seed,
         label=f"{kind}, unseen test tasks",
+        fit_groups=episodes,
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
