@@ -93,6 +93,10 @@ def _num(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
+#: Stamp entries that may differ between reports merged into one; the merged stamp lists them.
+MERGE_RECORDED = ("versions", "render", "episodes_per_task", "vectorization_mode", "num_envs")
+
+
 @dataclass
 class Report:
     """Episodes of one agent on a split (one or both phases, one or more seeds) and their summary.
@@ -252,7 +256,9 @@ class Report:
         """One report from several (seeds, or the train and test phases) of the same split and agent.
 
         Refuses reports of different split digests, agents or environment settings, or that hold
-        the same episode twice.
+        the same episode twice. Package versions, renderer and run settings may differ: the merged
+        stamp keeps the first report's and lists every distinct value under ``stamp["mixed"]``, and
+        :meth:`table` says so.
         """
         reports = list(reports)
         if not reports:
@@ -291,12 +297,26 @@ class Report:
         stamp["phases"] = sorted({p for r in reports for p in r.stamp.get("phases", [])})
         stamp["seeds"] = sorted({s for r in reports for s in r.stamp.get("seeds", [])})
         stamp["merged_from"] = [r.stamp.get("source") for r in reports]
+        # conditions that may differ between mergeable reports: kept, and listed when they do
+        mixed = {}
+        for key in MERGE_RECORDED:
+            values = []
+            for r in reports:
+                if key in r.stamp and r.stamp[key] not in values:
+                    values.append(r.stamp[key])
+            if len(values) > 1:
+                mixed[key] = values
+        if mixed:
+            stamp["mixed"] = mixed
         return cls(split=split, episodes=episodes, stamp=stamp)
 
     # ------------------------------------------------------------------------ text
     def table(self) -> str:
         """Per-task and aggregate results as a plain-text table."""
         lines = [f"{'task':24s} {'kind':14s} {'success':>8s} {'95% CI':>14s} {'return':>9s} {'episodes':>8s}"]
+        if self.stamp.get("mixed"):
+            listed = "; ".join(f"{k}: {v}" for k, v in self.stamp["mixed"].items())
+            lines.insert(0, f"note: merged from reports that differ in {listed}")
         for task, row in self.per_task().items():
             lo, hi = row["ci"]
             lines.append(

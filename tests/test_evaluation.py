@@ -157,6 +157,11 @@ def test_merge_seeds_and_refuse_mixtures():
         Report.merge([a, _report({"door-open": [1]}, {"door-open": "train"}, seed=2, agent="b")])
     with pytest.raises(ReportError, match="appears twice"):
         Report.merge([a, a])
+    assert "mixed" not in merged.stamp
+    b.stamp["versions"], a.stamp["versions"] = {"metaworld": "3.0.0"}, {"metaworld": "3.1.1"}
+    mixed = Report.merge([a, b])
+    assert mixed.stamp["mixed"] == {"versions": [{"metaworld": "3.1.1"}, {"metaworld": "3.0.0"}]}
+    assert mixed.table().startswith("note: merged from reports that differ in versions")
 
 
 def test_report_files_are_written(expert_report, tmp_path):
