@@ -165,3 +165,11 @@ class WithPlainDefault:
 def test_a_partial_nested_override_keeps_a_plain_default():
     cfg = config_from_dict(WithPlainDefault, {"inner": {"act": "relu"}})
     assert cfg.inner == Inner(width=16, act="relu")
+
+
+def test_require_at_least_names_the_key_and_its_bound():
+    from agents.common import require_at_least
+
+    require_at_least(Inner(width=1), 1, ("width",))
+    with pytest.raises(ConfigError, match=r"model.width must be >= 1, got 0"):
+        require_at_least(Inner(width=0), 1, ("width",), prefix="model.")

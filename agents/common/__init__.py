@@ -14,6 +14,7 @@ from agents.common.config import (
     load_config,
     load_presets,
     parse_overrides,
+    require_at_least,
 )
 from agents.common.plots import plot_curves
 from agents.common.run import MetricLogger, RunDir, RunDirError
@@ -32,6 +33,7 @@ __all__ = [
     "load_presets",
     "parse_overrides",
     "plot_curves",
+    "require_at_least",
     "restore_rng_state",
     "rng_state",
     "save_checkpoint",

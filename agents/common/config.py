@@ -33,6 +33,7 @@ __all__ = [
     "load_config",
     "load_presets",
     "parse_overrides",
+    "require_at_least",
 ]
 
 
@@ -246,6 +247,14 @@ def load_config(
     if preset not in presets:
         raise ConfigError(f"unknown preset {preset!r}; known: {', '.join(presets)}")
     return config_from_dict(cls, _merge(presets[preset], parse_overrides(overrides)))
+
+
+def require_at_least(cfg: Any, minimum: int, names: Sequence[str], prefix: str = "") -> None:
+    """For a config's ``__post_init__``: a :class:`ConfigError` naming the first of ``names`` below ``minimum``."""
+    for name in names:
+        value = getattr(cfg, name)
+        if value < minimum:
+            raise ConfigError(f"{prefix}{name} must be >= {minimum}, got {value!r}")
 
 
 def config_diff(expected: Mapping[str, Any], found: Mapping[str, Any], prefix: str = "") -> list[str]:

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from agents.common import require_at_least
+
 PRESETS_FILE = Path(__file__).with_name("presets.yaml")
 PRESETS = ("paper", "small", "tiny")
 
@@ -20,9 +22,7 @@ class EncoderConfig:
     token_dim: int = 16  # the multi-hot tokens (verb, object) go through Linear -> this many features
 
     def __post_init__(self) -> None:
-        for name in ("channels", "layers", "features_dim", "token_dim"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"encoder.{name} must be >= 1, got {getattr(self, name)}")
+        require_at_least(self, 1, ("channels", "layers", "features_dim", "token_dim"), prefix="encoder.")
 
 
 @dataclass
@@ -63,12 +63,9 @@ class MTSACConfig:
 
     def __post_init__(self) -> None:
         positive = ("size", "action_repeat", "steps", "buffer_size", "batch_size", "train_freq", "gradient_steps")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("torch_threads", "learning_starts", "log_every", "eval_every", "checkpoint_every", "aug_pad"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        require_at_least(self, 1, positive)
+        non_negative = ("torch_threads", "learning_starts", "log_every", "eval_every", "checkpoint_every", "aug_pad")
+        require_at_least(self, 0, non_negative)
         if not 0 < self.tau <= 1:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not 0 <= self.gamma < 1:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from agents.common import ConfigError, load_config
+from agents.common import ConfigError, load_config, require_at_least
 
 PRESETS_FILE = Path(__file__).with_name("presets.yaml")
 
@@ -93,17 +93,12 @@ class WM3CConfig:
             "mine_hidden mine_updates mine_samples batch_size batch_length steps episodes eval_episodes episode_length "
             "imagine_horizon fit_size eval_size log_every checkpoint_every"
         ).split()
-        for name in positive:
-            value = getattr(self, name)
-            if value < 1:
-                raise ConfigError(f"{name} must be >= 1, got {value!r}")
+        require_at_least(self, 1, positive)
         non_negative = (
             "rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep free_bits sparsity_warmup "
             "mine_optimize_after mine_maximize_after mine_minimize_after mi_anneal_steps eval_every"
         ).split()
-        for name in non_negative:
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        require_at_least(self, 0, non_negative)
         if not 0 <= self.unimix < 1:
             raise ConfigError(f"unimix must be in [0, 1), got {self.unimix!r}")
         if not 0 <= self.sparsity_rate < 1:
