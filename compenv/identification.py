@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from compenv._checks import int_at_least
 from compenv._io import atomic_write_bytes, atomic_write_text
 
 DEFAULT_FIT_SIZE = 2000
@@ -75,15 +76,8 @@ def _check_grid(alphas: Sequence[float], gamma_scales: Sequence[float], cv: int)
         raise ValueError(f"alphas must be a non-empty list of numbers > 0, got {alphas}")
     if not gamma_scales or min(gamma_scales) <= 0:
         raise ValueError(f"gamma_scales must be a non-empty list of numbers > 0, got {gamma_scales}")
-    if not isinstance(cv, (int, np.integer)) or isinstance(cv, bool) or cv < 2:
-        raise ValueError(f"cv must be an int >= 2 (folds of the cross-validation), got {cv!r}")
-    return alphas, gamma_scales, int(cv)
-
-
-def _check_size(name: str, value: Any) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
+    cv = int_at_least("cv", cv, 2)  # folds of the cross-validation
+    return alphas, gamma_scales, cv
 
 
 def _standardizer(fit: np.ndarray, what: str, name: str, allow_constant: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -451,7 +445,7 @@ def block_r2(
     """
     est_blocks, true_blocks = _as_blocks(estimated, "estimated"), _as_blocks(true, "true")
     (n,) = _same_leading([("estimated", est_blocks), ("true", true_blocks)], axes=1)
-    fit_size, eval_size = _check_size("fit_size", fit_size), _check_size("eval_size", eval_size)
+    fit_size, eval_size = int_at_least("fit_size", fit_size, 1), int_at_least("eval_size", eval_size, 1)
     alphas, gamma_scales, cv = _check_grid(alphas, gamma_scales, cv)
     group_ids = _check_groups(groups, n)
     rng = np.random.default_rng(seed)
@@ -561,7 +555,7 @@ def imagination_r2(
                     f"{ima_blocks[name].shape[-1]} imagined"
                 )
     matched = _pairs(list(fit_est), list(fit_tru), pairs)
-    fit_size = _check_size("fit_size", fit_size)
+    fit_size = int_at_least("fit_size", fit_size, 1)
     alphas, gamma_scales, cv = _check_grid(alphas, gamma_scales, cv)
     if n < 2 * cv:
         raise ValueError(f"{n} fit samples are too few for {cv}-fold CV (need >= {2 * cv})")

@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from compenv._checks import int_at_least
 from compenv.catalog import TaskSpec, get_family, get_task
 from compenv.splits import Split, load_split
 
@@ -74,9 +75,7 @@ def latent_blocks(latents: np.ndarray) -> dict[str, np.ndarray]:
 
 # ------------------------------------------------------------------------------------ config
 def _positive_int(name: str, value: Any) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
+    return int_at_least(name, value, 1)
 
 
 @dataclass(frozen=True)
@@ -128,8 +127,7 @@ class SynthConfig:
         object.__setattr__(self, "embedding_dims", tuple(_positive_int("each embedding_dims entry", d) for d in dims))
         object.__setattr__(self, "hidden_dim", _positive_int("hidden_dim", self.hidden_dim))
         object.__setattr__(self, "mixing_layers", _positive_int("mixing_layers", self.mixing_layers))
-        if not isinstance(self.burn_in, (int, np.integer)) or isinstance(self.burn_in, bool) or self.burn_in < 0:
-            raise ValueError(f"burn_in must be an int >= 0, got {self.burn_in!r}")
+        int_at_least("burn_in", self.burn_in, 0)
         checks = {
             "persistence": (self.persistence, 0.0, 1.0, "[0, 1)"),
             "cross_coupling": (self.cross_coupling, 0.0, np.inf, ">= 0"),
@@ -226,9 +224,7 @@ class SynthProcess:
     """
 
     def __init__(self, process_seed: int = 0, config: SynthConfig | Mapping[str, Any] | None = None):
-        if not isinstance(process_seed, (int, np.integer)) or isinstance(process_seed, bool) or process_seed < 0:
-            raise ValueError(f"process_seed must be a non-negative int, got {process_seed!r}")
-        self.process_seed = int(process_seed)
+        self.process_seed = int_at_least("process_seed", process_seed, 0)
         self.config = cfg = SynthConfig.from_overrides(config)
         rng = np.random.default_rng([self.process_seed, 0x5E7])
         self.components: tuple[_ComponentTransition, ...] = tuple(
@@ -444,9 +440,7 @@ def _cached_process(process_seed: int, config: SynthConfig) -> SynthProcess:
 
 def get_process(process_seed: int = 0, config: SynthConfig | Mapping[str, Any] | None = None) -> SynthProcess:
     """The process of ``process_seed`` (cached: every env and rollout of one seed shares one world)."""
-    if not isinstance(process_seed, (int, np.integer)) or isinstance(process_seed, bool) or process_seed < 0:
-        raise ValueError(f"process_seed must be a non-negative int, got {process_seed!r}")
-    return _cached_process(int(process_seed), SynthConfig.from_overrides(config))
+    return _cached_process(int_at_least("process_seed", process_seed, 0), SynthConfig.from_overrides(config))
 
 
 # ------------------------------------------------------------------------------------ assumption 5
