@@ -224,6 +224,11 @@ class _Result:
         """The result saved by :meth:`save_json`."""
         return cls.from_dict(json.loads(Path(path).read_text()))
 
+    @property
+    def _label_suffix(self) -> str:
+        """`` (label)`` for titles, or nothing without a label."""
+        return f" ({self.label})" if self.label else ""  # type: ignore[attr-defined]
+
     def __str__(self) -> str:
         return self.table()
 
@@ -296,7 +301,7 @@ class BlockR2(_Result):
 
     def table(self) -> str:
         """The matrix as a text table: rows estimated blocks, columns true blocks, then the sizes."""
-        head = f"block R^2{f' ({self.label})' if self.label else ''}: rows estimated, columns true"
+        head = f"block R^2{self._label_suffix}: rows estimated, columns true"
         sizes = f"fit {self.fit_size}, eval {self.eval_size} of {self.n_samples} samples, {self.cv}-fold CV"
         sizes += ", split by episode" if self.grouped else ", split by sample"
         summary = ""
@@ -315,7 +320,7 @@ class BlockR2(_Result):
         ax.set_ylabel("estimated block")
         for (i, j), value in np.ndenumerate(self.matrix):
             ax.text(j, i, f"{value:.2f}", ha="center", va="center", color="white" if value < 0.6 else "black")
-        ax.set_title(title or f"block $R^2${f' ({self.label})' if self.label else ''}")
+        ax.set_title(title or f"block $R^2${self._label_suffix}")
         fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
         return _save_png(fig, path) if path is not None else fig
 
@@ -348,7 +353,7 @@ class ImaginationR2(_Result):
     def table(self) -> str:
         """Rows are (estimated -> true) pairs, columns horizon steps (1 = first imagined step)."""
         rows = [f"{e}->{t}" for e, t in zip(self.estimated, self.true, strict=True)]
-        head = f"imagination R^2{f' ({self.label})' if self.label else ''} per horizon step"
+        head = f"imagination R^2{self._label_suffix} per horizon step"
         sizes = (
             f"regressor fit on {self.fit_size} of {self.n_fit_samples} samples, {self.cv}-fold CV; "
             f"{self.episodes} episodes"
@@ -368,7 +373,7 @@ class ImaginationR2(_Result):
         ax.set_ylim(min(0.0, float(self.matrix.min())), 1.02)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        ax.set_title(title or f"imagination $R^2${f' ({self.label})' if self.label else ''}")
+        ax.set_title(title or f"imagination $R^2${self._label_suffix}")
         return _save_png(fig, path) if path is not None else fig
 
 
