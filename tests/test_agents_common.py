@@ -108,6 +108,9 @@ def test_metric_logger_writes_jsonl_csv_tensorboard_and_trims_on_resume(tmp_path
     assert [r["step"] for r in run.metrics()] == [0, 1, 2]
     png = plot_curves(run.metrics(), run.plots_dir / "curves.png", smooth=2)
     assert png.read_bytes()[:4] == b"\x89PNG"
+    plot_curves(run.metrics(), run.plots_dir / "some.png", keys=["loss/rep", "loss/never_logged"])  # absent: skipped
+    with pytest.raises(ValueError, match="no metrics to plot"):
+        plot_curves(run.metrics(), run.plots_dir / "none.png", keys=["loss/never_logged"])
 
 
 def test_checkpoint_round_trip_and_refusals(tmp_path):

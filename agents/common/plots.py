@@ -22,6 +22,7 @@ def plot_curves(
 ) -> Path:
     """One panel per key (default: every key but ``step``), value against step, written as PNG.
 
+    Keys that no row holds are left out (a run logs only the terms its switches turn on).
     ``smooth`` > 1 overlays a moving average of that many points over the raw curve.
     """
     import matplotlib
@@ -32,7 +33,7 @@ def plot_curves(
 
     if keys is None:
         keys = sorted({k for r in rows for k in r} - {"step"})
-    keys = list(keys)
+    keys = [k for k in keys if any(k in r for r in rows)]
     if not keys:
         raise ValueError("no metrics to plot")
     cols = min(3, len(keys))

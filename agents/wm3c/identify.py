@@ -143,25 +143,21 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     block.plot(run.path / "block_r2.png")
     imagination.save_json(run.path / "imagination_r2.json")
     imagination.plot(run.path / "imagination_r2.png")
+    loss_keys = (
+        "loss/total",
+        "loss/rep",
+        "loss/obs",
+        "loss/reward",
+        "loss/trans",
+        "loss/kl_dyn",
+        "loss/mi",
+        "loss/spar",
+        "mine/max_mean",
+        "mine/min_mean",
+        "mask/obs_ratio",
+        "mask/reward_ratio",
+    )
     rows = run.metrics()
-    loss_keys = [
-        k
-        for k in (
-            "loss/total",
-            "loss/rep",
-            "loss/obs",
-            "loss/reward",
-            "loss/trans",
-            "loss/kl_dyn",
-            "loss/mi",
-            "loss/spar",
-            "mine/max_mean",
-            "mine/min_mean",
-            "mask/obs_ratio",
-            "mask/reward_ratio",
-        )
-        if any(k in r for r in rows)
-    ]
     plot_curves(rows, run.plots_dir / "losses.png", keys=loss_keys, smooth=5)
     summary = {
         "run": str(run.path),

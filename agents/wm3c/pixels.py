@@ -110,8 +110,7 @@ def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = Fals
     if sp.family != "metaworld":
         raise ValueError(f"split {sp.name!r} is of family {sp.family!r}; pretrain needs a Meta-World split")
     torch.manual_seed(cfg.seed)
-    config = {**config_to_dict(cfg)}
-    run = RunDir.create(out, agent=AGENT, config=config, resume=resume, ignore_keys=RESUMABLE_KEYS)
+    run = RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=RESUMABLE_KEYS)
     data_file = run.path / "episodes.npz"
     if resume and data_file.exists():
         data = dict(np.load(data_file))
@@ -123,13 +122,8 @@ def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = Fals
     model, index = _model_for(cfg, sp)
     compenv.atomic_write_text(run.path / "split.json", json.dumps({"split": sp.name, "task_index": index}) + "\n")
     metrics = fit(model, to_sequences(data, index), cfg, run, resume=resume, progress=progress)
-    rows = run.metrics()
-    keys = [
-        k
-        for k in ("loss/total", "loss/rep", "loss/obs", "loss/reward", "loss/trans", "loss/mi", "loss/spar")
-        if any(k in r for r in rows)
-    ]
-    plot_curves(rows, run.plots_dir / "losses.png", keys=keys)
+    keys = ("loss/total", "loss/rep", "loss/obs", "loss/reward", "loss/trans", "loss/mi", "loss/spar")
+    plot_curves(run.metrics(), run.plots_dir / "losses.png", keys=keys)
     return {"run": run, "metrics": metrics, "episodes": len(data["tasks"])}
 
 
