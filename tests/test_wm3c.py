@@ -105,6 +105,50 @@ def test_every_loss_term_is_finite_and_logged(unimix):
     assert all(p.grad is None for p in model.mine.parameters())
 
 
+@pytest.mark.parametrize("features", ["probs", "sample"])
+def test_mi_term_reaches_the_representation_model_with_either_feature_kind(features):
+    # only the MI term in the loss: its gradient must reach the posterior (straight-through for samples)
+    model, cfg = _model(
+        "tiny", encoder="mlp", mine_features=features, rep_scale=0.0, trans_scale=0.0, sparsity_scale=0.0
+    )
+    step = cfg.mine_maximize_after + cfg.mi_anneal_steps
+    assert model.schedules(step)["mi_coef"] == pytest.approx(cfg.mi_scale)
+    total, metrics, extras = model.loss(_batch(model, b=4, t=6), step=step)
+    assert metrics["loss/mi"] != 0.0 and torch.isfinite(total)
+    label, x, _, _ = extras["mine_inputs"]
+    comp = x[..., : model.stoch_dim * cfg.classes]
+    if features == "sample":  # the estimators see one-hot codes (up to straight-through rounding)
+        assert torch.allclose(comp, comp.round(), atol=1e-6)
+    else:
+        assert ((comp > 0) & (comp < 1)).any()
+    total.backward()
+    grad = model.post_out.weight.grad
+    assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("kind", ["standardize", "whiten"])
+def test_identify_normalizes_observations_with_the_train_statistics(kind):
+    from compenv import synthetic
+
+    from agents.wm3c.identify import observation_normalizer, rollouts_to_sequences
+
+    ro = synthetic.rollouts("synthetic", "train", episodes=24, length=10, seed=0)
+    normalizer = observation_normalizer(ro.observations, kind)
+    obs = rollouts_to_sequences(ro, {}, synthetic.N_ACTIONS, normalizer).obs.double().reshape(-1, 6)
+    assert torch.allclose(obs.mean(0), torch.zeros(6, dtype=torch.float64), atol=1e-4)
+    cov = torch.cov(obs.T, correction=0)
+    if kind == "whiten":  # identity covariance
+        assert torch.allclose(cov, torch.eye(6, dtype=torch.float64), atol=1e-3)
+    else:  # unit variances, correlations kept
+        assert torch.allclose(cov.diagonal(), torch.ones(6, dtype=torch.float64), atol=1e-3)
+        assert (cov - torch.diag(cov.diagonal())).abs().max() > 0.1
+    assert observation_normalizer(ro.observations, "none") is None
+    raw = rollouts_to_sequences(ro, {}, synthetic.N_ACTIONS)
+    assert torch.equal(raw.obs, torch.as_tensor(ro.observations, dtype=torch.float32))
+    with pytest.raises(ValueError, match="unknown observation normalization 'pca'"):
+        observation_normalizer(ro.observations, "pca")
+
+
 def test_overfitting_a_fixed_batch_drives_the_representation_loss_down():
     model, _ = _model("tiny", encoder="mlp", lr=3e-3)
     opts = model.make_optimizers()
@@ -275,9 +319,21 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 0
     summary = json.loads((out / "identification.json").read_text())
     assert np.asarray(summary["block_r2"]).shape == (3, 3)
+    assert summary["block_features"] == "mode" and summary["other_features"]["block_features"] == "probs"
+    assert np.asarray(summary["other_features"]["block_r2"]).shape == (3, 3)
     assert len(summary["imagination_r2_mean"]) == 5
-    for name in ("block_r2.png", "imagination_r2.png", "plots/losses.png", "checkpoint.pt", "metrics.csv"):
+    for name in (
+        "block_r2.png",
+        "block_r2_probs.json",
+        "imagination_r2.png",
+        "plots/losses.png",
+        "checkpoint.pt",
+        "metrics.csv",
+    ):
         assert (out / name).exists(), name
+    assert main(["summarize", str(out), "--out", str(tmp_path / "summary.json")]) == 0
+    table = (tmp_path / "summary.md").read_text()
+    assert "| factorized | mode | 0 |" in table and "With probs features instead, factorized" in table
     # the same folder again without --resume is refused
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 2
     assert main(["identify", "--preset", "tiny", "--set", "bogus=1", "--out", str(tmp_path / "x")]) == 2

@@ -45,6 +45,15 @@ class WM3CConfig:
     # whether the representation model reads the token embedding e_i (the paper's q(c_i | h_t, e_i, ...))
     posterior_tokens: bool = True
     reward_bins: int = 255
+    # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
+    # applied to every split before symlog: "none", "standardize" (each dim by its mean and std) or
+    # "whiten" (ZCA: zero mean, identity covariance; CompSynth's observation covariance has principal
+    # standard deviations from 0.04 to 1.7, so reconstruction would neglect whole latent directions)
+    obs_normalize: Literal["none", "standardize", "whiten"] = "none"
+    # identify: the features of each estimated block scored by block R^2: the "mode" (one-hot most
+    # likely class of each variable, the discrete state the decoders and transition see) or the
+    # posterior class "probs"; the other kind is scored too and reported beside it
+    block_features: Literal["mode", "probs"] = "mode"
     # ---- world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar
     rep_scale: float = 1.0  # alpha
     trans_scale: float = 1.0  # lambda
@@ -59,6 +68,10 @@ class WM3CConfig:
     # ---- MINE
     mine_hidden: int = 128
     mine_past: bool = True  # condition the estimators on s_{t-1}, a_{t-1} (the paper's tau = 1); false: tau = 0
+    # what the estimators read of c_k,t: the posterior class "probs" or the one-hot "sample" the
+    # decoders receive (straight-through gradients), which leaves no room to hide information in
+    # small probability changes that the decoders never see
+    mine_features: Literal["probs", "sample"] = "probs"
     mine_updates: int = 1  # estimator steps per world-model update (they must keep up with the latents)
     mine_samples: int = 512  # (batch, time) samples per update fed to the estimators
     mine_lr: float = 1e-4

@@ -3,10 +3,16 @@
 1. Generate random-policy rollouts of the 24 train tasks of split ``synthetic`` and train the world
    model offline on them (:func:`agents.wm3c.train.fit`).
 2. **Block R^2 on train tasks**: on held-out train-task episodes, read out each component's block
-   (the posterior class probabilities of its stochastic variables, see
-   :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized baseline) and
-   regress every true component on every block (``compenv.block_r2``, with fit and held-out sets
-   and CV folds that keep each episode whole, so neighbouring steps never straddle a split).
+   (see :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized
+   baseline) and regress every true component on every block (``compenv.block_r2``, with fit and
+   held-out sets and CV folds that keep each episode whole, so neighbouring steps never straddle a
+   split). ``block_features`` says what a block is: ``mode`` (default), the one-hot most likely
+   class of each of the component's stochastic variables, i.e. the discrete code the decoders and
+   the transition model read; or ``probs``, the posterior class probabilities. The other kind is
+   scored too (``block_r2_<kind>.json``, ``other_features`` in the summary). They differ: the
+   probabilities are smooth functions of the whole observation, and a kernel regressor on
+   standardized features reads a component out of probability changes far too small to alter any
+   sample, information the model itself never passes on.
 3. **Imagination R^2 on the 3 unseen test tasks**: the posterior of the first observation only, then
    the transition model under the episode's actions and the test task's tokens, no further
    observations; each imagined block is mapped to the true component by a regressor fitted on
@@ -15,7 +21,8 @@
    a regressor fitted on one lies off the other (R^2 far below 0 in our runs), while the modes of
    both live on the same one-hot corners.
 
-Outputs in the run folder: ``block_r2.json/.png``, ``imagination_r2.json/.png``,
+Outputs in the run folder: ``block_r2.json/.png`` (and ``block_r2_<other kind>.json/.png``),
+``imagination_r2.json/.png``,
 ``identification.json`` (summary), ``plots/losses.png``, the metric logs and the checkpoint.
 """
 
@@ -36,18 +43,44 @@ from agents.wm3c.world_model import WorldModel
 
 SPLIT = "synthetic"
 
-__all__ = ["identify", "rollouts_to_sequences"]
+__all__ = ["identify", "observation_normalizer", "rollouts_to_sequences"]
 
 
-def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int) -> Sequences:
-    """CompSynth :class:`Rollouts` in the model's convention (``T + 1`` steps per episode)."""
+def observation_normalizer(observations: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(mean, matrix)`` with which ``(obs - mean) @ matrix`` normalizes ``observations (..., d)``.
+
+    ``kind``: ``"none"`` (returns None), ``"standardize"`` (``matrix`` diagonal, one over each dim's
+    std) or ``"whiten"`` (ZCA, ``matrix = C^{-1/2}`` of the covariance ``C``: zero mean, identity
+    covariance, and the closest such map to the identity).
+    """
+    if kind == "none":
+        return None
+    flat = np.asarray(observations, dtype=np.float64).reshape(-1, np.shape(observations)[-1])
+    mean = flat.mean(0)
+    if kind == "standardize":
+        return mean, np.diag(1.0 / (flat.std(0) + 1e-8))
+    if kind == "whiten":
+        values, vectors = np.linalg.eigh(np.cov(flat, rowvar=False, bias=True))
+        return mean, (vectors / np.sqrt(values + 1e-8)) @ vectors.T
+    raise ValueError(f"unknown observation normalization {kind!r}; allowed: none, standardize, whiten")
+
+
+def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int, normalizer=None) -> Sequences:
+    """CompSynth :class:`Rollouts` in the model's convention (``T + 1`` steps per episode).
+
+    ``normalizer``: ``(mean, matrix)`` of :func:`observation_normalizer` (None: raw observations).
+    """
     e, t = ro.actions.shape
+    obs = ro.observations
+    if normalizer is not None:
+        obs = (obs - normalizer[0]) @ normalizer[1]
+    obs = torch.as_tensor(obs, dtype=torch.float32)
     prev_action = torch.zeros(e, t + 1, n_actions)
     prev_action[:, 1:] = F.one_hot(torch.as_tensor(ro.actions), n_actions).float()
     reward = torch.zeros(e, t + 1)
     reward[:, 1:] = torch.as_tensor(ro.rewards)
     return Sequences(
-        obs=torch.as_tensor(ro.observations, dtype=torch.float32),
+        obs=obs,
         prev_action=prev_action,
         reward=reward,
         cont=torch.ones(e, t + 1),
@@ -105,32 +138,37 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     train_ro = synthetic.rollouts(SPLIT, "train", cfg.episodes, cfg.episode_length, seed=cfg.seed)
     eval_ro = synthetic.rollouts(SPLIT, "train", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 10_000)
     test_ro = synthetic.rollouts(SPLIT, "test", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 20_000)
-    data = rollouts_to_sequences(train_ro, task_index, n_actions)
+    normalizer = observation_normalizer(train_ro.observations, cfg.obs_normalize)
+    data = rollouts_to_sequences(train_ro, task_index, n_actions, normalizer)
     model = WorldModel(cfg, (synthetic.OBS_DIM,), n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
     fit(model, data, cfg, run, resume=resume, progress=progress)
 
     names = synthetic.COMPONENTS
-    eval_data = rollouts_to_sequences(eval_ro, task_index, n_actions)
-    test_data = rollouts_to_sequences(test_ro, task_index, n_actions)
-    est = posterior_blocks(model, eval_data, names)
+    eval_data = rollouts_to_sequences(eval_ro, task_index, n_actions, normalizer)
+    test_data = rollouts_to_sequences(test_ro, task_index, n_actions, normalizer)
     true = eval_ro.blocks()
     kind = "factorized" if cfg.factorized else "unfactorized baseline"
     episodes = eval_ro.episode_ids()  # fit/eval sets and CV folds keep episodes whole
-    block = compenv.block_r2(
-        est,
-        true,
-        fit_size=cfg.fit_size,
-        eval_size=cfg.eval_size,
-        seed=cfg.seed,
-        label=f"{kind}, train tasks",
-        groups=episodes,
-    )
+    est = {kind_: posterior_blocks(model, eval_data, names, mode=kind_ == "mode") for kind_ in ("mode", "probs")}
+    other = "probs" if cfg.block_features == "mode" else "mode"
+    blocks = {
+        features: compenv.block_r2(
+            est[features],
+            true,
+            fit_size=cfg.fit_size,
+            eval_size=cfg.eval_size,
+            seed=cfg.seed,
+            label=f"{kind}, train tasks, {features} features",
+            groups=episodes,
+        )
+        for features in (cfg.block_features, other)
+    }
+    block = blocks[cfg.block_features]
     h = cfg.imagine_horizon
     imagined = imagined_blocks(model, test_data, h, names)
     imagined_true = {c: b[:, 1 : h + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
-    est_mode = posterior_blocks(model, eval_data, names, mode=True)
     imagination = compenv.imagination_r2(
-        est_mode,
+        est["mode"],
         true,
         imagined,
         imagined_true,
@@ -141,6 +179,8 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
+    blocks[other].save_json(run.path / f"block_r2_{other}.json")
+    blocks[other].plot(run.path / f"block_r2_{other}.png")
     imagination.save_json(run.path / "imagination_r2.json")
     imagination.plot(run.path / "imagination_r2.png")
     loss_keys = (
@@ -164,12 +204,19 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "factorized": cfg.factorized,
         "seed": cfg.seed,
         "steps": int(model.step),
+        "block_features": cfg.block_features,
         "block_r2": block.matrix.tolist(),
         "diagonal": block.diagonal.tolist(),
         "diagonal_min": float(block.diagonal.min()),
         "off_diagonal_mean": block.off_diagonal_mean,
         "off_diagonal_max": block.off_diagonal_max,
         "imagination_r2_mean": imagination.mean.tolist(),
+        "other_features": {
+            "block_features": other,
+            "block_r2": blocks[other].matrix.tolist(),
+            "diagonal": blocks[other].diagonal.tolist(),
+            "off_diagonal_mean": blocks[other].off_diagonal_mean,
+        },
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},
     }

@@ -40,11 +40,17 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     groups: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
         groups.setdefault("factorized" if run["factorized"] else "unfactorized", []).append(run)
+    for name, group in groups.items():
+        features = {r.get("block_features", "probs") for r in group}
+        if len(features) > 1:
+            raise ValueError(f"the {name} runs were scored with different block features {sorted(features)}")
     out: dict[str, Any] = {}
     for name, group in groups.items():
         mats = np.asarray([r["block_r2"] for r in group])
         ima = np.asarray([r["imagination_r2_mean"] for r in group])
+        other = [r["other_features"] for r in group if "other_features" in r]
         out[name] = {
+            "block_features": group[0].get("block_features", "probs"),
             "runs": [r["run"] for r in group],
             "seeds": [r["seed"] for r in group],
             "steps": [r["steps"] for r in group],
@@ -59,15 +65,21 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "imagination_last": _stat(ima[:, -1]),
             "target_met": [bool(r["target_met"]) for r in group],
         }
+        if len(other) == len(group):  # the same matrix with the other kind of block features
+            out[name]["other_features"] = {
+                "block_features": other[0]["block_features"],
+                "diagonal_min": _stat([min(o["diagonal"]) for o in other]),
+                "off_diagonal_mean": _stat([o["off_diagonal_mean"] for o in other]),
+            }
     return out
 
 
 def markdown(summary: dict[str, Any]) -> str:
     """The summary as markdown tables."""
     lines = [
-        "| variant | seeds | diagonal min | diagonal mean | off-diagonal mean | off-diagonal max | "
+        "| variant | block features | seeds | diagonal min | diagonal mean | off-diagonal mean | off-diagonal max | "
         "imagination R^2 step 1 | step 5 | last step | target met |",
-        "|---" * 10 + "|",
+        "|---" * 11 + "|",
     ]
     for name, s in summary.items():
 
@@ -76,10 +88,18 @@ def markdown(summary: dict[str, Any]) -> str:
 
         met = sum(s["target_met"])
         lines.append(
-            f"| {name} | {', '.join(map(str, s['seeds']))} | {f('diagonal_min')} | {f('diagonal_mean')} | "
+            f"| {name} | {s['block_features']} | {', '.join(map(str, s['seeds']))} | {f('diagonal_min')} | {f('diagonal_mean')} | "
             f"{f('off_diagonal_mean')} | {f('off_diagonal_max')} | {f('imagination_step1')} | "
             f"{f('imagination_step5')} | {f('imagination_last')} | {met}/{len(s['target_met'])} |"
         )
+    for name, s in summary.items():
+        if "other_features" in s:
+            o = s["other_features"]
+            lines.append(
+                f"\nWith {o['block_features']} features instead, {name}: diagonal min "
+                f"{o['diagonal_min']['mean']:.3f} +- {o['diagonal_min']['std']:.3f}, off-diagonal mean "
+                f"{o['off_diagonal_mean']['mean']:.3f} +- {o['off_diagonal_mean']['std']:.3f}."
+            )
     for name, s in summary.items():
         lines += [
             "",

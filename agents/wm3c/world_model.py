@@ -15,7 +15,8 @@ components run as one batched op:
   the total allowance equals the baseline's);
 - decoders (observation, two-hot reward, Bernoulli continuation) read ``[m_o * h, z, task z]``,
   where the masks act on the deterministic part ``h = (h_1, ..., h_m)`` only;
-- MINE constraints (:mod:`agents.wm3c.mine`) on the posterior probabilities of each component.
+- MINE constraints (:mod:`agents.wm3c.mine`) on each component's posterior: its class
+  probabilities or (``mine_features: sample``) the straight-through one-hot sample.
 
 ``factorized: false`` is the DreamerV3-like baseline: one component of ``m * deter`` units and
 ``m * stoch`` variables, no token embeddings, no task embedding, no MI terms (masks follow
@@ -23,7 +24,7 @@ their own switch).
 
 **Estimated blocks** (:meth:`WorldModel.component_features`): block ``i`` is the posterior (or,
 when imagining, prior) class probabilities of component ``i``'s ``stoch`` variables, ``stoch *
-classes`` features. For the baseline, the ``m * stoch`` variables of its one latent are cut into
+classes`` features, or with ``mode=True`` the one-hot most likely class of each variable. For the baseline, the ``m * stoch`` variables of its one latent are cut into
 ``m`` equal contiguous slices of ``stoch`` variables each, the paper's comparison.
 """
 
@@ -377,7 +378,10 @@ class WorldModel(nn.Module):
         extras: dict[str, Any] = {"post": post, "prior": prior}
         if cfg.use_mi:
             b, t_len = batch["prev_action"].shape[:2]
-            comp = self.component_features(post)  # (B, T, m, S*K), with gradients
+            if cfg.mine_features == "sample":
+                comp = post.stoch.reshape(b, t_len, self.m, -1)  # straight-through one-hot samples
+            else:
+                comp = self.component_features(post)  # (B, T, m, S*K), with gradients
             prev = torch.cat([torch.zeros_like(comp[:, :1]), comp[:, :-1]], 1).detach()  # s_{t-1}, stop-gradient
             prev = prev * (1.0 - batch["is_first"].float()).reshape(b, t_len, 1, 1)
             if not cfg.mine_past:
