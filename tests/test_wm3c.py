@@ -58,6 +58,11 @@ def test_shapes_for_each_preset(preset):
     assert out["obs"].shape == batch["obs"].shape
     assert out["reward"].shape == out["cont"].shape == (2, 2)
     assert model.component_features(post).shape == (2, 2, 3, cfg.stoch * cfg.classes)
+    mode = model.component_features(post, "mode")
+    assert mode.shape == (2, 2, 3, cfg.stoch * cfg.classes) and set(mode.unique().tolist()) <= {0.0, 1.0}
+    assert model.component_features(post, "state").shape == (2, 2, 3, cfg.deter + cfg.stoch * cfg.classes)
+    with pytest.raises(ValueError, match="unknown component feature kind 'deter'"):
+        model.component_features(post, "deter")
 
 
 def test_paper_preset_matches_the_table():
@@ -259,6 +264,9 @@ def test_ablation_switches_change_the_parameter_set():
     assert model.groups == 1 and model.deter_dim == 3 * cfg.deter and model.stoch_dim == 3 * cfg.stoch
     post, _ = model.observe(*(_batch(model)[k] for k in ("obs", "prev_action", "is_first", "tokens")))
     assert model.component_features(post).shape[-2:] == (3, cfg.stoch * cfg.classes)  # 3 contiguous slices
+    state = model.component_features(post, "state")
+    assert state.shape[-2:] == (3, cfg.deter + cfg.stoch * cfg.classes)
+    assert torch.equal(state[..., 1, : cfg.deter], post.deter[..., 0, cfg.deter : 2 * cfg.deter])
 
 
 def test_two_hot_encodes_the_symlog_value():
@@ -319,12 +327,14 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 0
     summary = json.loads((out / "identification.json").read_text())
     assert np.asarray(summary["block_r2"]).shape == (3, 3)
-    assert summary["block_features"] == "mode" and summary["other_features"]["block_features"] == "probs"
-    assert np.asarray(summary["other_features"]["block_r2"]).shape == (3, 3)
+    assert summary["block_features"] == "state" and summary["imagination_features"] == "state"
+    assert sorted(summary["by_features"]) == ["mode", "probs", "state"]
+    assert summary["by_features"]["state"]["block_r2"] == summary["block_r2"]
     assert len(summary["imagination_r2_mean"]) == 5
     for name in (
         "block_r2.png",
         "block_r2_probs.json",
+        "block_r2_mode.json",
         "imagination_r2.png",
         "plots/losses.png",
         "checkpoint.pt",
@@ -333,7 +343,7 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
         assert (out / name).exists(), name
     assert main(["summarize", str(out), "--out", str(tmp_path / "summary.json")]) == 0
     table = (tmp_path / "summary.md").read_text()
-    assert "| factorized | mode | 0 |" in table and "With probs features instead, factorized" in table
+    assert "| factorized | state | 0 |" in table and "With probs features instead, factorized" in table
     # the same folder again without --resume is refused
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 2
     assert main(["identify", "--preset", "tiny", "--set", "bogus=1", "--out", str(tmp_path / "x")]) == 2

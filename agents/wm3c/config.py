@@ -50,10 +50,11 @@ class WM3CConfig:
     # "whiten" (ZCA: zero mean, identity covariance; CompSynth's observation covariance has principal
     # standard deviations from 0.04 to 1.7, so reconstruction would neglect whole latent directions)
     obs_normalize: Literal["none", "standardize", "whiten"] = "none"
-    # identify: the features of each estimated block scored by block R^2: the "mode" (one-hot most
-    # likely class of each variable, the discrete state the decoders and transition see) or the
-    # posterior class "probs"; the other kind is scored too and reported beside it
-    block_features: Literal["mode", "probs"] = "mode"
+    # identify: the features of each estimated block scored by block R^2 (WorldModel.component_features):
+    # "state" (the component's deterministic state and the one-hot most likely class of each of its
+    # stochastic variables), "mode" (those one-hots alone) or "probs" (the posterior class
+    # probabilities); the other kinds are scored too and reported beside it
+    block_features: Literal["state", "mode", "probs"] = "state"
     # ---- world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar
     rep_scale: float = 1.0  # alpha
     trans_scale: float = 1.0  # lambda

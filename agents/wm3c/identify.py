@@ -6,20 +6,22 @@
    (see :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized
    baseline) and regress every true component on every block (``compenv.block_r2``, with fit and
    held-out sets and CV folds that keep each episode whole, so neighbouring steps never straddle a
-   split). ``block_features`` says what a block is: ``mode`` (default), the one-hot most likely
-   class of each of the component's stochastic variables, i.e. the discrete code the decoders and
-   the transition model read; or ``probs``, the posterior class probabilities. The other kind is
-   scored too (``block_r2_<kind>.json``, ``other_features`` in the summary). They differ: the
-   probabilities are smooth functions of the whole observation, and a kernel regressor on
-   standardized features reads a component out of probability changes far too small to alter any
-   sample, information the model itself never passes on.
+   split). ``block_features`` says what a block is (:meth:`WorldModel.component_features`):
+   ``state`` (default), the component's deterministic state ``h_i`` and the one-hot most likely
+   class of each of its stochastic variables, i.e. the component's whole latent as the decoders and
+   the transition model read it; ``mode``, those one-hots alone; ``probs``, the posterior class
+   probabilities. All three are scored (``block_r2_<kind>.json``, ``by_features`` in the summary).
+   They differ: ``h_i`` holds the predictable part of ``c_i``, the one-hots the rest; and the
+   probabilities are smooth functions of the whole observation, from which a kernel regressor on
+   standardized features reads any component out of probability changes far too small to alter a
+   single sample, information the model itself never passes on.
 3. **Imagination R^2 on the 3 unseen test tasks**: the posterior of the first observation only, then
    the transition model under the episode's actions and the test task's tokens, no further
    observations; each imagined block is mapped to the true component by a regressor fitted on
-   train-task posteriors (``compenv.imagination_r2``). Both sides use the *most likely class* of
-   each variable (one-hot): prior probabilities are spread out where posterior ones are sharp, and
-   a regressor fitted on one lies off the other (R^2 far below 0 in our runs), while the modes of
-   both live on the same one-hot corners.
+   train-task posteriors (``compenv.imagination_r2``). Both sides use the same features, with the
+   *most likely class* of each variable (one-hot) in place of probabilities: prior probabilities
+   are spread out where posterior ones are sharp, and a regressor fitted on one lies off the other
+   (R^2 far below 0 in our runs), while the modes of both live on the same one-hot corners.
 
 Outputs in the run folder: ``block_r2.json/.png`` (and ``block_r2_<other kind>.json/.png``),
 ``imagination_r2.json/.png``,
@@ -91,31 +93,35 @@ def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int, normal
 
 @torch.no_grad()
 def posterior_blocks(
-    model: WorldModel, data: Sequences, names: tuple[str, ...], mode: bool = False, chunk: int = 64
-) -> dict:
-    """Each component's posterior block on every step of ``data``: ``{name: (E * T, d)}`` (``mode``: one-hot)."""
+    model: WorldModel, data: Sequences, names: tuple[str, ...], kinds=WorldModel.FEATURE_KINDS, chunk: int = 64
+) -> dict[str, dict[str, np.ndarray]]:
+    """Each component's posterior block on every step of ``data``, per feature kind: ``{kind: {name: (E * T, d)}}``."""
     model.eval()
-    out = []
+    out: dict[str, list[torch.Tensor]] = {kind: [] for kind in kinds}
     for i in range(0, len(data), chunk):
         sl = slice(i, i + chunk)
         is_first = torch.zeros(data.obs[sl].shape[:2])
         is_first[:, 0] = 1
         post, _ = model.observe(data.obs[sl], data.prev_action[sl], is_first, data.tokens[sl], sample=False)
-        out.append(model.component_features(post, mode=mode))
-    feats = torch.cat(out).reshape(-1, model.m, out[0].shape[-1]).numpy()
-    return {name: feats[:, k] for k, name in enumerate(names)}
+        for kind in kinds:
+            out[kind].append(model.component_features(post, kind))
+    result = {}
+    for kind, parts in out.items():
+        feats = torch.cat(parts).reshape(-1, model.m, parts[0].shape[-1]).numpy()
+        result[kind] = {name: feats[:, k] for k, name in enumerate(names)}
+    return result
 
 
 @torch.no_grad()
-def imagined_blocks(model: WorldModel, data: Sequences, horizon: int, names: tuple[str, ...]) -> dict:
-    """Blocks imagined from the first observation only: ``{name: (E, horizon, d)}``."""
+def imagined_blocks(model: WorldModel, data: Sequences, horizon: int, names: tuple[str, ...], kind: str) -> dict:
+    """Blocks (features ``kind``) imagined from the first observation only: ``{name: (E, horizon, d)}``."""
     model.eval()
     e = len(data)
     is_first = torch.ones(e, 1)
     post, _ = model.observe(data.obs[:, :1], data.prev_action[:, :1], is_first, data.tokens, sample=False)
     start = type(post)(post.deter[:, -1], post.stoch[:, -1], post.logits[:, -1])
     prior = model.imagine(start, data.prev_action[:, 1 : horizon + 1], data.tokens, sample=False)
-    feats = model.component_features(prior, mode=True).numpy()  # (E, H, m, d)
+    feats = model.component_features(prior, kind).numpy()  # (E, H, m, d)
     return {name: feats[:, :, k] for k, name in enumerate(names)}
 
 
@@ -149,8 +155,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     true = eval_ro.blocks()
     kind = "factorized" if cfg.factorized else "unfactorized baseline"
     episodes = eval_ro.episode_ids()  # fit/eval sets and CV folds keep episodes whole
-    est = {kind_: posterior_blocks(model, eval_data, names, mode=kind_ == "mode") for kind_ in ("mode", "probs")}
-    other = "probs" if cfg.block_features == "mode" else "mode"
+    est = posterior_blocks(model, eval_data, names)
     blocks = {
         features: compenv.block_r2(
             est[features],
@@ -161,14 +166,16 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
             label=f"{kind}, train tasks, {features} features",
             groups=episodes,
         )
-        for features in (cfg.block_features, other)
+        for features in WorldModel.FEATURE_KINDS
     }
     block = blocks[cfg.block_features]
     h = cfg.imagine_horizon
-    imagined = imagined_blocks(model, test_data, h, names)
+    # probabilities of imagined priors are spread out where posterior ones are sharp: imagine with modes
+    imagine_kind = "mode" if cfg.block_features == "probs" else cfg.block_features
+    imagined = imagined_blocks(model, test_data, h, names, imagine_kind)
     imagined_true = {c: b[:, 1 : h + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
     imagination = compenv.imagination_r2(
-        est["mode"],
+        est[imagine_kind],
         true,
         imagined,
         imagined_true,
@@ -179,8 +186,10 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
-    blocks[other].save_json(run.path / f"block_r2_{other}.json")
-    blocks[other].plot(run.path / f"block_r2_{other}.png")
+    for features, result in blocks.items():
+        if features != cfg.block_features:
+            result.save_json(run.path / f"block_r2_{features}.json")
+            result.plot(run.path / f"block_r2_{features}.png")
     imagination.save_json(run.path / "imagination_r2.json")
     imagination.plot(run.path / "imagination_r2.png")
     loss_keys = (
@@ -210,12 +219,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "diagonal_min": float(block.diagonal.min()),
         "off_diagonal_mean": block.off_diagonal_mean,
         "off_diagonal_max": block.off_diagonal_max,
+        "imagination_features": imagine_kind,
         "imagination_r2_mean": imagination.mean.tolist(),
-        "other_features": {
-            "block_features": other,
-            "block_r2": blocks[other].matrix.tolist(),
-            "diagonal": blocks[other].diagonal.tolist(),
-            "off_diagonal_mean": blocks[other].off_diagonal_mean,
+        "by_features": {
+            features: {
+                "block_r2": result.matrix.tolist(),
+                "diagonal": result.diagonal.tolist(),
+                "off_diagonal_mean": result.off_diagonal_mean,
+            }
+            for features, result in blocks.items()
         },
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},

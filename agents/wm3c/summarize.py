@@ -35,6 +35,11 @@ def _stat(values: Sequence[float]) -> dict[str, float]:
     return {"mean": float(arr.mean()), "std": float(arr.std()), "min": float(arr.min()), "max": float(arr.max())}
 
 
+def _stat_rows(rows: Sequence[Sequence[float]]) -> dict[str, list[float]]:
+    arr = np.asarray(rows, dtype=float)
+    return {"mean": arr.mean(0).tolist(), "std": arr.std(0).tolist()}
+
+
 def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per variant: seeds, matrix mean/std, and the scalar statistics."""
     groups: dict[str, list[dict[str, Any]]] = {}
@@ -48,7 +53,8 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for name, group in groups.items():
         mats = np.asarray([r["block_r2"] for r in group])
         ima = np.asarray([r["imagination_r2_mean"] for r in group])
-        other = [r["other_features"] for r in group if "other_features" in r]
+        chosen = group[0].get("block_features", "probs")
+        kinds = [k for k in group[0].get("by_features", {}) if k != chosen and all(k in r.get("by_features", {}) for r in group)]
         out[name] = {
             "block_features": group[0].get("block_features", "probs"),
             "runs": [r["run"] for r in group],
@@ -65,12 +71,14 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "imagination_last": _stat(ima[:, -1]),
             "target_met": [bool(r["target_met"]) for r in group],
         }
-        if len(other) == len(group):  # the same matrix with the other kind of block features
-            out[name]["other_features"] = {
-                "block_features": other[0]["block_features"],
-                "diagonal_min": _stat([min(o["diagonal"]) for o in other]),
-                "off_diagonal_mean": _stat([o["off_diagonal_mean"] for o in other]),
+        out[name]["other_features"] = {  # the same runs scored with the other kinds of block features
+            kind: {
+                "diagonal_min": _stat([min(r["by_features"][kind]["diagonal"]) for r in group]),
+                "diagonal": _stat_rows([r["by_features"][kind]["diagonal"] for r in group]),
+                "off_diagonal_mean": _stat([r["by_features"][kind]["off_diagonal_mean"] for r in group]),
             }
+            for kind in kinds
+        }
     return out
 
 
@@ -93,11 +101,11 @@ def markdown(summary: dict[str, Any]) -> str:
             f"{f('imagination_step5')} | {f('imagination_last')} | {met}/{len(s['target_met'])} |"
         )
     for name, s in summary.items():
-        if "other_features" in s:
-            o = s["other_features"]
+        for kind, o in s.get("other_features", {}).items():
+            diag = " / ".join(f"{v:.3f}" for v in o["diagonal"]["mean"])
             lines.append(
-                f"\nWith {o['block_features']} features instead, {name}: diagonal min "
-                f"{o['diagonal_min']['mean']:.3f} +- {o['diagonal_min']['std']:.3f}, off-diagonal mean "
+                f"\nWith {kind} features instead, {name}: diagonal {diag} (min "
+                f"{o['diagonal_min']['mean']:.3f} +- {o['diagonal_min']['std']:.3f}), off-diagonal mean "
                 f"{o['off_diagonal_mean']['mean']:.3f} +- {o['off_diagonal_mean']['std']:.3f}."
             )
     for name, s in summary.items():

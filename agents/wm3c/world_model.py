@@ -24,8 +24,10 @@ their own switch).
 
 **Estimated blocks** (:meth:`WorldModel.component_features`): block ``i`` is the posterior (or,
 when imagining, prior) class probabilities of component ``i``'s ``stoch`` variables, ``stoch *
-classes`` features, or with ``mode=True`` the one-hot most likely class of each variable. For the baseline, the ``m * stoch`` variables of its one latent are cut into
-``m`` equal contiguous slices of ``stoch`` variables each, the paper's comparison.
+classes`` features, or the one-hot most likely class of each variable, or the component's
+deterministic state followed by those one-hots. For the baseline, the ``m * deter`` units and the
+``m * stoch`` variables of its one latent are cut into ``m`` equal contiguous slices each, the
+paper's comparison.
 """
 
 from __future__ import annotations
@@ -304,17 +306,27 @@ class WorldModel(nn.Module):
             "cont": torch.sigmoid(self.cont_head(feats["cont"])),
         }
 
-    def component_features(self, state: State, mode: bool = False) -> torch.Tensor:
-        """Estimated blocks ``(..., m, stoch * classes)``: class probabilities per component (see module doc).
+    #: what :meth:`component_features` can read out of a state as each component's block
+    FEATURE_KINDS = ("state", "mode", "probs")
 
-        ``mode``: the one-hot most likely class instead (used for imagined states, whose spread-out
-        prior probabilities lie off the posterior features the regressors are fitted on).
+    def component_features(self, state: State, kind: str = "probs") -> torch.Tensor:
+        """Estimated blocks ``(..., m, d)``, one per language component (see the module doc).
+
+        ``kind``: ``"probs"``, the class probabilities of the component's ``stoch`` variables;
+        ``"mode"``, the one-hot most likely class of each (the discrete code without sampling
+        noise); ``"state"``, the component's deterministic state followed by that mode. For the
+        baseline, its one latent is cut into ``m`` equal contiguous slices of each part.
         """
+        if kind not in self.FEATURE_KINDS:
+            raise ValueError(f"unknown component feature kind {kind!r}; allowed: {', '.join(self.FEATURE_KINDS)}")
         probs = state.probs()
-        if mode:
-            probs = F.one_hot(probs.argmax(-1), probs.shape[-1]).to(probs.dtype)
         lead = probs.shape[:-3]
-        return probs.reshape(*lead, self.m, -1)
+        if kind != "probs":
+            probs = F.one_hot(probs.argmax(-1), probs.shape[-1]).to(probs.dtype)
+        feats = probs.reshape(*lead, self.m, -1)
+        if kind == "state":
+            feats = torch.cat([state.deter.reshape(*lead, self.m, -1), feats], -1)
+        return feats
 
     # ------------------------------------------------------------------ losses
     def schedules(self, step: int) -> dict[str, float]:
