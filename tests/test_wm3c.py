@@ -133,9 +133,8 @@ def test_mi_term_reaches_the_representation_model_with_either_feature_kind(featu
 
 @pytest.mark.parametrize("kind", ["standardize", "whiten"])
 def test_identify_normalizes_observations_with_the_train_statistics(kind):
-    from compenv import synthetic
-
     from agents.wm3c.identify import observation_normalizer, rollouts_to_sequences
+    from compenv import synthetic
 
     ro = synthetic.rollouts("synthetic", "train", episodes=24, length=10, seed=0)
     normalizer = observation_normalizer(ro.observations, kind)

@@ -71,20 +71,38 @@ tiny:
   checkpoint_every: 10
   lr: 1.0e-3
 
-# `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations).
+# `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations). The choices below
+# that depart from `paper` were measured on CompSynth (docs/results.md, "What was tried"):
+# - obs_normalize whiten: the observations' principal standard deviations span 0.04 to 1.7, and an
+#   unweighted reconstruction neglects the latent directions the emission compresses;
+# - free_bits 0 and rep_scale 10: no free information below a threshold, and a reconstruction
+#   precise enough to carry the innovation of every component;
+# - MINE on the one-hot samples (mine_features sample), without s_{t-1} (mine_past false, tau = 0)
+#   and at scale 3: on the probabilities the world model hides information in changes the
+#   estimators miss, and with s_{t-1} (which reveals the tokens) the "minimize" term saturates;
+# - transition_inputs own: each component's transition reads only its own past, so that its
+#   deterministic state carries no other component (its block is [h_i, z_i]).
 synthetic:
   base: paper
   encoder: mlp
   deter: 32
-  stoch: 4
+  stoch: 8
   classes: 8
   hidden: 64
   units: 128
   layers: 2
   task_dim: 16
   token_dim: 16
+  transition_inputs: own
+  obs_normalize: whiten
+  free_bits: 0.0
+  rep_scale: 10.0
+  mi_scale: 3.0
   mine_hidden: 64
-  mine_lr: 3.0e-4
+  mine_lr: 1.0e-3
+  mine_updates: 3
+  mine_past: false
+  mine_features: sample
   batch_size: 32
   batch_length: 32
   lr: 1.0e-3

@@ -53,10 +53,10 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for name, group in groups.items():
         mats = np.asarray([r["block_r2"] for r in group])
         ima = np.asarray([r["imagination_r2_mean"] for r in group])
-        chosen = group[0].get("block_features", "probs")
-        kinds = [k for k in group[0].get("by_features", {}) if k != chosen and all(k in r.get("by_features", {}) for r in group)]
+        chosen = group[0].get("block_features", "probs")  # runs from before the choice scored probabilities
+        kinds = [k for k in group[0].get("by_features", {}) if k != chosen and all("by_features" in r for r in group)]
         out[name] = {
-            "block_features": group[0].get("block_features", "probs"),
+            "block_features": chosen,
             "runs": [r["run"] for r in group],
             "seeds": [r["seed"] for r in group],
             "steps": [r["steps"] for r in group],
@@ -96,7 +96,8 @@ def markdown(summary: dict[str, Any]) -> str:
 
         met = sum(s["target_met"])
         lines.append(
-            f"| {name} | {s['block_features']} | {', '.join(map(str, s['seeds']))} | {f('diagonal_min')} | {f('diagonal_mean')} | "
+            f"| {name} | {s['block_features']} | {', '.join(map(str, s['seeds']))} | "
+            f"{f('diagonal_min')} | {f('diagonal_mean')} | "
             f"{f('off_diagonal_mean')} | {f('off_diagonal_max')} | {f('imagination_step1')} | "
             f"{f('imagination_step5')} | {f('imagination_last')} | {met}/{len(s['target_met'])} |"
         )
