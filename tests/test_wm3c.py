@@ -110,8 +110,8 @@ def test_every_loss_term_is_finite_and_logged(unimix):
     assert all(p.grad is None for p in model.mine.parameters())
 
 
-@pytest.mark.parametrize("features", ["probs", "sample"])
-def test_mi_term_reaches_the_representation_model_with_either_feature_kind(features):
+@pytest.mark.parametrize("features", ["probs", "sample", "state"])
+def test_mi_term_reaches_the_representation_model_with_each_feature_kind(features):
     # only the MI term in the loss: its gradient must reach the posterior (straight-through for samples)
     model, cfg = _model(
         "tiny", encoder="mlp", mine_features=features, rep_scale=0.0, trans_scale=0.0, sparsity_scale=0.0
@@ -121,11 +121,14 @@ def test_mi_term_reaches_the_representation_model_with_either_feature_kind(featu
     total, metrics, extras = model.loss(_batch(model, b=4, t=6), step=step)
     assert metrics["loss/mi"] != 0.0 and torch.isfinite(total)
     label, x, _, _ = extras["mine_inputs"]
-    comp = x[..., : model.stoch_dim * cfg.classes]
-    if features == "sample":  # the estimators see one-hot codes (up to straight-through rounding)
-        assert torch.allclose(comp, comp.round(), atol=1e-6)
-    else:
+    codes = model.stoch_dim * cfg.classes
+    deter = cfg.deter if features == "state" else 0
+    assert x.shape[-1] == deter + codes + max(VOCAB)  # [c_k, l_k] per estimator
+    comp = x[..., deter : deter + codes]
+    if features == "probs":
         assert ((comp > 0) & (comp < 1)).any()
+    else:  # the estimators see one-hot codes (up to straight-through rounding)
+        assert torch.allclose(comp, comp.round(), atol=1e-6)
     total.backward()
     grad = model.post_out.weight.grad
     assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0

@@ -69,10 +69,11 @@ class WM3CConfig:
     # ---- MINE
     mine_hidden: int = 128
     mine_past: bool = True  # condition the estimators on s_{t-1}, a_{t-1} (the paper's tau = 1); false: tau = 0
-    # what the estimators read of c_k,t: the posterior class "probs" or the one-hot "sample" the
+    # what the estimators read of c_k,t: the posterior class "probs", the one-hot "sample" the
     # decoders receive (straight-through gradients), which leaves no room to hide information in
-    # small probability changes that the decoders never see
-    mine_features: Literal["probs", "sample"] = "probs"
+    # small probability changes that the decoders never see, or "state": the component's
+    # deterministic state followed by that sample
+    mine_features: Literal["probs", "sample", "state"] = "probs"
     mine_updates: int = 1  # estimator steps per world-model update (they must keep up with the latents)
     mine_samples: int = 512  # (batch, time) samples per update fed to the estimators
     mine_lr: float = 1e-4

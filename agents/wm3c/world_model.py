@@ -152,8 +152,9 @@ class WorldModel(nn.Module):
             self.masks = nn.ModuleDict({name: GatedMask(g * d) for name in ("obs", "reward", "cont")})
         if cfg.use_mi:
             vmax = max(self.token_vocab)
-            past = g * s * k + self.action_dim if cfg.mine_past else 0
-            self.mine = MINEGroup(m * m, vmax, s * k + vmax, past, cfg.mine_hidden, cfg.mine_ma_rate)
+            comp = s * k + (d if cfg.mine_features == "state" else 0)
+            past = g * comp + self.action_dim if cfg.mine_past else 0
+            self.mine = MINEGroup(m * m, vmax, comp + vmax, past, cfg.mine_hidden, cfg.mine_ma_rate)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ parameter groups
@@ -390,8 +391,10 @@ class WorldModel(nn.Module):
         extras: dict[str, Any] = {"post": post, "prior": prior}
         if cfg.use_mi:
             b, t_len = batch["prev_action"].shape[:2]
-            if cfg.mine_features == "sample":
+            if cfg.mine_features in ("sample", "state"):
                 comp = post.stoch.reshape(b, t_len, self.m, -1)  # straight-through one-hot samples
+                if cfg.mine_features == "state":
+                    comp = torch.cat([post.deter.reshape(b, t_len, self.m, -1), comp], -1)
             else:
                 comp = self.component_features(post)  # (B, T, m, S*K), with gradients
             prev = torch.cat([torch.zeros_like(comp[:, :1]), comp[:, :-1]], 1).detach()  # s_{t-1}, stop-gradient
