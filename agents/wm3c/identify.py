@@ -23,9 +23,9 @@
    are spread out where posterior ones are sharp, and a regressor fitted on one lies off the other
    (R^2 far below 0 in our runs), while the modes of both live on the same one-hot corners.
 
-Outputs in the run folder: ``block_r2.json/.png`` (and ``block_r2_<other kind>.json/.png``),
-``imagination_r2.json/.png``,
-``identification.json`` (summary), ``plots/losses.png``, the metric logs and the checkpoint.
+Outputs in the run folder: ``block_r2.json/.png`` (the chosen features) and
+``block_r2_<other kind>.json/.png``, ``imagination_r2.json/.png``, ``identification.json``
+(summary), ``plots/losses.png``, the metric logs and the checkpoint.
 """
 
 from __future__ import annotations

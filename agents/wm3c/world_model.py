@@ -16,7 +16,8 @@ components run as one batched op:
 - decoders (observation, two-hot reward, Bernoulli continuation) read ``[m_o * h, z, task z]``,
   where the masks act on the deterministic part ``h = (h_1, ..., h_m)`` only;
 - MINE constraints (:mod:`agents.wm3c.mine`) on each component's posterior: its class
-  probabilities or (``mine_features: sample``) the straight-through one-hot sample.
+  probabilities, or (``mine_features``) the straight-through one-hot sample (``sample``), or the
+  deterministic state followed by that sample (``state``).
 
 ``factorized: false`` is the DreamerV3-like baseline: one component of ``m * deter`` units and
 ``m * stoch`` variables, no token embeddings, no task embedding, no MI terms (masks follow
