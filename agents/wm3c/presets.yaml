@@ -81,7 +81,9 @@ tiny:
 #   and at scale 3: on the probabilities the world model hides information in changes the
 #   estimators miss, and with s_{t-1} (which reveals the tokens) the "minimize" term saturates;
 # - transition_inputs own: each component's transition reads only its own past, so that its
-#   deterministic state carries no other component (its block is [h_i, z_i]).
+#   deterministic state carries no other component (its block is [h_i, z_i]);
+# - lr 3e-4 for 2,400 updates instead of 1e-3 for 1,200: the same data, with the components
+#   separated far better (state off-diagonal 0.06-0.10 against 0.17-0.31).
 synthetic:
   base: paper
   encoder: mlp
@@ -105,8 +107,8 @@ synthetic:
   mine_features: sample
   batch_size: 32
   batch_length: 32
-  lr: 1.0e-3
-  steps: 1200
+  lr: 3.0e-4
+  steps: 2400
   episodes: 480
   eval_episodes: 96
   episode_length: 50
