@@ -74,10 +74,6 @@ def latent_blocks(latents: np.ndarray) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------ config
-def _positive_int(name: str, value: Any) -> int:
-    return int_at_least(name, value, 1)
-
-
 @dataclass(frozen=True)
 class SynthConfig:
     """Shape of the process; the defaults are the suite's CompSynth (the 27 registered tasks).
@@ -124,9 +120,9 @@ class SynthConfig:
         dims = tuple(self.embedding_dims)
         if len(dims) != len(LANGUAGE_COMPONENTS):
             raise ValueError(f"embedding_dims needs one size per language component (3), got {self.embedding_dims!r}")
-        object.__setattr__(self, "embedding_dims", tuple(_positive_int("each embedding_dims entry", d) for d in dims))
-        object.__setattr__(self, "hidden_dim", _positive_int("hidden_dim", self.hidden_dim))
-        object.__setattr__(self, "mixing_layers", _positive_int("mixing_layers", self.mixing_layers))
+        object.__setattr__(self, "embedding_dims", tuple(int_at_least("each embedding_dims entry", d, 1) for d in dims))
+        object.__setattr__(self, "hidden_dim", int_at_least("hidden_dim", self.hidden_dim, 1))
+        object.__setattr__(self, "mixing_layers", int_at_least("mixing_layers", self.mixing_layers, 1))
         int_at_least("burn_in", self.burn_in, 0)
         checks = {
             "persistence": (self.persistence, 0.0, 1.0, "[0, 1)"),
@@ -495,7 +491,7 @@ def check_assumption5(
     process = process if process is not None else get_process()
     if not isinstance(process, SynthProcess):
         raise ValueError(f"process must be a SynthProcess, got {type(process).__name__}")
-    points = _positive_int("points", points)
+    points = int_at_least("points", points, 1)
     if not tolerance >= 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance!r}")
     rng = np.random.default_rng(seed)
@@ -570,7 +566,7 @@ class CompSynthEnv(gym.Env):
         if render_mode is not None:
             raise ValueError(f"CompSynth has no rendering; render_mode must be None, got {render_mode!r}")
         self.task: TaskSpec = spec
-        self.length = _positive_int("length", length)
+        self.length = int_at_least("length", length, 1)
         self.process = get_process(process_seed, process_config)
         self.include_tokens = bool(include_tokens)
         self.render_mode = None
@@ -712,7 +708,7 @@ def rollouts(
     :data:`DRAWS_PER_STEP` per step: transition noise first, observation noise second).
     """
     sp, specs = _split_tasks(split, phase)
-    episodes, length = _positive_int("episodes", episodes), _positive_int("length", length)
+    episodes, length = int_at_least("episodes", episodes, 1), int_at_least("length", length, 1)
     if not (policy in POLICIES or callable(policy)):
         raise ValueError(f"unknown policy {policy!r}; allowed: {', '.join(POLICIES)} or a callable")
     process = get_process(process_seed, process_config)

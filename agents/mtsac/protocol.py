@@ -173,9 +173,8 @@ class MTSACAgent:
                 seeded=False,
             )
             model.policy.load_state_dict(copy.deepcopy(self._base_policy.state_dict()))
-            if (
-                self.log_temperatures is not None
-            ):  # start from the train tasks' geometric-mean temperature (mean of the logs)
+            # start from the train tasks' geometric-mean temperature (the mean of their logs)
+            if self.log_temperatures is not None:
                 with th.no_grad():
                     model.log_ent_coef.fill_(float(self.log_temperatures.mean()))
             self._adapt_model, self._adapt_task = model, task.name

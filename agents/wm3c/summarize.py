@@ -45,16 +45,17 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     groups: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
         groups.setdefault("factorized" if run["factorized"] else "unfactorized", []).append(run)
+    out: dict[str, Any] = {}
     for name, group in groups.items():
+        # runs from before the choice of block features scored the probabilities
         features = {r.get("block_features", "probs") for r in group}
         if len(features) > 1:
             raise ValueError(f"the {name} runs were scored with different block features {sorted(features)}")
-    out: dict[str, Any] = {}
-    for name, group in groups.items():
+        (chosen,) = features
         mats = np.asarray([r["block_r2"] for r in group])
         ima = np.asarray([r["imagination_r2_mean"] for r in group])
-        chosen = group[0].get("block_features", "probs")  # runs from before the choice scored probabilities
-        kinds = [k for k in group[0].get("by_features", {}) if k != chosen and all("by_features" in r for r in group)]
+        scored_all = all("by_features" in r for r in group)
+        kinds = [k for k in group[0].get("by_features", {}) if k != chosen] if scored_all else []
         out[name] = {
             "block_features": chosen,
             "runs": [r["run"] for r in group],
