@@ -14,7 +14,7 @@ from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
 from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup
-from agents.wm3c.networks import TwoHotHead
+from agents.wm3c.networks import TwoHotHead, VectorEncoder
 from agents.wm3c.train import Sequences, fit
 
 VOCAB = [3, 3, 3]
@@ -216,6 +216,18 @@ def test_cosine_schedule_hits_its_endpoints():
     assert end["threshold"] == pytest.approx(cfg.sparsity_rate) and end["mi_coef"] == pytest.approx(cfg.mi_scale)
     assert model.schedules(cfg.mine_maximize_after - 1)["maximize"] == 0.0
     assert model.schedules(cfg.mine_maximize_after)["maximize"] == 1.0
+
+
+def test_vector_encoder_sees_the_observation_scale():
+    # LayerNorm after a bias-free linear layer is blind to its input's norm: on a 6-dim observation,
+    # enc(1.5 x) was all but enc(x) (2% of the gap between two different observations). Biases fix it.
+    torch.manual_seed(0)
+    enc = VectorEncoder(6, 128, 2)
+    x = 0.5 * torch.randn(512, 6)
+    with torch.no_grad():
+        base, scaled, other = enc(x), enc(1.5 * x), enc(x[torch.randperm(len(x))])
+    ratio = (base - scaled).norm(dim=-1).mean() / (base - other).norm(dim=-1).mean()
+    assert ratio > 0.1
 
 
 def _mine_estimate(rho: float, steps: int = 1500, n: int = 512) -> float:

@@ -81,29 +81,12 @@ class GroupDense(nn.Module):
         return F.silu(self.norm(self.linear(x)))
 
 
-class GroupGRU(nn.Module):
-    """DreamerV3's LayerNorm GRU cell (update bias -1), one per group: ``(..., G, in), (..., G, d)``."""
-
-    def __init__(self, groups: int, in_dim: int, dim: int):
-        super().__init__()
-        self.linear = GroupLinear(groups, in_dim + dim, 3 * dim, bias=False)
-        self.norm = GroupLayerNorm(groups, 3 * dim)
-
-    def forward(self, x: torch.Tensor, deter: torch.Tensor) -> torch.Tensor:
-        parts = self.norm(self.linear(torch.cat([x, deter], -1)))
-        reset, cand, update = parts.chunk(3, -1)
-        reset = torch.sigmoid(reset)
-        cand = torch.tanh(reset * cand)
-        update = torch.sigmoid(update - 1.0)
-        return update * cand + (1.0 - update) * deter
-
-
 def mlp(in_dim: int, units: int, layers: int, out_dim: int | None = None, zero_out: bool = False) -> nn.Sequential:
     """``layers`` x (Linear, LayerNorm, SiLU), then an optional output Linear (zero-initialized on request)."""
     mods: list[nn.Module] = []
     dim = in_dim
     for _ in range(layers):
-        mods += [nn.Linear(dim, units, bias=False), nn.LayerNorm(units, eps=1e-3), nn.SiLU()]
+        mods += [nn.Linear(dim, units), nn.LayerNorm(units, eps=1e-3), nn.SiLU()]
         dim = units
     if out_dim is not None:
         out = nn.Linear(dim, out_dim)

@@ -131,9 +131,9 @@ class WorldModel(nn.Module):
             self.img_shared = nn.Linear(self.action_dim, g * h, bias=False)
         self.img_token = GroupLinear(g, tok, h, bias=False) if tok else None
         self.img_norm = GroupLayerNorm(g, h)
-        self.gru_linear = GroupLinear(g, h + d, 3 * d, bias=False)
+        self.gru_linear = GroupLinear(g, h + d, 3 * d)
         self.gru_norm = GroupLayerNorm(g, 3 * d)
-        self.prior_hidden = GroupLinear(g, d, h, bias=False)
+        self.prior_hidden = GroupLinear(g, d, h)
         self.prior_norm = GroupLayerNorm(g, h)
         self.prior_out = GroupLinear(g, h, s * k)
         self.post_embed = nn.Linear(embed, g * h, bias=False)
@@ -238,12 +238,12 @@ class WorldModel(nn.Module):
         else:
             x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
         x = self._norm_silu(self.img_norm, x)  # (B, G, H)
-        parts = self.gru_norm((torch.cat([x, prev.deter], -1).reshape(b, -1) @ ctx["gru"]).reshape(b, g, 3 * d))
+        parts = self.gru_norm(self.gru_linear.flat(torch.cat([x, prev.deter], -1).reshape(b, -1), ctx["gru"]).reshape(b, g, 3 * d))
         reset, cand, update = parts.chunk(3, -1)
         cand = torch.tanh(torch.sigmoid(reset) * cand)
         update = torch.sigmoid(update - 1.0)
         deter = update * cand + (1.0 - update) * prev.deter
-        hidden = self._norm_silu(self.prior_norm, deter.reshape(b, -1) @ ctx["prior_hidden"])
+        hidden = self._norm_silu(self.prior_norm, self.prior_hidden.flat(deter.reshape(b, -1), ctx["prior_hidden"]))
         logits = self._logits(self.prior_out.flat(hidden.reshape(b, -1), ctx["prior_out"]).reshape(b, g, -1))
         return State(deter, self._sample(logits, sample), logits)
 
