@@ -72,24 +72,26 @@ tiny:
   lr: 1.0e-3
 
 # `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations). The choices below
-# that depart from `paper` were measured on CompSynth (docs/results.md, "What was tried"):
+# that depart from `paper` were measured on CompSynth (docs/results.md, "How the preset got here"):
 # - obs_normalize whiten: the observations' principal standard deviations span 0.04 to 1.7, and an
 #   unweighted reconstruction neglects the latent directions the emission compresses;
-# - free_bits 0 and rep_scale 10: no free information below a threshold, and a reconstruction
-#   precise enough to carry the innovation of every component;
+# - free_bits 0, rep_scale 10 and kl_rep 0.01: no free information below a threshold, and a
+#   reconstruction precise enough to carry the innovation of every component (the posterior is
+#   pulled to the prior 10x less than DreamerV3's 0.1; the prior still learns with kl_dyn 0.5);
+# - stoch 8 x classes 16: of 8, 16 and 32 classes per variable, 16 gave the best c2 and separation;
 # - MINE on the one-hot samples (mine_features sample), without s_{t-1} (mine_past false, tau = 0)
 #   and at scale 3: on the probabilities the world model hides information in changes the
 #   estimators miss, and with s_{t-1} (which reveals the tokens) the "minimize" term saturates;
 # - transition_inputs own: each component's transition reads only its own past, so that its
 #   deterministic state carries no other component (its block is [h_i, z_i]);
-# - lr 3e-4 for 2,400 updates instead of 1e-3 for 1,200: the same data, with the components
-#   separated far better (state off-diagonal 0.06-0.10 against 0.17-0.31).
+# - lr 3e-4 for 3,600 updates instead of 1e-3 for 1,200: the same data, with the components
+#   separated far better and the codes more precise (about 13 minutes of training on 2 CPU cores).
 synthetic:
   base: paper
   encoder: mlp
   deter: 32
   stoch: 8
-  classes: 8
+  classes: 16
   hidden: 64
   units: 128
   layers: 2
@@ -99,6 +101,7 @@ synthetic:
   obs_normalize: whiten
   free_bits: 0.0
   rep_scale: 10.0
+  kl_rep: 0.01
   mi_scale: 3.0
   mine_hidden: 64
   mine_lr: 1.0e-3
@@ -108,7 +111,7 @@ synthetic:
   batch_size: 32
   batch_length: 32
   lr: 3.0e-4
-  steps: 2400
+  steps: 3600
   episodes: 480
   eval_episodes: 96
   episode_length: 50
