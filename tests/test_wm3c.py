@@ -219,8 +219,8 @@ def test_cosine_schedule_hits_its_endpoints():
 
 
 def test_vector_encoder_sees_the_observation_scale():
-    # LayerNorm after a bias-free linear layer is blind to its input's norm: on a 6-dim observation,
-    # enc(1.5 x) was all but enc(x) (2% of the gap between two different observations). Biases fix it.
+    # LayerNorm after a bias-free linear layer is blind to its input's norm: without biases this
+    # ratio is 0.019 (enc(1.5 x) all but enc(x) on a 6-dim observation); with them, 0.19.
     torch.manual_seed(0)
     enc = VectorEncoder(6, 128, 2)
     x = 0.5 * torch.randn(512, 6)
