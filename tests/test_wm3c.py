@@ -167,6 +167,21 @@ def test_overfitting_a_fixed_batch_drives_the_representation_loss_down():
     assert int(model.step) == 151
 
 
+def test_posterior_entropy_term_adds_its_weight_times_the_code_entropy():
+    model, cfg = _model("tiny", encoder="mlp")
+    batch, step = _batch(model), cfg.mine_maximize_after + 1
+    torch.manual_seed(3)  # MINE draws a random subset of samples: the same one for both losses
+    base, metrics, extras = model.loss(batch, step=step)
+    # nats per step: the entropies of every stochastic variable of every component, summed
+    want = torch.distributions.Categorical(logits=extras["post"].logits).entropy().sum((-1, -2)).mean()
+    assert metrics["post/entropy"] == pytest.approx(want.item(), rel=1e-5)
+    assert want.item() > 1.0  # an untrained posterior is broad, so the check below is not 0 == 0
+    model.cfg.post_entropy = 0.25
+    torch.manual_seed(3)
+    sharpened, _, _ = model.loss(batch, step=step)
+    assert (sharpened - base).item() == pytest.approx(0.25 * want.item(), rel=1e-4)
+
+
 def test_component_wise_kl_is_the_sum_of_per_component_kls():
     g = torch.Generator().manual_seed(1)
     post, prior = torch.randn(5, 3, 4, 6, generator=g), torch.randn(5, 3, 4, 6, generator=g)

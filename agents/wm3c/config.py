@@ -63,6 +63,9 @@ class WM3CConfig:
     kl_dyn: float = 0.5
     kl_rep: float = 0.1
     free_bits: float = 1.0
+    # not in the paper (0 there): weight of the posterior's entropy (nats, summed over a step's
+    # stochastic variables), added to the loss to sharpen the codes (see presets.yaml, `synthetic`)
+    post_entropy: float = 0.0
     # ---- sparsity masks
     sparsity_rate: float = 0.25
     sparsity_warmup: int = 10000
@@ -110,7 +113,7 @@ class WM3CConfig:
         ).split()
         require_at_least(self, 1, positive)
         non_negative = (
-            "rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep free_bits sparsity_warmup "
+            "rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep free_bits post_entropy sparsity_warmup "
             "mine_optimize_after mine_maximize_after mine_minimize_after mi_anneal_steps eval_every"
         ).split()
         require_at_least(self, 0, non_negative)

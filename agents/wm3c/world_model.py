@@ -368,6 +368,8 @@ class WorldModel(nn.Module):
         dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
         rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
         l_trans = cfg.kl_dyn * dyn + cfg.kl_rep * rep
+        post_logp = post.logits.log_softmax(-1)
+        entropy = -(post_logp.exp() * post_logp).sum((-1, -2, -3)).mean()  # nats per step
         metrics: dict[str, float] = {
             "loss/obs": obs_loss.item(),
             "loss/reward": reward_loss.item(),
@@ -376,6 +378,7 @@ class WorldModel(nn.Module):
             "loss/trans": l_trans.item(),
             "loss/kl_dyn": dyn.item(),
             "loss/kl_rep": rep.item(),
+            "post/entropy": entropy.item(),
         }
         for i, value in enumerate(kl_dyn.mean((0, 1)).tolist()):
             metrics[f"kl/component{i}"] = value
@@ -427,6 +430,8 @@ class WorldModel(nn.Module):
         metrics["loss/mi"] = l_mi.item()
         total = cfg.rep_scale * l_rep + cfg.trans_scale * l_trans + sched["mi_coef"] * l_mi
         total = total + cfg.sparsity_scale * l_spar
+        if cfg.post_entropy:
+            total = total + cfg.post_entropy * entropy
         metrics["loss/total"] = total.item()
         return total, metrics, extras
 
