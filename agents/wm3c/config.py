@@ -64,7 +64,8 @@ class WM3CConfig:
     kl_rep: float = 0.1
     free_bits: float = 1.0
     # not in the paper (0 there): weight of the posterior's entropy (nats, summed over a step's
-    # stochastic variables), added to the loss to sharpen the codes (see presets.yaml, `synthetic`)
+    # stochastic variables), added to the loss to sharpen the codes; no preset uses it (it did not
+    # raise CompSynth's block R^2: docs/results.md, run PE1)
     post_entropy: float = 0.0
     # ---- sparsity masks
     sparsity_rate: float = 0.25
