@@ -368,8 +368,8 @@ class WorldModel(nn.Module):
         dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
         rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
         l_trans = cfg.kl_dyn * dyn + cfg.kl_rep * rep
-        post_logp = post.logits.log_softmax(-1)
-        entropy = -(post_logp.exp() * post_logp).sum((-1, -2, -3)).mean()  # nats per step
+        # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
+        entropy = -(post.logits.exp() * post.logits).sum((-1, -2, -3)).mean()
         metrics: dict[str, float] = {
             "loss/obs": obs_loss.item(),
             "loss/reward": reward_loss.item(),
