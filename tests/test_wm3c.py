@@ -156,6 +156,21 @@ def test_identify_normalizes_observations_with_the_train_statistics(kind):
         observation_normalizer(ro.observations, "pca")
 
 
+def test_the_observation_normalizer_round_trips_through_its_file(tmp_path):
+    from agents.wm3c.identify import load_observation_normalizer, observation_normalizer, save_observation_normalizer
+    from compenv import synthetic
+
+    ro = synthetic.rollouts("synthetic", "train", episodes=24, length=10, seed=0)
+    whiten = observation_normalizer(ro.observations, "whiten")
+    save_observation_normalizer(tmp_path / "w.npz", "whiten", whiten)
+    mean, matrix = load_observation_normalizer(tmp_path / "w.npz")
+    assert np.array_equal(mean, whiten[0]) and np.array_equal(matrix, whiten[1])
+    save_observation_normalizer(tmp_path / "run" / "obs_normalizer.npz", "none", None)
+    assert load_observation_normalizer(tmp_path / "run") is None  # a run folder finds its file
+    with pytest.raises(FileNotFoundError, match="no observation normalizer at"):
+        load_observation_normalizer(tmp_path / "missing")
+
+
 def test_overfitting_a_fixed_batch_drives_the_representation_loss_down():
     model, _ = _model("tiny", encoder="mlp", lr=3e-3)
     opts = model.make_optimizers()
@@ -368,6 +383,7 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
         "plots/losses.png",
         "checkpoint.pt",
         "metrics.csv",
+        "obs_normalizer.npz",
     ):
         assert (out / name).exists(), name
     assert main(["summarize", str(out), "--out", str(tmp_path / "summary.json")]) == 0

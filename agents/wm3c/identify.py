@@ -25,12 +25,15 @@
 
 Outputs in the run folder: ``block_r2.json/.png`` (the chosen features) and
 ``block_r2_<other kind>.json/.png``, ``imagination_r2.json/.png``, ``identification.json``
-(summary), ``plots/losses.png``, the metric logs and the checkpoint.
+(summary), ``plots/losses.png``, the metric logs, the checkpoint and ``obs_normalizer.npz``, the
+map the model's observations went through (:func:`load_observation_normalizer`).
 """
 
 from __future__ import annotations
 
+import io
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,7 +48,16 @@ from agents.wm3c.world_model import WorldModel
 
 SPLIT = "synthetic"
 
-__all__ = ["identify", "observation_normalizer", "rollouts_to_sequences"]
+NORMALIZER_FILE = "obs_normalizer.npz"
+
+__all__ = [
+    "NORMALIZER_FILE",
+    "identify",
+    "load_observation_normalizer",
+    "observation_normalizer",
+    "rollouts_to_sequences",
+    "save_observation_normalizer",
+]
 
 
 def observation_normalizer(observations: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -65,6 +77,32 @@ def observation_normalizer(observations: np.ndarray, kind: str) -> tuple[np.ndar
         values, vectors = np.linalg.eigh(np.cov(flat, rowvar=False, bias=True))
         return mean, (vectors / np.sqrt(values + 1e-8)) @ vectors.T
     raise ValueError(f"unknown observation normalization {kind!r}; allowed: none, standardize, whiten")
+
+
+def save_observation_normalizer(path: str | Path, kind: str, normalizer) -> Path:
+    """Write ``normalizer`` (of :func:`observation_normalizer`, made with ``kind``) to ``path`` atomically."""
+    buffer = io.BytesIO()
+    arrays = {} if normalizer is None else {"mean": normalizer[0], "matrix": normalizer[1]}
+    np.savez(buffer, kind=np.asarray(kind), **arrays)
+    return compenv.atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_observation_normalizer(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The normalizer a run saved with :func:`save_observation_normalizer` (None: raw observations).
+
+    A run folder holds it as ``NORMALIZER_FILE``: the model was trained on observations mapped by it,
+    so any new observation fed to that model must be mapped the same way.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / NORMALIZER_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"no observation normalizer at {str(path)!r} (written by wm3c identify)")
+    with np.load(path, allow_pickle=False) as f:
+        kind = str(f["kind"])
+        if kind == "none":
+            return None
+        return f["mean"], f["matrix"]
 
 
 def rollouts_to_sequences(ro, task_index: dict[str, int], n_actions: int, normalizer=None) -> Sequences:
@@ -145,6 +183,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     eval_ro = synthetic.rollouts(SPLIT, "train", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 10_000)
     test_ro = synthetic.rollouts(SPLIT, "test", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 20_000)
     normalizer = observation_normalizer(train_ro.observations, cfg.obs_normalize)
+    save_observation_normalizer(run.path / NORMALIZER_FILE, cfg.obs_normalize, normalizer)
     data = rollouts_to_sequences(train_ro, task_index, n_actions, normalizer)
     model = WorldModel(cfg, (synthetic.OBS_DIM,), n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
     fit(model, data, cfg, run, resume=resume, progress=progress)

@@ -238,7 +238,9 @@ class WorldModel(nn.Module):
         else:
             x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
         x = self._norm_silu(self.img_norm, x)  # (B, G, H)
-        parts = self.gru_norm(self.gru_linear.flat(torch.cat([x, prev.deter], -1).reshape(b, -1), ctx["gru"]).reshape(b, g, 3 * d))
+        parts = self.gru_norm(
+            self.gru_linear.flat(torch.cat([x, prev.deter], -1).reshape(b, -1), ctx["gru"]).reshape(b, g, 3 * d)
+        )
         reset, cand, update = parts.chunk(3, -1)
         cand = torch.tanh(torch.sigmoid(reset) * cand)
         update = torch.sigmoid(update - 1.0)
