@@ -14,7 +14,7 @@ from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
 from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup
-from agents.wm3c.networks import TwoHotHead, VectorEncoder
+from agents.wm3c.networks import TwoHotHead, VectorDecoder, VectorEncoder, symlog
 from agents.wm3c.train import Sequences, fit
 
 VOCAB = [3, 3, 3]
@@ -258,6 +258,24 @@ def test_vector_encoder_sees_the_observation_scale():
         base, scaled, other = enc(x), enc(1.5 * x), enc(x[torch.randperm(len(x))])
     ratio = (base - scaled).norm(dim=-1).mean() / (base - other).norm(dim=-1).mean()
     assert ratio > 0.1
+
+
+def test_symlog_obs_switch():
+    torch.manual_seed(0)
+    obs, pred = 3.0 * torch.randn(64, 6), torch.randn(64, 6)
+    enc_log, enc_raw = VectorEncoder(6, 32, 1), VectorEncoder(6, 32, 1, symlog=False)
+    enc_raw.load_state_dict(enc_log.state_dict())
+    with torch.no_grad():
+        assert torch.allclose(enc_log(obs), enc_raw(symlog(obs)))
+        assert not torch.allclose(enc_log(obs), enc_raw(obs))
+    dec_log, dec_raw = VectorDecoder(8, 6, 32, 1), VectorDecoder(8, 6, 32, 1, symlog=False)
+    assert torch.allclose(dec_raw.loss(pred, obs), ((pred - obs) ** 2).sum(-1))
+    assert torch.allclose(dec_log.loss(pred, obs), ((pred - symlog(obs)) ** 2).sum(-1))
+    assert torch.equal(dec_raw.decode(pred), pred)
+    assert torch.allclose(dec_log.decode(symlog(obs)), obs, atol=1e-4)
+    model, _ = _model(encoder="mlp", symlog_obs=False)
+    assert model.encoder.symlog is False and model.obs_decoder.symlog is False
+    assert _model(encoder="mlp")[0].encoder.symlog is True
 
 
 def _mine_estimate(rho: float, steps: int = 1500, n: int = 512) -> float:

@@ -50,6 +50,12 @@ class WM3CConfig:
     # "whiten" (ZCA: zero mean, identity covariance; CompSynth's observation covariance has principal
     # standard deviations from 0.04 to 1.7, so reconstruction would neglect whole latent directions)
     obs_normalize: Literal["none", "standardize", "whiten"] = "none"
+    # vector observations: whether the MLP encoder reads symlog(obs) and the decoder predicts it
+    # (DreamerV3's default, for inputs of unknown scale). Off, both work on the observation itself
+    # with the plain squared error: for observations already normalized to unit scale, symlog only
+    # compresses the tails (its slope is 1/3 at 2 standard deviations), where reconstruction errors
+    # then count up to 10x less. Images are never symlogged.
+    symlog_obs: bool = True
     # identify: the features of each estimated block scored by block R^2 (WorldModel.component_features):
     # "state" (the component's deterministic state and the one-hot most likely class of each of its
     # stochastic variables), "mode" (those one-hots alone) or "probs" (the posterior class

@@ -99,32 +99,37 @@ def mlp(in_dim: int, units: int, layers: int, out_dim: int | None = None, zero_o
 
 # ------------------------------------------------------------------------------------ encoders / decoders
 class VectorEncoder(nn.Module):
-    """MLP on symlog inputs (DreamerV3's vector encoder)."""
+    """MLP on symlog inputs (DreamerV3's vector encoder); ``symlog=False`` feeds the observation as is."""
 
-    def __init__(self, obs_dim: int, units: int, layers: int):
+    def __init__(self, obs_dim: int, units: int, layers: int, symlog: bool = True):
         super().__init__()
         self.net = mlp(obs_dim, units, layers)
         self.out_dim = units
+        self.symlog = symlog
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(symlog(obs))
+        return self.net(symlog(obs) if self.symlog else obs)
 
 
 class VectorDecoder(nn.Module):
-    """MLP predicting ``symlog(obs)``; the loss is the squared error summed over dims (symlog MSE)."""
+    """MLP predicting ``symlog(obs)``; the loss is the squared error summed over dims (symlog MSE).
 
-    def __init__(self, in_dim: int, obs_dim: int, units: int, layers: int):
+    ``symlog=False``: it predicts ``obs`` itself, with the plain squared error.
+    """
+
+    def __init__(self, in_dim: int, obs_dim: int, units: int, layers: int, symlog: bool = True):
         super().__init__()
         self.net = mlp(in_dim, units, layers, obs_dim)
+        self.symlog = symlog
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         return self.net(feat)
 
     def loss(self, pred: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        return ((pred - symlog(obs)) ** 2).sum(-1)
+        return ((pred - (symlog(obs) if self.symlog else obs)) ** 2).sum(-1)
 
     def decode(self, pred: torch.Tensor) -> torch.Tensor:
-        return symexp(pred)
+        return symexp(pred) if self.symlog else pred
 
 
 class _ChannelNorm(nn.Module):

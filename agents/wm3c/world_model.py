@@ -108,7 +108,7 @@ class WorldModel(nn.Module):
         if cfg.encoder == "mlp":
             if len(self.obs_shape) != 1:
                 raise ValueError(f"the mlp encoder needs vector observations, got shape {self.obs_shape}")
-            self.encoder: nn.Module = VectorEncoder(self.obs_shape[0], cfg.units, cfg.layers)
+            self.encoder: nn.Module = VectorEncoder(self.obs_shape[0], cfg.units, cfg.layers, cfg.symlog_obs)
         else:
             if len(self.obs_shape) != 3 or self.obs_shape[0] != cfg.image_size:
                 size = cfg.image_size
@@ -144,7 +144,7 @@ class WorldModel(nn.Module):
         # decoders on [masked deter, stoch, task]
         feat = g * d + g * s * k + (cfg.task_dim if cfg.use_task_embedding else 0)
         if cfg.encoder == "mlp":
-            self.obs_decoder: nn.Module = VectorDecoder(feat, self.obs_shape[0], cfg.units, cfg.layers)
+            self.obs_decoder: nn.Module = VectorDecoder(feat, self.obs_shape[0], cfg.units, cfg.layers, cfg.symlog_obs)
         else:
             self.obs_decoder = ImageDecoder(feat, cfg.image_size, cfg.cnn_depth, self.obs_shape[-1])
         self.reward_head = TwoHotHead(feat, cfg.units, cfg.layers, cfg.reward_bins)
