@@ -78,19 +78,26 @@ tiny:
 # - free_bits 0, rep_scale 10 and kl_rep 0.01: no free information below a threshold, and a
 #   reconstruction precise enough to carry the innovation of every component (the posterior is
 #   pulled to the prior 10x less than DreamerV3's 0.1; the prior still learns with kl_dyn 0.5);
-# - stoch 8 x classes 16: of 8, 16 and 32 classes per variable, 16 gave the best c2 and separation;
-# - MINE on the one-hot samples (mine_features sample), without s_{t-1} (mine_past false, tau = 0)
-#   and at scale 3: on the probabilities the world model hides information in changes the
-#   estimators miss, and with s_{t-1} (which reveals the tokens) the "minimize" term saturates;
+# - symlog_obs false: the whitened observations already have unit scale, and symlog would only
+#   compress their tails (slope 1/3 at two standard deviations), where reconstruction errors then
+#   count up to 9x less; off, c2 and c3 gained 0.02-0.03 (runs SL1, SL2);
+# - stoch 16 x classes 16: of 8, 16 and 32 classes per variable, 16 gave the best c2 and
+#   separation; 16 variables per component instead of 8 raised c2 by about 0.01, and need
+#   mine_features state to keep the components apart (runs EE1, FS1);
+# - MINE on the one-hot samples and the deterministic states (mine_features state), without
+#   s_{t-1} (mine_past false, tau = 0) and at scale 3: on the probabilities the world model hides
+#   information in changes the estimators miss, and with s_{t-1} (which reveals the tokens) the
+#   "minimize" term saturates;
 # - transition_inputs own: each component's transition reads only its own past, so that its
 #   deterministic state carries no other component (its block is [h_i, z_i]);
-# - lr 3e-4 for 3,600 updates instead of 1e-3 for 1,200: the same data, with the components
-#   separated far better and the codes more precise (about 13 minutes of training on 2 CPU cores).
+# - lr 3e-4 for 2,600 updates instead of 1e-3 for 1,200: the same data, with the components
+#   separated far better and the codes more precise. 2,600 keeps training inside 20 minutes on
+#   2 CPU cores (about 18.5 with two runs side by side); 3,600 took about 27 (runs SL2).
 synthetic:
   base: paper
   encoder: mlp
   deter: 32
-  stoch: 8
+  stoch: 16
   classes: 16
   hidden: 64
   units: 128
@@ -99,6 +106,7 @@ synthetic:
   token_dim: 16
   transition_inputs: own
   obs_normalize: whiten
+  symlog_obs: false
   free_bits: 0.0
   rep_scale: 10.0
   kl_rep: 0.01
@@ -107,11 +115,11 @@ synthetic:
   mine_lr: 1.0e-3
   mine_updates: 3
   mine_past: false
-  mine_features: sample
+  mine_features: state
   batch_size: 32
   batch_length: 32
   lr: 3.0e-4
-  steps: 3600
+  steps: 2600
   episodes: 480
   eval_episodes: 96
   episode_length: 50
