@@ -92,7 +92,7 @@ tiny:
 #   deterministic state carries no other component (its block is [h_i, z_i]);
 # - lr 3e-4 for 2,600 updates instead of 1e-3 for 1,200: the same data, with the components
 #   separated far better and the codes more precise. 2,600 keeps training inside 20 minutes on
-#   2 CPU cores (about 18.5 with two runs side by side); 3,600 took about 27 (runs SL2).
+#   2 CPU cores (18.5-19.6 minutes with two runs side by side); 3,600 took about 27 (runs SL2).
 synthetic:
   base: paper
   encoder: mlp
