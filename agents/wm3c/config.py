@@ -46,7 +46,8 @@ class WM3CConfig:
     posterior_tokens: bool = True
     reward_bins: int = 255
     # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
-    # applied to every split before symlog: "none", "standardize" (each dim by its mean and std) or
+    # applied to every split before the encoder (and symlog, if on): "none", "standardize" (each dim
+    # by its mean and std) or
     # "whiten" (ZCA: zero mean, identity covariance; CompSynth's observation covariance has principal
     # standard deviations from 0.04 to 1.7, so reconstruction would neglect whole latent directions)
     obs_normalize: Literal["none", "standardize", "whiten"] = "none"
@@ -54,7 +55,7 @@ class WM3CConfig:
     # (DreamerV3's default, for inputs of unknown scale). Off, both work on the observation itself
     # with the plain squared error: for observations already normalized to unit scale, symlog only
     # compresses the tails (its slope is 1/3 at 2 standard deviations), where reconstruction errors
-    # then count up to 10x less. Images are never symlogged.
+    # then count 9x less. Images are never symlogged.
     symlog_obs: bool = True
     # identify: the features of each estimated block scored by block R^2 (WorldModel.component_features):
     # "state" (the component's deterministic state and the one-hot most likely class of each of its

@@ -98,6 +98,11 @@ def mlp(in_dim: int, units: int, layers: int, out_dim: int | None = None, zero_o
 
 
 # ------------------------------------------------------------------------------------ encoders / decoders
+def _observation_space(obs: torch.Tensor, use_symlog: bool) -> torch.Tensor:
+    """What the vector encoder reads and the decoder predicts: ``symlog(obs)``, or ``obs`` itself."""
+    return symlog(obs) if use_symlog else obs
+
+
 class VectorEncoder(nn.Module):
     """MLP on symlog inputs (DreamerV3's vector encoder); ``symlog=False`` feeds the observation as is."""
 
@@ -108,7 +113,7 @@ class VectorEncoder(nn.Module):
         self.symlog = symlog
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(symlog(obs) if self.symlog else obs)
+        return self.net(_observation_space(obs, self.symlog))
 
 
 class VectorDecoder(nn.Module):
@@ -126,7 +131,7 @@ class VectorDecoder(nn.Module):
         return self.net(feat)
 
     def loss(self, pred: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        return ((pred - (symlog(obs) if self.symlog else obs)) ** 2).sum(-1)
+        return ((pred - _observation_space(obs, self.symlog)) ** 2).sum(-1)
 
     def decode(self, pred: torch.Tensor) -> torch.Tensor:
         return symexp(pred) if self.symlog else pred
