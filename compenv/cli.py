@@ -8,8 +8,8 @@ from collections.abc import Sequence
 
 import yaml
 
-from compenv.catalog import PHASES, tasks
-from compenv.splits import SplitError, available_splits, load_split
+from compenv.tasks.catalog import PHASES, tasks
+from compenv.tasks.splits import SplitError, available_splits, load_split
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -87,7 +87,7 @@ def _parse_env_kwargs(pairs: Sequence[str]) -> dict:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from compenv.evaluation import evaluate
+    from compenv.eval.evaluation import evaluate
 
     report = evaluate(
         args.agent,
@@ -107,8 +107,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from compenv.plots import write_report
-    from compenv.report import Report
+    from compenv.eval.plots import write_report
+    from compenv.eval.report import Report
 
     reports = []
     for path in args.files:
@@ -123,9 +123,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from compenv.catalog import get_task
     from compenv.gallery import render_grid
-    from compenv.splits import available_splits as splits
+    from compenv.tasks.catalog import get_task
+    from compenv.tasks.splits import available_splits as splits
 
     spec = get_task(args.task)
     print(f"{spec.name}  ({spec.env_id}, Meta-World {spec.metaworld_name})")

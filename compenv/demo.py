@@ -6,10 +6,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from compenv.evaluation import evaluate
+from compenv.eval.evaluation import evaluate
+from compenv.eval.plots import write_report
 from compenv.gallery import render_grid
-from compenv.plots import write_report
-from compenv.splits import load_split
+from compenv.tasks.splits import load_split
 
 AGENTS = ("expert", "random")
 

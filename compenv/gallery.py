@@ -11,18 +11,17 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from compenv.catalog import TaskSpec, get_task
+from compenv.registration import make
+from compenv.tasks.catalog import TaskSpec, get_task
 
 
 def first_frames(
     tasks: Sequence[str | TaskSpec], size: int = 128, seed: int = 0, progress: bool = True, **env_kwargs
 ) -> list[np.ndarray]:
     """The first observation (upright RGB) of each task after ``reset(seed=seed)``."""
-    import compenv
-
     frames = []
     for task in tqdm(tasks, desc="rendering tasks", unit="task", disable=not progress):
-        env = compenv.make(get_task(task).name, size=size, obs_mode="pixels", **env_kwargs)
+        env = make(get_task(task).name, size=size, obs_mode="pixels", **env_kwargs)
         try:
             obs, _ = env.reset(seed=seed)
         finally:
@@ -84,16 +83,15 @@ def record_video(
     """Record one episode of ``agent`` on ``task`` (upright ``render()`` frames) as .mp4 or .gif."""
     import imageio.v2 as imageio
 
-    import compenv
     from compenv._io import atomic_path
-    from compenv.protocol import as_agent, start_episode
+    from compenv.eval.adapters import as_agent, start_episode
 
     path = Path(path)
     if path.suffix not in (".mp4", ".gif"):
         raise ValueError(f"video file must end in .mp4 or .gif, got {path.name!r}")
     spec = get_task(task)
     policy = as_agent(agent, seed=seed)
-    env = compenv.make(spec.name, obs_mode="state", render_mode="rgb_array", render_size=size or 256, **env_kwargs)
+    env = make(spec.name, obs_mode="state", render_mode="rgb_array", render_size=size or 256, **env_kwargs)
     try:
         start_episode(policy, spec)
         obs, info = env.reset(seed=seed)

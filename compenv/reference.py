@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from compenv.catalog import TaskSpec, get_task
+from compenv.tasks.catalog import TaskSpec, get_task
 
 
 class RandomAgent:

@@ -1,4 +1,4 @@
 """Data only: the task catalog (``tasks.yaml``) and the split files, shipped as package data.
 
-Nothing here imports code; :mod:`compenv.catalog` and :mod:`compenv.splits` load and validate it.
+Nothing here imports code; :mod:`compenv.tasks.catalog` and :mod:`compenv.tasks.splits` load and validate it.
 """

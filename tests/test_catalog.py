@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 import compenv
-from compenv.catalog import CatalogError, _parse_family, get_family
+from compenv.tasks.catalog import CatalogError, _parse_family, families, get_family
 
 # The appendix table of the WM3C paper, "Task descriptions in Meta-World training and test sets".
 PAPER_TOKENS = {
@@ -70,7 +70,7 @@ def test_token_ids_are_stable_positions_in_ordered_vocabularies():
 
 
 def test_every_task_is_registered_with_serializable_kwargs():
-    assert set(compenv.ENTRY_POINTS) == {f.name for f in compenv.catalog.families()}
+    assert set(compenv.ENTRY_POINTS) == {f.name for f in families()}
     for spec in compenv.tasks():
         env_spec = gym.spec(spec.env_id)
         assert env_spec.entry_point == compenv.ENTRY_POINTS[spec.family]

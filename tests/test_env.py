@@ -14,9 +14,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import compenv
-from compenv import rendering
-from compenv.catalog import get_family
+from compenv.envs import rendering
 from compenv.reference import ExpertAgent, RandomAgent, run_episode
+from compenv.tasks.catalog import get_family
 
 ACTIONS = np.random.default_rng(0).uniform(-1, 1, (6, 4)).astype(np.float32)
 
@@ -362,7 +362,7 @@ def test_bad_kwargs_name_the_allowed_values(kwargs, message):
 
 
 def test_unknown_render_mode():
-    from compenv.metaworld_env import CompMWEnv
+    from compenv.envs.metaworld_env import CompMWEnv
 
     # gym.make turns "human" into a HumanRendering wrapper, so ask the class itself
     with pytest.raises(ValueError, match="unknown render_mode 'human'; allowed: None, 'rgb_array'"):

@@ -9,10 +9,10 @@ import pytest
 
 import compenv
 from compenv._io import atomic_write_text
-from compenv.evaluation import AgentActionError, episode_seed
-from compenv.plots import write_report
-from compenv.protocol import AgentSpecError
-from compenv.report import AdaptationReport, EpisodeRecord, Report, ReportError, interquartile_mean
+from compenv.eval.adapters import AgentSpecError
+from compenv.eval.evaluation import AgentActionError, episode_seed
+from compenv.eval.plots import write_report
+from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, ReportError, interquartile_mean
 
 STATE = {"obs_mode": "state"}  # no rendering: the protocol's logic is what these tests check
 
@@ -207,11 +207,11 @@ def test_adapters_callable_and_sb3_model(tiny_split):
 def test_agent_plugins_are_found_by_entry_point_name(tiny_split, monkeypatch):
     from importlib.metadata import EntryPoint
 
-    from compenv import protocol
+    from compenv.eval import adapters as protocol
 
     # a plugin whose loader is the factory loader itself: "via:MODULE:FACTORY" -> load_factory("MODULE:FACTORY")
     plugins = {
-        "via": EntryPoint("via", "compenv.protocol:load_factory", protocol.PLUGIN_GROUP),
+        "via": EntryPoint("via", "compenv.eval.adapters:load_factory", protocol.PLUGIN_GROUP),
         "broken": EntryPoint("broken", "no_such_module:load", protocol.PLUGIN_GROUP),
     }
     monkeypatch.setattr(protocol, "agent_plugins", lambda: plugins)

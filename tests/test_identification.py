@@ -9,7 +9,7 @@ import pytest
 
 import compenv
 from compenv import synthetic as S
-from compenv.identification import BlockR2, ImaginationR2, _select_and_fit, block_r2, imagination_r2
+from compenv.eval.identification import BlockR2, ImaginationR2, _select_and_fit, block_r2, imagination_r2
 
 SMALL = {"fit_size": 700, "eval_size": 500}  # small subsamples keep each call around a second
 
@@ -145,7 +145,7 @@ def test_grouped_splits_keep_episodes_whole_and_remove_the_leak():
     data = S.rollouts("synthetic", "train", episodes=240, length=S.DEFAULT_LENGTH, seed=0)
     blocks, ids = data.blocks(), data.episode_ids()
     assert ids.shape == (240 * 51,) and np.array_equal(np.unique(ids), np.arange(240))
-    from compenv.identification import _group_folds, _grouped_fit_and_eval_indices
+    from compenv.eval.identification import _group_folds, _grouped_fit_and_eval_indices
 
     fit, held_out = _grouped_fit_and_eval_indices(ids, 700, 500, 3, np.random.default_rng(0))
     assert not set(ids[fit]) & set(ids[held_out]) and (len(fit), len(held_out)) == (700, 500)

@@ -9,7 +9,7 @@ import yaml
 
 import compenv
 from compenv.cli import main as cli_main
-from compenv.splits import SplitError, load_split, parse_split
+from compenv.tasks.splits import SplitError, load_split, parse_split
 
 RECOMBINATIONS = [
     "faucet-close",

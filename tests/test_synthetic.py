@@ -12,8 +12,8 @@ from gymnasium.utils.env_checker import check_env
 
 import compenv
 from compenv import synthetic as S
-from compenv.catalog import get_family
-from compenv.splits import load_split
+from compenv.tasks.catalog import get_family
+from compenv.tasks.splits import load_split
 
 
 def _by_hand(task, seed, actions, **env_kwargs):

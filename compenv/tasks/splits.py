@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from compenv.catalog import (
+from compenv.tasks.catalog import (
     FAMILY_FILES,
     PHASES,
     TaskSpec,

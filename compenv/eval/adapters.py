@@ -18,7 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from compenv.catalog import TaskSpec
+from compenv.tasks.catalog import TaskSpec
 
 BUILTIN_AGENTS = ("random", "expert")
 #: Entry-point group of agent plugins: a package declares ``NAME = "package.module:loader"`` in it,

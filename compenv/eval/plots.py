@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from compenv._io import atomic_write_bytes, atomic_write_text
-from compenv.catalog import get_family
-from compenv.report import GROUPS, Report
+from compenv.eval.report import GROUPS, Report
+from compenv.tasks.catalog import get_family
 
 KIND_COLOURS = {"train": "tab:gray", "recombination": "tab:blue", "novel": "tab:red"}
 KIND_MARKS = {"train": "T", "recombination": "R", "novel": "N"}

@@ -10,8 +10,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from compenv.catalog import TaskSpec, get_family, get_task
-from compenv.rendering import QUALITIES, Renderer
+from compenv.envs.rendering import QUALITIES, Renderer
+from compenv.tasks.catalog import TaskSpec, get_family, get_task
 
 OBS_MODES = ("pixels", "state", "pixels+state")
 CAMERAS = ("corner4", "corner", "corner2", "corner3", "topview", "behindGripper", "gripperPOV")

@@ -20,11 +20,12 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from compenv.catalog import TaskSpec, get_task
-from compenv.protocol import as_agent, describe, per_env_copies, start_episode
-from compenv.report import AdaptationReport, EpisodeRecord, Report, _bootstrap_task_rates, _ci
-from compenv.splits import Split, load_split
-from compenv.vector import make_task_vec
+from compenv.envs.vector import make_task_vec
+from compenv.eval.adapters import as_agent, describe, per_env_copies, start_episode
+from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, _bootstrap_task_rates, _ci
+from compenv.registration import ENTRY_POINTS, make
+from compenv.tasks.catalog import TaskSpec, get_task
+from compenv.tasks.splits import Split, load_split
 
 EVAL_PHASES = ("train", "test", "all")
 
@@ -42,8 +43,6 @@ def episode_seed(digest: str, task: str, episode: int, seed: int) -> int:
 def env_class(family: str) -> type:
     """The environment class a family's ids are registered with."""
     import importlib
-
-    from compenv import ENTRY_POINTS
 
     module, _, name = ENTRY_POINTS[family].partition(":")
     return getattr(importlib.import_module(module), name)
@@ -88,7 +87,7 @@ def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: An
     """What affects results: split, environment settings, versions, renderer, agent, date."""
     backend = None
     if split.family == "metaworld" and env_kwargs.get("obs_mode", "pixels") != "state":
-        from compenv.rendering import gl_backend
+        from compenv.envs.rendering import gl_backend
 
         backend = gl_backend()
     stamp = {
@@ -310,8 +309,6 @@ def evaluate_adaptation(
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     base = as_agent(agent, seed=seed)
     adapted = hasattr(base, "adapt")
-    import compenv
-
     plan = budgets if adapted else [0]
     bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
     curves: dict[str, list[dict[str, Any]]] = {}
@@ -321,7 +318,7 @@ def evaluate_adaptation(
             done_steps, rows = 0, []
             for budget in plan:
                 if budget > done_steps:
-                    env = compenv.make(spec.name, **env_kwargs)
+                    env = make(spec.name, **env_kwargs)
                     # seeded, and apart from every evaluation episode's seed: reproducible curves
                     env.reset(seed=episode_seed(sp.digest, f"adapt|{spec.name}", budget, seed))
                     try:

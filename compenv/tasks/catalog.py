@@ -87,13 +87,13 @@ class TaskSpec:
 
     def phase(self, split: str = "wm3c") -> str | None:
         """``"train"``, ``"test"`` or ``None`` (not in the split) for this task in ``split``."""
-        from compenv.splits import load_split
+        from compenv.tasks.splits import load_split
 
         return load_split(split).phase(self.name)
 
     def kind(self, split: str = "wm3c") -> str | None:
         """``"train"``, ``"recombination"``, ``"novel"`` or ``None`` for this task in ``split``."""
-        from compenv.splits import load_split
+        from compenv.tasks.splits import load_split
 
         return load_split(split).kind(self.name)
 
@@ -260,7 +260,7 @@ def tasks(
         if split is None:
             raise ValueError(f"phase={phase!r} needs a split (e.g. split='wm3c')")
     if split is not None:
-        from compenv.splits import load_split
+        from compenv.tasks.splits import load_split
 
         sp = load_split(split)
         names = list(sp.train if phase in (None, "train") else ()) + list(sp.test if phase in (None, "test") else ())

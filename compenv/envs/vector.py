@@ -8,8 +8,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from compenv.catalog import TaskSpec, get_task
-from compenv.splits import Split, load_split
+from compenv.tasks.catalog import TaskSpec, get_task
+from compenv.tasks.splits import Split, load_split
 
 VECTORIZATION_MODES = ("sync", "async")
 
