@@ -126,7 +126,7 @@ def main() -> None:
     for k, v in ratios.items():
         print(f"| {k} | {v:.2f}x | >= {targets[k]}x {'ok' if v >= targets[k] else 'MISSED'} |")
     if args.json:
-        from compenv._io import atomic_write_text
+        from compenv.io import atomic_write_text
 
         atomic_write_text(args.json, json.dumps({"steps_per_s": mean, "ratios": ratios, "tasks": args.tasks}, indent=2))
 

@@ -123,9 +123,9 @@ def main() -> None:
         print("| " + " | ".join(str(c) for c in [*cells, f"{ratio:.2f}x"]) + " |")
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
     if args.json:
-        import compenv
+        from compenv.io import atomic_write_text
 
-        compenv.atomic_write_text(args.json, json.dumps(rows, indent=2) + "\n")
+        atomic_write_text(args.json, json.dumps(rows, indent=2) + "\n")
 
 
 if __name__ == "__main__":

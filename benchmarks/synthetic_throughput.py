@@ -88,7 +88,7 @@ def main() -> None:
         print(result)
         out.update(block_r2_seconds=seconds, off_diagonal_max=result.off_diagonal_max)
     if args.json:
-        from compenv._io import atomic_write_text
+        from compenv.io import atomic_write_text
 
         atomic_write_text(args.json, json.dumps(out, indent=2))
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from compenv._io import atomic_path, atomic_write_bytes, atomic_write_text
 from compenv.envs.vector import make_split_vec, make_task_vec
 from compenv.eval.evaluation import evaluate, evaluate_adaptation
 from compenv.eval.report import AdaptationReport, Report
@@ -36,9 +35,6 @@ __all__ = [
     "SplitError",
     "TaskSpec",
     "UnknownTaskError",
-    "atomic_path",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "available_splits",
     "block_r2",
     "get_family",
@@ -56,7 +52,19 @@ __all__ = [
 ]
 
 
+#: Names that moved out of the top level, and their module: still found there, with a warning.
+_MOVED = {name: "compenv.io" for name in ("atomic_path", "atomic_write_bytes", "atomic_write_text")}
+
+
 def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"compenv.{name} moved to {_MOVED[name]}.{name}: import it from there", DeprecationWarning, stacklevel=2
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
     # the reference agents import Meta-World's scripted policies: load them only when asked for
     if name in ("ExpertAgent", "RandomAgent"):
         from compenv import reference

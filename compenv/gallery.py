@@ -49,7 +49,7 @@ def render_grid(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from compenv._io import atomic_write_bytes
+    from compenv.io import atomic_write_bytes
 
     specs = [get_task(t) for t in tasks]
     frames = first_frames(specs, size=size, seed=seed, progress=progress, **env_kwargs)
@@ -83,8 +83,8 @@ def record_video(
     """Record one episode of ``agent`` on ``task`` (upright ``render()`` frames) as .mp4 or .gif."""
     import imageio.v2 as imageio
 
-    from compenv._io import atomic_path
     from compenv.eval.adapters import as_agent, start_episode
+    from compenv.io import atomic_path
 
     path = Path(path)
     if path.suffix not in (".mp4", ".gif"):

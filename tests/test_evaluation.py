@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import compenv
-from compenv._io import atomic_write_text
 from compenv.eval.adapters import AgentSpecError
 from compenv.eval.evaluation import AgentActionError, episode_seed
 from compenv.eval.plots import write_report
 from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, ReportError, interquartile_mean
+from compenv.io import atomic_write_text
 
 STATE = {"obs_mode": "state"}  # no rendering: the protocol's logic is what these tests check
 

@@ -18,6 +18,7 @@ import numpy as np
 
 import compenv
 from agents.common.config import config_diff
+from compenv.io import atomic_path
 
 FORMAT_VERSION = 1
 
@@ -73,7 +74,7 @@ def save_checkpoint(
         "extra": dict(extra or {}),
         "versions": {"compenv": compenv.__version__, "torch": torch.__version__},
     }
-    with compenv.atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return Path(path)
 

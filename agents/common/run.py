@@ -31,6 +31,7 @@ import yaml
 
 import compenv
 from agents.common.config import config_diff
+from compenv.io import atomic_write_text
 
 __all__ = ["MetricLogger", "RunDir", "RunDirError"]
 
@@ -89,8 +90,8 @@ class RunDir:
             "versions": _versions(),
         }
         # run.json last: a folder with it always has its config too
-        compenv.atomic_write_text(run.config_path, yaml.safe_dump(dict(config), sort_keys=False))
-        compenv.atomic_write_text(run.info_path, json.dumps(info, indent=2) + "\n")
+        atomic_write_text(run.config_path, yaml.safe_dump(dict(config), sort_keys=False))
+        atomic_write_text(run.info_path, json.dumps(info, indent=2) + "\n")
         return run
 
     @classmethod
@@ -150,7 +151,7 @@ class MetricLogger:
         if resume_step is not None and run.metrics_path.exists():
             # a resumed run continues from its checkpoint: drop rows logged after it
             kept = [r for r in run.metrics() if r.get("step", 0) <= resume_step]
-            compenv.atomic_write_text(run.metrics_path, "".join(json.dumps(r) + "\n" for r in kept))
+            atomic_write_text(run.metrics_path, "".join(json.dumps(r) + "\n" for r in kept))
         self._file = open(run.metrics_path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
         self._writer = None
         if tensorboard:
@@ -185,7 +186,7 @@ class MetricLogger:
         writer = csv.DictWriter(buffer, fieldnames=keys, restval="")
         writer.writeheader()
         writer.writerows(rows)
-        compenv.atomic_write_text(self.run.csv_path, buffer.getvalue())
+        atomic_write_text(self.run.csv_path, buffer.getvalue())
 
     def __enter__(self) -> MetricLogger:
         return self

@@ -37,6 +37,7 @@ def _adapt(args: argparse.Namespace, tasks: list[str] | None) -> int:
     import compenv
     from agents.mtsac.protocol import load_agent
     from agents.mtsac.train import env_settings, read_checkpoint, resolve_tasks
+    from compenv.io import atomic_write_text
 
     agent = load_agent(args.checkpoint)
     cfg = agent.cfg
@@ -52,7 +53,7 @@ def _adapt(args: argparse.Namespace, tasks: list[str] | None) -> int:
     default_dir = (run.path if run else Path(args.checkpoint).parent) / "adapt"
     out = Path(args.out) if args.out else default_dir / ("all" if len(tasks) > 1 else tasks[0])
     report.to_json(out / "adaptation.json")
-    compenv.atomic_write_text(out / "adaptation.md", report.table() + "\n")
+    atomic_write_text(out / "adaptation.md", report.table() + "\n")
     print(report.table())
     print(f"\nwritten: {out / 'adaptation.json'}, {out / 'adaptation.md'}")
     print(json.dumps({"auc": report.auc()}, indent=2))

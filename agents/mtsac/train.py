@@ -35,6 +35,7 @@ from agents.mtsac.envs import SuiteVecEnv, make_train_env
 from agents.mtsac.networks import MTSACPolicy, PixelTokenExtractor
 from agents.mtsac.replay import FrameReplayBuffer
 from agents.mtsac.sac import MultiTaskSAC
+from compenv.io import atomic_path, atomic_write_text
 
 AGENT = "mtsac"
 RESUMABLE_KEYS = ("steps",)  # a resumed run may ask for a longer budget
@@ -126,7 +127,7 @@ def replay_path(run: RunDir) -> Path:
 def save(model: MultiTaskSAC, cfg: MTSACConfig, run: RunDir, tasks: list[str]) -> None:
     """Checkpoint the model (and, with ``save_replay``, its replay buffer) into the run folder."""
     if cfg.save_replay:
-        with compenv.atomic_path(replay_path(run)) as tmp, open(tmp, "wb") as handle:
+        with atomic_path(replay_path(run)) as tmp, open(tmp, "wb") as handle:
             np.savez(handle, checkpoint_step=model.num_timesteps, **model.replay_buffer.state())
     save_checkpoint(
         run.checkpoint_path,
@@ -313,7 +314,7 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
         for phase, names in (("train", tasks), ("test", test_tasks)):
             report = evaluate_policy_model(model, cfg, names, phase, cfg.final_eval_episodes, progress=True)
             report.to_json(run.path / "eval" / f"{phase}.json")
-            compenv.atomic_write_text(run.path / "eval" / f"{phase}.md", report.table() + "\n")
+            atomic_write_text(run.path / "eval" / f"{phase}.md", report.table() + "\n")
             final[f"final/{phase}_success"] = _mean_success(report)
         metrics.log(model.num_timesteps, final)
     finally:

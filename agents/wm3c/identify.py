@@ -45,6 +45,7 @@ from agents.common import RunDir, config_to_dict, plot_curves
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.train import AGENT, RESUMABLE_KEYS, Sequences, fit
 from agents.wm3c.world_model import WorldModel
+from compenv.io import atomic_write_bytes, atomic_write_text
 
 SPLIT = "synthetic"
 
@@ -84,7 +85,7 @@ def save_observation_normalizer(path: str | Path, kind: str, normalizer) -> Path
     buffer = io.BytesIO()
     arrays = {} if normalizer is None else {"mean": normalizer[0], "matrix": normalizer[1]}
     np.savez(buffer, kind=np.asarray(kind), **arrays)
-    return compenv.atomic_write_bytes(path, buffer.getvalue())
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_observation_normalizer(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -271,5 +272,5 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},
     }
-    compenv.atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
     return {"summary": summary, "block": block, "imagination": imagination}

@@ -28,6 +28,7 @@ from agents.common import RunDir, config_from_dict, config_to_dict, plot_curves
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.train import AGENT, RESUMABLE_KEYS, Sequences, fit, load_model
 from agents.wm3c.world_model import State, WorldModel
+from compenv.io import atomic_write_bytes, atomic_write_text
 
 ACTION_DIM = 4
 
@@ -118,9 +119,9 @@ def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = Fals
         data = collect(sp.tasks("train"), cfg.episodes, cfg.episode_length, cfg.image_size, cfg.seed, progress)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **data)
-        compenv.atomic_write_bytes(data_file, buffer.getvalue())
+        atomic_write_bytes(data_file, buffer.getvalue())
     model, index = _model_for(cfg, sp)
-    compenv.atomic_write_text(run.path / "split.json", json.dumps({"split": sp.name, "task_index": index}) + "\n")
+    atomic_write_text(run.path / "split.json", json.dumps({"split": sp.name, "task_index": index}) + "\n")
     metrics = fit(model, to_sequences(data, index), cfg, run, resume=resume, progress=progress)
     keys = ("loss/total", "loss/rep", "loss/obs", "loss/reward", "loss/trans", "loss/mi", "loss/spar")
     plot_curves(run.metrics(), run.plots_dir / "losses.png", keys=keys)
@@ -196,7 +197,7 @@ def intervene(run_dir: str, task_a: str, task_b: str, out: str | None = None, co
     fig.savefig(buffer, format="png", dpi=110)
     plt.close(fig)
     path = Path(out) if out else run.path / f"intervene_{specs[0].name}_{specs[1].name}.png"
-    compenv.atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_bytes(path, buffer.getvalue())
     swapped = {
         label: float(np.abs(images[i].astype(float) - images[0].astype(float)).mean())
         for i, (label, _) in enumerate(rows)

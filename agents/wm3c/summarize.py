@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-import compenv
+from compenv.io import atomic_write_text
 
 
 def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
@@ -127,5 +127,5 @@ def markdown(summary: dict[str, Any]) -> str:
 def write(summary: dict[str, Any], out: str | Path) -> None:
     """``out`` (JSON) and the same name with ``.md``."""
     out = Path(out)
-    compenv.atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
-    compenv.atomic_write_text(out.with_suffix(".md"), markdown(summary))
+    atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out.with_suffix(".md"), markdown(summary))

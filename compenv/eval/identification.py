@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from compenv._checks import int_at_least
-from compenv._io import atomic_write_bytes, atomic_write_text
+from compenv.io import atomic_write_bytes, atomic_write_text
 
 DEFAULT_FIT_SIZE = 2000
 DEFAULT_EVAL_SIZE = 1000

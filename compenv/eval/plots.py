@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from compenv._io import atomic_write_bytes, atomic_write_text
 from compenv.eval.report import GROUPS, Report
+from compenv.io import atomic_write_bytes, atomic_write_text
 from compenv.tasks.catalog import get_family
 
 KIND_COLOURS = {"train": "tab:gray", "recombination": "tab:blue", "novel": "tab:red"}

@@ -4,6 +4,11 @@ A :class:`Report` holds every episode record and the stamp of what affects resul
 numbers are computed from the records, so a report read back from JSON, or merged from several
 seeds, gives the same tables. Confidence intervals are 95% percentile bootstraps that resample
 episodes within each task (seeds pooled), with a fixed generator so the numbers are reproducible.
+
+What a report scores (:attr:`Report.metric`): ``"success"`` on CompMW; ``"return"`` on CompSynth,
+whose tasks have no goal (its records' success is ``None``: not applicable); ``"normalized"`` once
+:meth:`Report.normalized` has put each task's return (or success) on the scale of two reference
+agents' (0: random, 1: the planner).
 """
 
 from __future__ import annotations
@@ -19,12 +24,23 @@ from typing import Any
 
 import numpy as np
 
-from compenv._io import atomic_write_text
+from compenv.io import atomic_write_text
 
 FORMAT = "compenv-report/1"
 ADAPTATION_FORMAT = "compenv-adaptation-report/1"
 GROUPS = ("train", "recombination", "novel")
 N_BOOTSTRAP = 2000
+METRICS = ("success", "return", "normalized")
+#: What each metric's per-task value is called in tables and in :meth:`Report.per_token`'s keys.
+METRIC_LABELS = {"success": "success", "return": "return", "normalized": "score"}
+#: One line per metric, printed under each table: what the numbers are.
+METRIC_NOTES = {
+    "success": "success rate per task (success at any step of an episode), 95% bootstrap CI over episodes",
+    "return": "scored by return: these tasks report no success (not applicable); mean episode return per "
+    "task, 95% bootstrap CI over episodes",
+    "normalized": "normalized score per task: (mean return - random's) / (planner's - random's) on the same "
+    "tasks (0: random, 1: the planner), 95% bootstrap CI over this agent's episodes, the references held fixed",
+}
 
 
 class ReportError(ValueError):
@@ -39,7 +55,8 @@ class EpisodeRecord:
     episode: int
     seed: int
     reset_seed: int
-    success: bool
+    #: whether the task was solved at some step; ``None`` where the env reports no success (CompSynth)
+    success: bool | None
     episode_return: float
     length: int
     first_success_step: int | None
@@ -62,15 +79,15 @@ def _ci(samples: np.ndarray) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-def _bootstrap_task_rates(successes: dict[str, np.ndarray], salt: int) -> dict[str, np.ndarray]:
-    """Bootstrap distribution of each task's success rate: ``N_BOOTSTRAP`` resamples of its episodes.
+def _bootstrap_task_rates(scores: dict[str, np.ndarray], salt: int) -> dict[str, np.ndarray]:
+    """Bootstrap distribution of each task's mean score: ``N_BOOTSTRAP`` resamples of its episodes.
 
     Each task's resampling has its own generator, seeded by ``salt`` and the task's name, so a
     task's CI depends on its own episodes only (not on which other tasks the report holds, nor on
-    the order reports were merged in); ``successes`` must be in (seed, episode) order.
+    the order reports were merged in); ``scores`` must be in (seed, episode) order.
     """
     out = {}
-    for task, s in successes.items():
+    for task, s in scores.items():
         rng = np.random.default_rng([salt, zlib.crc32(task.encode())])
         idx = rng.integers(0, s.size, size=(N_BOOTSTRAP, s.size))
         out[task] = s[idx].mean(axis=1)
@@ -102,12 +119,14 @@ class Report:
     """Episodes of one agent on a split (one or both phases, one or more seeds) and their summary.
 
     ``split`` holds the split's ``name``, ``digest``, ``kinds`` (task -> train / recombination /
-    novel) and ``tokens`` (task -> component -> token) of the evaluated tasks.
+    novel) and ``tokens`` (task -> component -> token) of the evaluated tasks. ``references`` is
+    set by :meth:`normalized`: the reference agents' per-task means that scores are normalized by.
     """
 
     split: dict[str, Any]
     episodes: list[EpisodeRecord]
     stamp: dict[str, Any] = field(default_factory=dict)
+    references: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------------ grouping
     @property
@@ -122,26 +141,53 @@ class Report:
     def kind(self, task: str) -> str:
         return self.split["kinds"][task]
 
-    def _successes(self) -> dict[str, np.ndarray]:
-        """Each task's successes in (seed, episode) order, whatever order the records are in."""
+    @property
+    def raw_metric(self) -> str:
+        """What the records score: ``"success"``, or ``"return"`` when none records a success (CompSynth)."""
+        applicable = {e.success is not None for e in self.episodes}
+        if applicable == {True, False}:
+            raise ReportError("the report mixes episodes scored by success with episodes that have none")
+        return "return" if applicable == {False} else "success"
+
+    @property
+    def metric(self) -> str:
+        """What the summaries score: ``"success"``, ``"return"``, or ``"normalized"`` (see :meth:`normalized`)."""
+        return "normalized" if self.references else self.raw_metric
+
+    @property
+    def metric_label(self) -> str:
+        return METRIC_LABELS[self.metric]
+
+    def _raw(self, e: EpisodeRecord) -> float:
+        return float(e.success) if self.raw_metric == "success" else float(e.episode_return)
+
+    def _scores(self) -> dict[str, np.ndarray]:
+        """Each task's per-episode scores in (seed, episode) order, whatever order the records are in."""
         out: dict[str, list[float]] = {}
         for e in sorted(self.episodes, key=lambda e: (e.seed, e.episode)):
-            out.setdefault(e.task, []).append(float(e.success))
-        return {t: np.asarray(v) for t, v in out.items()}
+            out.setdefault(e.task, []).append(self._raw(e))
+        scores = {t: np.asarray(v) for t, v in out.items()}
+        if self.references:
+            low, high = self.references["random"]["per_task"], self.references["planner"]["per_task"]
+            scores = {t: (v - low[t]) / (high[t] - low[t]) for t, v in scores.items()}
+        return scores
 
     # ------------------------------------------------------------------------ summaries
     def per_task(self) -> dict[str, dict[str, Any]]:
-        """Success rate with its 95% CI, mean return, episodes and kind, for each task."""
-        successes = self._successes()
-        boot = _bootstrap_task_rates(successes, salt=0)
+        """For each task: kind, ``score`` (the :attr:`metric`'s value) with its 95% CI ``ci``, success
+        rate (``None`` where not applicable), mean return, episodes and mean steps to success."""
+        scores = self._scores()
+        boot = _bootstrap_task_rates(scores, salt=0)
+        with_success = self.raw_metric == "success"
         out = {}
         for task in self.tasks:
             eps = [e for e in self.episodes if e.task == task]
             steps = [e.first_success_step for e in eps if e.first_success_step is not None]
             out[task] = {
                 "kind": self.kind(task),
-                "success": float(successes[task].mean()),
+                "score": float(scores[task].mean()),
                 "ci": _ci(boot[task]),
+                "success": float(np.mean([bool(e.success) for e in eps])) if with_success else None,
                 "mean_return": float(np.mean([e.episode_return for e in eps])),
                 "episodes": len(eps),
                 "mean_steps_to_success": float(np.mean(steps)) if steps else None,
@@ -149,8 +195,13 @@ class Report:
         return out
 
     def per_token(self) -> dict[str, dict[str, dict[str, Any]]]:
-        """For each component and token: success on the train tasks and on the test tasks with it."""
+        """For each component and token: the mean score of the train tasks and of the test tasks with it.
+
+        The keys name the metric: ``train_success``/``test_success``, ``train_return``/``test_return``
+        or ``train_score``/``test_score`` (normalized).
+        """
         per_task = self.per_task()
+        label = self.metric_label
         out: dict[str, dict[str, dict[str, Any]]] = {}
         for task, tokens in self.split["tokens"].items():
             if task not in per_task:
@@ -158,12 +209,12 @@ class Report:
             side = "train" if per_task[task]["kind"] == "train" else "test"
             for comp, tok in tokens.items():
                 cell = out.setdefault(comp, {}).setdefault(tok, {"train": [], "test": []})
-                cell[side].append(per_task[task]["success"])
+                cell[side].append(per_task[task]["score"])
         return {
             comp: {
                 tok: {
-                    "train_success": float(np.mean(c["train"])) if c["train"] else None,
-                    "test_success": float(np.mean(c["test"])) if c["test"] else None,
+                    f"train_{label}": float(np.mean(c["train"])) if c["train"] else None,
+                    f"test_{label}": float(np.mean(c["test"])) if c["test"] else None,
                     "train_tasks": len(c["train"]),
                     "test_tasks": len(c["test"]),
                 }
@@ -173,11 +224,12 @@ class Report:
         }
 
     def aggregates(self) -> dict[str, Any]:
-        """Mean and IQM success over the tasks of each group, with CIs, and the compositional gap.
+        """Mean and IQM score over the tasks of each group, with CIs, and the compositional gap.
 
-        The gap is mean test success (recombination and novel tasks) over mean train success.
+        The gap is mean test score (recombination and novel tasks) over mean train score, and
+        their difference; a ratio of returns (whose sign is arbitrary) is not given.
         """
-        successes = self._successes()
+        successes = self._scores()
         boot = _bootstrap_task_rates(successes, salt=1)
         groups: dict[str, list[str]] = {g: [t for t in self.tasks if self.kind(t) == g] for g in GROUPS}
         groups["test"] = groups["recombination"] + groups["novel"]
@@ -199,15 +251,71 @@ class Report:
             }
         if "train" in out and "test" in out:
             train_mean = out["train"]["mean"]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio_boot = np.where(means_boot["train"] > 0, means_boot["test"] / means_boot["train"], np.nan)
-            out["gap"] = {
-                "test_over_train": out["test"]["mean"] / train_mean if train_mean > 0 else None,
-                "ci": _ci(ratio_boot),
-                # resamples whose train success is 0 have no ratio: the CI is over the others
-                "ci_undefined_fraction": float(np.mean(~np.isfinite(ratio_boot))),
+            gap: dict[str, Any] = {
+                "test_minus_train": out["test"]["mean"] - train_mean,
+                "difference_ci": _ci(means_boot["test"] - means_boot["train"]),
             }
+            if self.metric == "return":
+                gap.update({"test_over_train": None, "ci": (math.nan, math.nan), "ci_undefined_fraction": 1.0})
+            else:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio_boot = np.where(means_boot["train"] > 0, means_boot["test"] / means_boot["train"], np.nan)
+                gap.update(
+                    {
+                        "test_over_train": out["test"]["mean"] / train_mean if train_mean > 0 else None,
+                        "ci": _ci(ratio_boot),
+                        # resamples whose train score is <= 0 have no ratio: the CI is over the others
+                        "ci_undefined_fraction": float(np.mean(~np.isfinite(ratio_boot))),
+                    }
+                )
+            out["gap"] = gap
         return out
+
+    # ------------------------------------------------------------------------ normalization
+    def normalized(self, random: Report, planner: Report) -> Report:
+        """This report with each task scored as ``(mean - random's) / (planner's - random's)``.
+
+        ``random`` and ``planner`` are reports of the two reference agents on the same split, env
+        settings and tasks (on CompSynth: ``"random"`` and ``"planner"``); their per-task mean return
+        (success on CompMW) is held fixed, so the CI is over this report's episodes only. Random
+        itself scores 0 and the planner 1 by construction; an agent between them lies in (0, 1).
+        """
+        if self.references:
+            raise ReportError("the report is normalized already")
+        for role, ref in (("random", random), ("planner", planner)):
+            if ref.references:
+                raise ReportError(f"the {role} reference is a normalized report; give its raw report")
+            if ref.split["digest"] != self.split["digest"]:
+                raise ReportError(
+                    f"the {role} reference is of split {ref.split['name']!r} (digest {ref.split['digest']}), this "
+                    f"report of {self.split['name']!r} (digest {self.split['digest']})"
+                )
+            if ref.stamp.get("env_kwargs") != self.stamp.get("env_kwargs"):
+                raise ReportError(
+                    f"the {role} reference ran with other environment settings: {ref.stamp.get('env_kwargs')} vs "
+                    f"{self.stamp.get('env_kwargs')}"
+                )
+            if ref.raw_metric != self.raw_metric:
+                raise ReportError(f"the {role} reference scores {ref.raw_metric}, this report {self.raw_metric}")
+            missing = [t for t in self.tasks if t not in ref.tasks]
+            if missing:
+                raise ReportError(f"the {role} reference has no episodes of tasks {missing}")
+        low = {t: float(v.mean()) for t, v in random._scores().items() if t in self.tasks}
+        high = {t: float(v.mean()) for t, v in planner._scores().items() if t in self.tasks}
+        flat = [t for t in self.tasks if not abs(high[t] - low[t]) > 1e-9]
+        if flat:
+            raise ReportError(f"the references score the same on tasks {flat}: nothing to normalize by")
+        references = {
+            role: {
+                "agent": ref.stamp.get("agent"),
+                "source": ref.stamp.get("source"),
+                "seeds": ref.seeds,
+                "episodes_per_task": {t: sum(e.task == t for e in ref.episodes) for t in self.tasks},
+                "per_task": means,
+            }
+            for role, ref, means in (("random", random, low), ("planner", planner, high))
+        }
+        return Report(split=dict(self.split), episodes=list(self.episodes), stamp=dict(self.stamp), references=references)
 
     # ------------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:
@@ -216,6 +324,8 @@ class Report:
                 "format": FORMAT,
                 "stamp": self.stamp,
                 "split": self.split,
+                "metric": self.metric,
+                "references": self.references,
                 "summary": {
                     "aggregates": self.aggregates(),
                     "per_task": self.per_task(),
@@ -236,7 +346,9 @@ class Report:
             raise ReportError(f"{source}: not a compenv report (format {found!r}, expected {FORMAT!r})")
         try:
             episodes = [EpisodeRecord(**e) for e in data["episodes"]]
-            return cls(split=data["split"], episodes=episodes, stamp=data.get("stamp", {}))
+            return cls(
+                split=data["split"], episodes=episodes, stamp=data.get("stamp", {}), references=data.get("references")
+            )
         except (KeyError, TypeError) as err:
             raise ReportError(f"{source}: malformed report ({err})") from err
 
@@ -276,6 +388,8 @@ class Report:
                     "cannot merge reports of different agents: "
                     f"{first.stamp.get('agent')!r} and {r.stamp.get('agent')!r}"
                 )
+            if r.references != first.references:
+                raise ReportError("cannot merge reports normalized by different references (or normalized with raw)")
             if r.stamp.get("env_kwargs") != first.stamp.get("env_kwargs"):
                 raise ReportError(
                     f"cannot merge reports with different environment settings: {first.stamp.get('env_kwargs')} "
@@ -308,19 +422,22 @@ class Report:
                 mixed[key] = values
         if mixed:
             stamp["mixed"] = mixed
-        return cls(split=split, episodes=episodes, stamp=stamp)
+        merged = cls(split=split, episodes=episodes, stamp=stamp, references=first.references)
+        merged.raw_metric  # noqa: B018 - refuses a merge of success-scored with return-scored episodes
+        return merged
 
     # ------------------------------------------------------------------------ text
     def table(self) -> str:
-        """Per-task and aggregate results as a plain-text table."""
-        lines = [f"{'task':24s} {'kind':14s} {'success':>8s} {'95% CI':>14s} {'return':>9s} {'episodes':>8s}"]
+        """Per-task and aggregate results as a plain-text table, with a line on what the numbers are."""
+        label = self.metric_label
+        lines = [f"{'task':24s} {'kind':14s} {label:>8s} {'95% CI':>16s} {'return':>9s} {'episodes':>8s}"]
         if self.stamp.get("mixed"):
             listed = "; ".join(f"{k}: {v}" for k, v in self.stamp["mixed"].items())
             lines.insert(0, f"note: merged from reports that differ in {listed}")
         for task, row in self.per_task().items():
             lo, hi = row["ci"]
             lines.append(
-                f"{task:24s} {row['kind']:14s} {row['success']:8.2f} {f'[{lo:.2f}, {hi:.2f}]':>14s} "
+                f"{task:24s} {row['kind']:14s} {row['score']:8.2f} {f'[{lo:.2f}, {hi:.2f}]':>16s} "
                 f"{row['mean_return']:9.1f} {row['episodes']:8d}"
             )
         agg = self.aggregates()
@@ -333,18 +450,48 @@ class Report:
                     f"IQM {a['iqm']:.2f} [{a['iqm_ci'][0]:.2f}, {a['iqm_ci'][1]:.2f}]  ({a['tasks']} tasks)"
                 )
         if "gap" in agg:
-            gap, (lo, hi) = agg["gap"]["test_over_train"], agg["gap"]["ci"]
-            gap_text = "undefined (train success 0)" if gap is None else f"{gap:.2f} [{lo:.2f}, {hi:.2f}]"
-            lines.append(f"compositional gap (test / train success): {gap_text}")
+            gap = agg["gap"]
+            lo, hi = gap["difference_ci"]
+            lines.append(f"compositional gap (test - train {label}): {gap['test_minus_train']:.2f} [{lo:.2f}, {hi:.2f}]")
+            if self.metric != "return":
+                ratio, (lo, hi) = gap["test_over_train"], gap["ci"]
+                ratio_text = f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
+                lines.append(f"compositional gap (test / train {label}): {ratio_text}")
+        lines.append(f"({METRIC_NOTES[self.metric]})")
         return "\n".join(lines)
+
+
+def curve_point(budget: int, records: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """One point of an adaptation curve: one task's episodes after ``budget`` adaptation steps.
+
+    ``score`` is the success rate, or the mean return where success is not applicable (then
+    ``success`` is ``None``); ``ci`` is the score's 95% bootstrap CI.
+    """
+    task = records[0].task
+    with_success = records[0].success is not None
+    scores = np.array([float(r.success) if with_success else r.episode_return for r in records])
+    boot = _bootstrap_task_rates({task: scores}, salt=0)[task]
+    return {
+        "budget": int(budget),
+        "score": float(scores.mean()),
+        "success": float(scores.mean()) if with_success else None,
+        "ci": _ci(boot),
+        "mean_return": float(np.mean([r.episode_return for r in records])),
+        "episodes": len(records),
+    }
+
+
+def _row_score(row: dict[str, Any]) -> float:
+    return float(row["score"] if "score" in row else row["success"])  # files from before "score" have success
 
 
 @dataclass
 class AdaptationReport:
-    """Success after each adaptation budget, for each test task of a split.
+    """Success (or, on CompSynth, mean return) after each adaptation budget, for each test task of a split.
 
-    ``curves[task]`` is a list of ``{"budget", "success", "ci", "mean_return", "episodes"}`` rows;
-    ``adapted`` is False when the agent has no ``adapt``, and then only budget 0 is evaluated.
+    ``curves[task]`` is a list of ``{"budget", "score", "success", "ci", "mean_return", "episodes"}``
+    rows (:func:`curve_point`); ``adapted`` is False when the agent has no ``adapt``, and then only
+    budget 0 is evaluated.
     """
 
     split: dict[str, Any]
@@ -356,21 +503,28 @@ class AdaptationReport:
     def kind(self, task: str) -> str:
         return self.split["kinds"][task]
 
+    @property
+    def metric(self) -> str:
+        """``"success"``, or ``"return"`` where the tasks report no success (CompSynth)."""
+        rows = [r for rows in self.curves.values() for r in rows]
+        return "return" if rows and all(r.get("success") is None for r in rows) else "success"
+
     @staticmethod
     def area_under_curve(rows: Sequence[dict[str, Any]]) -> float:
-        """Trapezoid area under success vs budget, divided by the largest budget (so in [0, 1]).
+        """Trapezoid area under score vs budget, divided by the budget range (so the mean score over it:
+        in [0, 1] for success).
 
-        A single point (zero-shot only) gives its success.
+        A single point (zero-shot only) gives its score.
         """
         budgets = np.array([r["budget"] for r in rows], dtype=float)
-        success = np.array([r["success"] for r in rows], dtype=float)
+        success = np.array([_row_score(r) for r in rows], dtype=float)
         if budgets.size == 1 or budgets[-1] == budgets[0]:
             return float(success.mean())
         area = np.sum((budgets[1:] - budgets[:-1]) * (success[1:] + success[:-1]) / 2.0)
         return float(area / (budgets[-1] - budgets[0]))
 
     def per_kind(self) -> dict[str, list[dict[str, Any]]]:
-        """Mean success over the test tasks of each kind, at each budget."""
+        """Mean score (success, or return) over the test tasks of each kind, at each budget."""
         out: dict[str, list[dict[str, Any]]] = {}
         for kind in ("recombination", "novel"):
             tasks = [t for t in self.curves if self.kind(t) == kind]
@@ -378,9 +532,8 @@ class AdaptationReport:
                 continue
             rows = []
             for i, budget in enumerate(self.evaluated_budgets):
-                rows.append(
-                    {"budget": budget, "success": float(np.mean([self.curves[t][i]["success"] for t in tasks]))}
-                )
+                score = float(np.mean([_row_score(self.curves[t][i]) for t in tasks]))
+                rows.append({"budget": budget, "score": score, "success": score if self.metric == "success" else None})
             out[kind] = rows
         return out
 
@@ -400,6 +553,7 @@ class AdaptationReport:
                 "format": ADAPTATION_FORMAT,
                 "stamp": self.stamp,
                 "split": self.split,
+                "metric": self.metric,
                 "budgets": self.budgets,
                 "adapted": self.adapted,
                 "curves": self.curves,
@@ -427,9 +581,13 @@ class AdaptationReport:
         for task, rows in self.curves.items():
             lines.append(
                 f"{task:24s} {self.kind(task):14s} "
-                + " ".join(f"{r['success']:9.2f}" for r in rows)
+                + " ".join(f"{_row_score(r):9.2f}" for r in rows)
                 + f" {auc[task]:6.2f}"
             )
         if not self.adapted:
             lines.append("(the agent has no adapt(): zero-shot evaluation only)")
+        if self.metric == "return":
+            lines.append("(scored by return: these tasks report no success; mean episode return after each budget)")
+        else:
+            lines.append("(success rate after each budget)")
         return "\n".join(lines)

@@ -93,7 +93,7 @@ class Split:
         """The split as YAML text; written atomically to ``path`` when given."""
         text = yaml.safe_dump(self.to_dict(), sort_keys=False, width=100)
         if path is not None:
-            from compenv._io import atomic_write_text
+            from compenv.io import atomic_write_text
 
             atomic_write_text(path, text)
         return text

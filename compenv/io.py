@@ -1,4 +1,8 @@
-"""Atomic file writes: a result file is either the old one or the whole new one, never half."""
+"""Atomic file writes: a result file is either the old one or the whole new one, never half.
+
+The one home of the file utilities that the suite and the agents share (``from compenv.io import
+atomic_write_text``); they are not among the suite's top-level names.
+"""
 
 from __future__ import annotations
 
