@@ -19,7 +19,8 @@ from compenv.envs.vector import make_split_vec, make_task_vec
 from compenv.eval.evaluation import evaluate, evaluate_adaptation
 from compenv.eval.report import AdaptationReport, Report
 from compenv.registration import ENTRY_POINTS, make, register_envs  # noqa: F401 - ENTRY_POINTS: read by tests and tools
-from compenv.tasks.catalog import TaskSpec, UnknownTaskError, get_family, get_task, tasks
+from compenv.tasks.catalog import TaskSpec, UnknownTaskError, get_family, get_task
+from compenv.tasks.filters import tasks
 from compenv.tasks.splits import Split, SplitError, available_splits, leave_combinations_out, load_split
 
 __version__ = "0.1.0"

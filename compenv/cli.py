@@ -8,7 +8,8 @@ from collections.abc import Sequence
 
 import yaml
 
-from compenv.tasks.catalog import PHASES, tasks
+from compenv.tasks.catalog import PHASES
+from compenv.tasks.filters import tasks
 from compenv.tasks.splits import SplitError, available_splits, load_split
 
 

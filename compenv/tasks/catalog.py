@@ -8,7 +8,7 @@ stable. The data lives in YAML files under ``task_splits/``; this module only lo
 from __future__ import annotations
 
 import difflib
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
@@ -23,6 +23,24 @@ import yaml
 FAMILY_FILES: dict[str, str] = {"metaworld": "tasks.yaml", "synthetic": "synthetic_tasks.yaml"}
 
 PHASES = ("train", "test")
+
+
+#: Loads a split by name for :meth:`TaskSpec.phase` and :meth:`TaskSpec.kind`. Splits are validated
+#: against this catalog, so the catalog cannot import them: :mod:`compenv.tasks.splits` hands its
+#: ``load_split`` over with :func:`set_split_loader` when it is imported (``import compenv`` does).
+_split_loader: Callable[[str], Any] | None = None
+
+
+def set_split_loader(loader: Callable[[str], Any]) -> None:
+    """Give the catalog the function that loads a split by name (see ``_split_loader``)."""
+    global _split_loader
+    _split_loader = loader
+
+
+def _load_split(name: str) -> Any:
+    if _split_loader is None:
+        raise RuntimeError("no split loader: import compenv.tasks.splits first (import compenv does)")
+    return _split_loader(name)
 
 
 class UnknownTaskError(KeyError, ValueError):
@@ -87,15 +105,11 @@ class TaskSpec:
 
     def phase(self, split: str = "wm3c") -> str | None:
         """``"train"``, ``"test"`` or ``None`` (not in the split) for this task in ``split``."""
-        from compenv.tasks.splits import load_split
-
-        return load_split(split).phase(self.name)
+        return _load_split(split).phase(self.name)
 
     def kind(self, split: str = "wm3c") -> str | None:
         """``"train"``, ``"recombination"``, ``"novel"`` or ``None`` for this task in ``split``."""
-        from compenv.tasks.splits import load_split
-
-        return load_split(split).kind(self.name)
+        return _load_split(split).kind(self.name)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TaskSpec):
@@ -241,42 +255,3 @@ def get_task(name: str) -> TaskSpec:
     if name in by_id:
         return by_id[name]
     raise UnknownTaskError(unknown_message("task", str(name), everything))
-
-
-def tasks(
-    verb: str | None = None,
-    object: str | None = None,  # noqa: A002 - the token's name
-    split: str | None = None,
-    phase: str | None = None,
-    family: str | None = None,
-) -> list[TaskSpec]:
-    """The tasks matching every given filter, in catalog order (split order with ``split``).
-
-    ``phase`` (``"train"`` or ``"test"``) needs ``split``.
-    """
-    if phase is not None:
-        if phase not in PHASES:
-            raise ValueError(f"unknown phase {phase!r}; allowed: {', '.join(PHASES)}")
-        if split is None:
-            raise ValueError(f"phase={phase!r} needs a split (e.g. split='wm3c')")
-    if split is not None:
-        from compenv.tasks.splits import load_split
-
-        sp = load_split(split)
-        names = list(sp.train if phase in (None, "train") else ()) + list(sp.test if phase in (None, "test") else ())
-        chosen = [get_task(n) for n in names]
-    else:
-        fams = [get_family(family)] if family is not None else families()
-        chosen = [t for f in fams for t in f.tasks.values()]
-    if family is not None:
-        chosen = [t for t in chosen if t.family == family]
-    for comp, want in (("verb", verb), ("object", object)):
-        if want is None:
-            continue
-        vocab = {tok for t in chosen for c, tok in t.tokens.items() if c == comp} | {
-            tok for f in families() for tok in f.components.get(comp, ())
-        }
-        if want not in vocab:
-            raise ValueError(unknown_message(f"{comp} token", want, vocab))
-        chosen = [t for t in chosen if t.tokens.get(comp) == want]
-    return chosen

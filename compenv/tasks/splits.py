@@ -30,6 +30,7 @@ from compenv.tasks.catalog import (
     data_file,
     get_family,
     get_task,
+    set_split_loader,
     unknown_message,
 )
 
@@ -333,3 +334,7 @@ def leave_combinations_out(
         "test": [{"task": t, "kind": "recombination"} for t in test],
     }
     return parse_split(data, source=f"<generated {data['name']}>")
+
+
+# TaskSpec.phase/kind load splits by name through this module's loader
+set_split_loader(load_split)
