@@ -1,12 +1,50 @@
-"""Shared fixtures: small split files, and envs that are always closed."""
+"""Shared fixtures: small split files, and envs that are always closed.
+
+Threads are pinned here, for every test: OpenMP/OpenBLAS/MKL read their thread counts when the
+libraries load, so the variables are set before numpy or torch is imported (this file is the
+first project file pytest imports); torch's intra- and inter-op pools are set to one thread at
+configure time and again before each test, since some code paths (``torch_threads``, ``--threads``)
+change them. On 2 shared cores a test's time then does not depend on test order or load.
+"""
 
 from __future__ import annotations
 
-import textwrap
+import os
 
-import pytest
+PINNED_THREADS = "1"
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = PINNED_THREADS  # subprocesses (CLI tests, vector-env workers) inherit them
 
-import compenv
+import textwrap  # noqa: E402
+
+import pytest  # noqa: E402
+
+import compenv  # noqa: E402
+
+
+def _pin_torch_threads(interop: bool = False) -> None:
+    try:
+        import torch
+    except ImportError:  # the suite's env tests run without the agents' extras
+        return
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+    if interop:
+        try:
+            torch.set_num_interop_threads(1)
+        except RuntimeError:  # allowed only before the first inter-op work
+            pass
+
+
+def pytest_configure(config):
+    _pin_torch_threads(interop=True)
+
+
+@pytest.fixture(autouse=True)
+def _pinned_threads():
+    """Every test starts with torch on one thread (a previous test may have changed it)."""
+    _pin_torch_threads()
+    yield
 
 
 @pytest.fixture

@@ -1,0 +1,194 @@
+"""Known-answer tests of behaviours that a one-line break would otherwise leave unnoticed.
+
+Each test produces the case that tells the right line from its broken variants: a success that
+happens on an inner simulator sub-step only, frames of the cameras that need no turn, a mutual
+information known in closed form.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from compenv.reference import ExpertAgent
+
+
+# ----------------------------------------------------------------------------- success semantics
+def test_success_on_an_inner_sub_step_only_is_reported(make_env):
+    """Success is OR-ed over the action repeats: a success that is over by the last sub-step counts.
+
+    The expert reaches the goal; then one agent step of 10 sub-steps moves the hand straight away
+    from it. Meta-World's own per-sub-step successes (recorded, not faked) are True on the first
+    sub-steps and False on the last, and the step must report success.
+    """
+    env = make_env("reach", obs_mode="state", action_repeat=10)
+    raw = env.unwrapped._raw
+    raw_step, sub_successes = raw.step, []
+
+    def recording_step(action):
+        out = raw_step(action)
+        sub_successes.append(bool(out[4]["success"]))
+        return out
+
+    raw.step = recording_step
+    obs, info = env.reset(seed=0)
+    agent = ExpertAgent()
+    agent.reset("reach")
+    for _ in range(20):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+        if info["success"]:
+            break
+    assert info["success"]
+    hand, goal = info["state"][:3], info["state"][-3:]
+    away = (hand - goal) / np.linalg.norm(hand - goal)
+    sub_successes.clear()
+    _, _, _, _, info = env.step(np.append(away, 0.0).astype(np.float32))
+    assert len(sub_successes) == 10
+    assert sub_successes[0] and not sub_successes[-1], sub_successes  # an inner success, over by the end
+    assert info["success"] is True
+    # and the step after it, with no sub-step success, reports none
+    sub_successes.clear()
+    _, _, _, _, info = env.step(np.append(away, 0.0).astype(np.float32))
+    assert not any(sub_successes) and info["success"] is False
+
+
+def test_rewards_are_summed_over_the_sub_steps(make_env):
+    env = make_env("reach", obs_mode="state", action_repeat=3)
+    raw = env.unwrapped._raw
+    raw_step, sub_rewards = raw.step, []
+
+    def recording_step(action):
+        out = raw_step(action)
+        sub_rewards.append(float(out[1]))
+        return out
+
+    raw.step = recording_step
+    env.reset(seed=0)
+    _, reward, _, _, _ = env.step(np.array([0.5, -0.5, 0.2, 0.0], dtype=np.float32))
+    assert len(sub_rewards) == 3 and len(set(sub_rewards)) > 1
+    assert reward == pytest.approx(sum(sub_rewards))
+
+
+# ----------------------------------------------------------------------------- rendering orientation
+@pytest.mark.parametrize("camera, distance", [("topview", 0.3), ("behindGripper", 0.3), ("gripperPOV", 0.1)])
+def test_cameras_without_a_turn_give_upright_unmirrored_frames(make_env, camera, distance):
+    """For a camera MuJoCo renders upright, image-up is the camera's +y axis and image-right its +x.
+
+    A marker moved along those axes (in front of the camera) must move up, and right, in the frame;
+    a frame returned upside down or mirrored fails one of the two.
+    """
+    size = 128
+    env = make_env("reach", camera=camera, size=size)
+    env.reset(seed=0)
+    renderer = env.unwrapped.renderer
+    assert renderer.view(camera).rotate_180 is False
+    model, data = env.unwrapped._raw.model, env.unwrapped._raw.data
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+    assert model.site_bodyid[site] == 0  # a world site: site_pos is its world position
+    model.site_rgba[site] = [1, 0, 1, 1]  # a magenta marker
+    model.site_size[site] = [0.02, 0.02, 0.02]
+    mujoco.mj_forward(model, data)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    axes, origin = data.cam_xmat[cam].reshape(3, 3).copy(), data.cam_xpos[cam].copy()
+    base = origin - distance * axes[:, 2]  # the camera looks along its -z axis
+
+    def marker_at(point):
+        model.site_pos[site] = point
+        mujoco.mj_forward(model, data)
+        frame = renderer.render(camera, size, size)
+        mask = (frame[..., 0] > 150) & (frame[..., 1] < 90) & (frame[..., 2] > 150)
+        assert mask.sum() > 3, f"marker not visible from {camera}"
+        return np.argwhere(mask).mean(axis=0)  # (row, col)
+
+    row0, col0 = marker_at(base)
+    assert abs(row0 - size / 2) < 4 and abs(col0 - size / 2) < 4  # straight ahead: the frame's centre
+    row_up, col_up = marker_at(base + 0.2 * distance * axes[:, 1])
+    row_right, col_right = marker_at(base + 0.2 * distance * axes[:, 0])
+    assert row_up < row0 - 5 and abs(col_up - col0) < 2, "camera-up should be image-up"
+    assert col_right > col0 + 5 and abs(row_right - row0) < 2, "camera-right should be image-right"
+
+
+# ----------------------------------------------------------------------------- MINE
+def test_dv_bound_by_hand():
+    from agents.wm3c.mine import MINEGroup
+
+    t_joint = torch.tensor([[1.0, 0.0], [3.0, 2.0]])
+    t_marg = torch.tensor([[0.0, 1.0], [math.log(3.0), 1.0]])
+    # group 0: mean 2 - log((1 + 3) / 2); group 1: mean 1 - log(e)
+    want = torch.tensor([2.0 - math.log(2.0), 0.0])
+    torch.testing.assert_close(MINEGroup.dv_bound(t_joint, t_marg), want)
+
+
+def _train_mine_on_tokens(dependent: bool, vocab: int = 4, steps: int = 400, n: int = 256) -> float:
+    from agents.wm3c.mine import MINEGroup
+
+    torch.manual_seed(0)
+    mine = MINEGroup(1, vocab, vocab, 0, 32, ma_rate=0.05)
+    opt = torch.optim.Adam(mine.parameters(), lr=3e-3)
+    estimates = []
+    for step in range(steps):
+        label = torch.randint(0, vocab, (n,))
+        other = label if dependent else torch.randint(0, vocab, (n,))
+        lab = torch.nn.functional.one_hot(label, vocab).float().reshape(n, 1, vocab)
+        x = torch.nn.functional.one_hot(other, vocab).float().reshape(n, 1, vocab)
+        loss, bound = mine.estimator_loss(lab, x, torch.zeros(n, 0), torch.randperm(n))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step >= steps - 50:
+            estimates.append(bound.item())
+    return float(np.mean(estimates))
+
+
+def test_mine_bound_reaches_the_known_mutual_information_of_a_copied_token():
+    """A uniform token over 4 values and its copy share log 4 = 1.386 nats; independent ones share 0."""
+    copied, independent = _train_mine_on_tokens(True), _train_mine_on_tokens(False)
+    assert copied == pytest.approx(math.log(4), abs=0.12), copied
+    assert abs(independent) < 0.06, independent
+
+
+def test_mi_objective_by_hand():
+    from agents.wm3c.mine import mi_objective
+
+    bounds = torch.tensor([1.0, 0.2, 0.3, 2.0])  # m = 2: diagonal (max) 1 and 2, off-diagonal (min) 0.2, 0.3
+    loss, sums = mi_objective(bounds, 2, maximize=True, minimize=True)
+    assert loss.item() == pytest.approx(-(3.0 - 0.5))
+    torch.testing.assert_close(sums, torch.tensor([3.0, 0.5]))
+    assert mi_objective(bounds, 2, maximize=True, minimize=False)[0].item() == pytest.approx(-3.0)
+    assert mi_objective(bounds, 2, maximize=False, minimize=True)[0].item() == pytest.approx(0.5)
+    assert mi_objective(bounds, 2, maximize=False, minimize=False)[0].item() == 0.0
+
+
+def test_mine_inputs_pair_each_token_with_each_component():
+    from agents.wm3c.mine import build_inputs
+
+    onehot = torch.eye(3)[torch.tensor([[0, 2]])]  # one sample, m = 2, V = 3: tokens l_0 = 0, l_1 = 2
+    comp = torch.tensor([[[10.0], [20.0]]])  # c_0, c_1
+    label, x, shared = build_inputs(onehot, comp, torch.tensor([[7.0]]), torch.tensor([[8.0, 9.0]]))
+    # groups g = i * m + k: (0,0) max, (0,1) min, (1,0) min, (1,1) max
+    torch.testing.assert_close(label[0], onehot[0][[0, 0, 1, 1]])
+    torch.testing.assert_close(x[0, :, 0], torch.tensor([10.0, 20.0, 10.0, 20.0]))
+    torch.testing.assert_close(x[0, :, 1:], torch.stack([torch.zeros(3), onehot[0, 1], onehot[0, 0], torch.zeros(3)]))
+    torch.testing.assert_close(shared, torch.tensor([[7.0, 8.0, 9.0]]))
+
+
+# ----------------------------------------------------------------------------- masks
+def test_mask_straight_through_gradient_is_the_sigmoid_slope():
+    from agents.wm3c.masks import GatedMask
+
+    mask = GatedMask(3, gate_init=0.0)
+    with torch.no_grad():
+        mask.b_gate.copy_(torch.tensor([-2.0, 0.5, -0.1]))
+    x = torch.tensor([[1.0, -1.0, 0.05]])  # pre-gate: -1 (closed), 1.5 (open), -0.05 (closed)
+    out, _, ratio = mask(x)
+    torch.testing.assert_close(out, torch.tensor([[0.0, -1.0, 0.0]]))
+    assert ratio.item() == pytest.approx(2 / 3)
+    out.sum().backward()
+    pre = torch.tensor([-1.0, 1.5, -0.05])
+    s = torch.sigmoid(pre)
+    # d out / d b_gate = (exp(r_mag) x + b_mag) * sigmoid'(pre), with r_mag = b_mag = 0
+    torch.testing.assert_close(mask.b_gate.grad, x[0] * s * (1 - s))

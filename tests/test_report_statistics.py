@@ -1,0 +1,198 @@
+"""Known answers for the statistics a report prints, against independent computations.
+
+Written against ``compenv.eval.report`` as it is now: per-task 95% percentile-bootstrap CIs
+(``_bootstrap_task_rates`` + ``_ci``, episodes resampled within each task), group means and IQMs
+whose CIs resample every task of the group independently (a stratified bootstrap), and the
+compositional gap. The intervals are compared with ``scipy.stats.bootstrap`` (percentile method;
+several samples resampled independently), point values with numbers worked out by hand or by
+``scipy.stats.trim_mean``. When the report's statistics change (Wilson intervals, run-level
+bootstrap: issue 16), this file is the one to update.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from compenv.eval.report import (
+    N_BOOTSTRAP,
+    AdaptationReport,
+    EpisodeRecord,
+    Report,
+    _bootstrap_task_rates,
+    _ci,
+    interquartile_mean,
+)
+
+
+def _scipy_ci(samples, statistic, seed=0):
+    res = stats.bootstrap(
+        tuple(np.asarray(s, dtype=float) for s in samples),
+        statistic,
+        n_resamples=20_000,
+        confidence_level=0.95,
+        method="percentile",
+        vectorized=True,
+        rng=np.random.default_rng(seed),
+    )
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def _mean_of_means(*samples, axis=-1):
+    return np.mean([s.mean(axis=axis) for s in samples], axis=0)
+
+
+def _iqm_of_means(*samples, axis=-1):
+    return stats.trim_mean(np.stack([s.mean(axis=axis) for s in samples]), 0.25, axis=0)
+
+
+def _successes(k: int, n: int = 20) -> np.ndarray:
+    return np.array([1.0] * k + [0.0] * (n - k))
+
+
+def _records(task: str, successes, returns=None, seed: int = 0):
+    returns = returns if returns is not None else [10.0 * s for s in successes]
+    return [
+        EpisodeRecord(task, i, seed, 1000 + i, bool(s), float(r), 250, 7 if s else None)
+        for i, (s, r) in enumerate(zip(successes, returns, strict=True))
+    ]
+
+
+def _report(rates: dict[str, tuple[str, int]], n: int = 20) -> Report:
+    """A report of ``n`` episodes per task; ``rates[task] = (kind, successes)``."""
+    episodes = [e for task, (_, k) in rates.items() for e in _records(task, _successes(k, n))]
+    split = {
+        "name": "stats",
+        "digest": "0" * 16,
+        "kinds": {t: kind for t, (kind, _) in rates.items()},
+        "tokens": {t: {"verb": t.split("-")[0], "object": t.split("-")[-1]} for t in rates},
+    }
+    return Report(split=split, episodes=episodes)
+
+
+# ----------------------------------------------------------------------------- one task
+def test_task_bootstrap_resamples_every_episode_n_bootstrap_times():
+    s = _successes(10)
+    boot = _bootstrap_task_rates({"a": s}, salt=0)["a"]
+    assert boot.shape == (N_BOOTSTRAP,) and N_BOOTSTRAP >= 1000
+    # a resample of all 20 episodes: mean 0.5, standard error sqrt(0.25 / 20) = 0.112
+    assert boot.mean() == pytest.approx(0.5, abs=0.01)
+    assert boot.std() == pytest.approx(np.sqrt(0.25 / 20), rel=0.08)
+    assert np.all(np.isin(np.round(boot * 20), np.arange(21)))  # k / 20, a resample of 20
+
+
+def test_task_ci_matches_scipy_percentile_bootstrap():
+    s = _successes(10)
+    lo, hi = _ci(_bootstrap_task_rates({"a": s}, salt=0)["a"])
+    want_lo, want_hi = _scipy_ci([s], lambda x, axis=-1: x.mean(axis=axis))
+    assert (want_lo, want_hi) == pytest.approx((0.3, 0.7), abs=0.051)  # the normal approximation: 0.5 -+ 0.22
+    assert lo == pytest.approx(want_lo, abs=0.051) and hi == pytest.approx(want_hi, abs=0.051)
+
+
+def test_ci_is_the_central_95_percent_of_the_resamples():
+    samples = np.arange(1001, dtype=float)  # percentiles are the values themselves
+    assert _ci(samples) == pytest.approx((25.0, 975.0))
+    assert _ci(np.array([np.nan, 1.0, np.inf, 1.0])) == (1.0, 1.0)  # non-finite resamples left out
+    lo, hi = _ci(np.array([np.nan]))
+    assert np.isnan(lo) and np.isnan(hi)
+
+
+def test_degenerate_tasks_have_point_intervals():
+    boot = _bootstrap_task_rates({"all": np.ones(5), "none": np.zeros(5), "one": np.ones(1)}, salt=0)
+    assert _ci(boot["all"]) == (1.0, 1.0) and _ci(boot["none"]) == (0.0, 0.0) and _ci(boot["one"]) == (1.0, 1.0)
+
+
+def test_each_task_has_its_own_generator():
+    s = _successes(7)
+    alone = _bootstrap_task_rates({"a": s}, salt=0)["a"]
+    both = _bootstrap_task_rates({"b": _successes(3), "a": s}, salt=0)
+    np.testing.assert_array_equal(both["a"], alone)  # the other task does not change it
+    assert not np.array_equal(_bootstrap_task_rates({"b": s}, salt=0)["b"], alone)  # another name, other draws
+    assert not np.array_equal(_bootstrap_task_rates({"a": s}, salt=1)["a"], alone)
+
+
+# ----------------------------------------------------------------------------- the report's tables
+def test_per_task_values_by_hand():
+    successes = [1, 0, 1, 1, 0]
+    returns = [5.0, 1.0, 3.0, 4.0, 2.0]
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=_records("a", successes, returns),
+    )
+    row = report.per_task()["a"]
+    assert row["success"] == pytest.approx(0.6) and row["score"] == pytest.approx(0.6)
+    assert row["mean_return"] == pytest.approx(3.0)
+    assert row["episodes"] == 5 and row["mean_steps_to_success"] == pytest.approx(7.0)
+    assert row["kind"] == "train"
+    lo, hi = row["ci"]
+    assert 0.0 <= lo < 0.6 < hi <= 1.0
+
+
+def test_per_task_ci_matches_scipy():
+    report = _report({"door-open": ("train", 10), "door-close": ("train", 16)})
+    rows = report.per_task()
+    for task, k in (("door-open", 10), ("door-close", 16)):
+        want = _scipy_ci([_successes(k)], lambda x, axis=-1: x.mean(axis=axis))
+        assert rows[task]["ci"] == pytest.approx(want, abs=0.051), task
+
+
+RATES = {
+    "reach-a": ("train", 20),
+    "push-b": ("train", 16),
+    "pick-c": ("train", 12),
+    "open-d": ("train", 8),
+    "close-e": ("train", 18),
+    "press-f": ("recombination", 6),
+    "slide-g": ("recombination", 10),
+    "turn-h": ("novel", 2),
+}
+
+
+def test_group_means_iqms_and_gap_by_hand():
+    agg = _report(RATES).aggregates()
+    train = [1.0, 0.8, 0.6, 0.4, 0.9]
+    assert agg["train"]["tasks"] == 5
+    assert agg["train"]["mean"] == pytest.approx(np.mean(train))
+    assert agg["train"]["iqm"] == pytest.approx(stats.trim_mean(train, 0.25))  # (0.6 + 0.8 + 0.9) / 3
+    assert agg["train"]["iqm"] == pytest.approx((0.6 + 0.8 + 0.9) / 3)
+    assert agg["recombination"]["mean"] == pytest.approx(0.4) and agg["novel"]["mean"] == pytest.approx(0.1)
+    assert agg["test"]["tasks"] == 3 and agg["test"]["mean"] == pytest.approx((0.3 + 0.5 + 0.1) / 3)
+    assert agg["test"]["iqm"] == pytest.approx(0.3)  # under 4 values: the mean
+    assert agg["gap"]["test_over_train"] == pytest.approx(0.3 / 0.74)
+    assert agg["gap"]["test_minus_train"] == pytest.approx(0.3 - 0.74)
+    assert agg["gap"]["ci_undefined_fraction"] == 0.0
+
+
+def test_group_cis_match_scipys_stratified_bootstrap():
+    agg = _report(RATES).aggregates()
+    train = [_successes(k) for t, (kind, k) in RATES.items() if kind == "train"]
+    test = [_successes(k) for t, (kind, k) in RATES.items() if kind != "train"]
+    assert agg["train"]["mean_ci"] == pytest.approx(_scipy_ci(train, _mean_of_means), abs=0.02)
+    assert agg["test"]["mean_ci"] == pytest.approx(_scipy_ci(test, _mean_of_means), abs=0.02)
+    assert agg["train"]["iqm_ci"] == pytest.approx(_scipy_ci(train, _iqm_of_means), abs=0.03)
+
+    def difference(*samples, axis=-1):
+        return _mean_of_means(*samples[5:], axis=axis) - _mean_of_means(*samples[:5], axis=axis)
+
+    both = [*train, *test]
+    ratio_ci = _scipy_ci(
+        both, lambda *s, axis=-1: _mean_of_means(*s[5:], axis=axis) / _mean_of_means(*s[:5], axis=axis)
+    )
+    assert agg["gap"]["ci"] == pytest.approx(ratio_ci, abs=0.04)
+    assert agg["gap"]["difference_ci"] == pytest.approx(_scipy_ci(both, difference), abs=0.02)
+
+
+def test_interquartile_mean_by_hand():
+    assert interquartile_mean([3.0, 1.0, 2.0]) == pytest.approx(2.0)  # under 4 values: the mean
+    assert interquartile_mean([8, 1, 7, 2, 6, 3, 5, 4]) == pytest.approx(4.5)  # middle four: 3, 4, 5, 6
+    assert interquartile_mean([0, 0, 0, 10]) == pytest.approx(0.0)  # middle two of four
+    assert interquartile_mean(list(range(10))) == pytest.approx(stats.trim_mean(range(10), 0.25))
+    assert np.isnan(interquartile_mean([]))
+
+
+def test_area_under_the_adaptation_curve_by_hand():
+    rows = [{"budget": 0, "success": 0.0}, {"budget": 100, "success": 0.5}, {"budget": 300, "success": 1.0}]
+    # trapezoids: 100 * 0.25 + 200 * 0.75 = 175, over the range 300
+    assert AdaptationReport.area_under_curve(rows) == pytest.approx(175 / 300)
+    assert AdaptationReport.area_under_curve([{"budget": 0, "success": 0.4}]) == pytest.approx(0.4)
