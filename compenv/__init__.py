@@ -31,6 +31,7 @@ __all__ = [
     "evaluate",
     "evaluate_adaptation",
     "ExpertAgent",
+    "PlannerAgent",
     "RandomAgent",
     "Split",
     "SplitError",
@@ -67,7 +68,7 @@ def __getattr__(name: str) -> Any:
         )
         return getattr(importlib.import_module(_MOVED[name]), name)
     # the reference agents import Meta-World's scripted policies: load them only when asked for
-    if name in ("ExpertAgent", "RandomAgent"):
+    if name in ("ExpertAgent", "PlannerAgent", "RandomAgent"):
         from compenv import reference
 
         return getattr(reference, name)

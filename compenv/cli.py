@@ -77,7 +77,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_env_kwargs(pairs: Sequence[str]) -> dict:
+def parse_env_kwargs(pairs: Sequence[str]) -> dict:
+    """``--env KEY=VALUE`` pairs as environment settings (values parsed as YAML: 64, true, state)."""
     out = {}
     for pair in pairs or ():
         key, sep, value = pair.partition("=")
@@ -98,7 +99,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         vectorization_mode=args.mode,
         num_envs=args.num_envs,
-        **_parse_env_kwargs(args.env),
+        **parse_env_kwargs(args.env),
     )
     print(report.table())
     if args.out:
@@ -111,12 +112,22 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from compenv.eval.plots import write_report
     from compenv.eval.report import Report
 
-    reports = []
-    for path in args.files:
-        r = Report.from_json(path)
-        r.stamp["source"] = path
-        reports.append(r)
-    merged = Report.merge(reports)
+    def read(paths: Sequence[str]) -> Report:
+        reports = []
+        for path in paths:
+            r = Report.from_json(path)
+            r.stamp["source"] = path
+            reports.append(r)
+        return Report.merge(reports)
+
+    if bool(args.random) != bool(args.planner):
+        print(
+            "give both --random and --planner (the two references of the normalized score), or neither", file=sys.stderr
+        )
+        return 2
+    merged = read(args.files)
+    if args.random:
+        merged = merged.normalized(read(args.random), read(args.planner))
     files = write_report(merged, args.out)
     print(merged.table())
     print("\nwrote " + ", ".join(str(p) for p in files.values()))
@@ -176,8 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--agent",
         required=True,
-        help="random, expert, PLUGIN:ARG (an installed agent plugin, e.g. mtsac:runs/NAME), "
-        "or MODULE:FACTORY (a callable returning an agent)",
+        help="random, expert (CompMW), planner or planner:H (CompSynth), PLUGIN:ARG (an installed agent plugin, "
+        "e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
     )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))
@@ -192,6 +203,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="merge report JSON files into markdown and plots")
     p.add_argument("files", nargs="+", help="report JSON files (seeds and phases of one agent and split)")
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument(
+        "--random",
+        nargs="+",
+        metavar="R.json",
+        help="with --planner: report the normalized score, (return - random's) / (planner's - random's), "
+        "with these reports of the random agent as its 0",
+    )
+    p.add_argument(
+        "--planner",
+        nargs="+",
+        metavar="P.json",
+        help="with --random: reports of the planner agent (on CompSynth; any upper reference) as its 1",
+    )
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("render", help="a video of one episode of TASK, or a labelled grid of tasks")

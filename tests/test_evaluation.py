@@ -221,7 +221,7 @@ def test_agent_plugins_are_found_by_entry_point_name(tiny_split, monkeypatch):
         compenv.evaluate("broken:x", tiny_split, progress=False, **STATE)
     with pytest.raises(AgentSpecError, match="plugin 'via' raised AgentSpecError"):
         compenv.evaluate("via:nothing", tiny_split, progress=False, **STATE)
-    with pytest.raises(AgentSpecError, match="not one of random, expert, broken:ARG, via:ARG"):
+    with pytest.raises(AgentSpecError, match="not one of random, expert, planner, broken:ARG, via:ARG"):
         compenv.evaluate("randm", tiny_split, progress=False, **STATE)
 
 
@@ -333,7 +333,3 @@ def test_evaluation_copies_stateful_agents_and_seeds_the_adaptation_env(tiny_spl
     first, second = Counting.adapt_seeds[:2], Counting.adapt_seeds[2:]
     assert first == second and len(set(first)) == 2 and all(s is not None and s >= 0 for s in first)
     assert agent.resets == 0  # adaptation learned on copies; evaluations ran on copies of those
-    with pytest.raises(ValueError, match="family 'synthetic', whose environments report no success"):
-        compenv.evaluate("random", "synthetic", progress=False)
-    with pytest.raises(ValueError, match="report no success"):
-        compenv.evaluate_adaptation("random", "synthetic", progress=False)

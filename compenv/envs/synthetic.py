@@ -548,7 +548,7 @@ class CompSynthEnv(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
-    #: CompSynth tasks have no goal: the evaluation protocol (which scores success) refuses them.
+    #: CompSynth tasks have no goal: the evaluation protocol scores their episodes by return.
     reports_success = False
 
     def __init__(

@@ -3,7 +3,8 @@
 An agent is anything with ``act(obs, info) -> action``, optionally ``reset(task)`` at each episode
 start (the agent may use the task's tokens, never a one-hot task index: that cannot transfer to
 unseen tasks) and ``adapt(task, env, steps)`` for the adaptation protocol. :func:`as_agent` turns a
-plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``, a
+plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``/``"planner"`` (or
+``"planner:H"``, horizon ``H``), a
 ``"PLUGIN:ARG"`` spec (an installed package's loader, see :data:`PLUGIN_GROUP`) or a
 ``"MODULE:FACTORY"`` spec into such an agent.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from compenv.tasks.catalog import TaskSpec
 
-BUILTIN_AGENTS = ("random", "expert")
+BUILTIN_AGENTS = ("random", "expert", "planner")
 #: Entry-point group of agent plugins: a package declares ``NAME = "package.module:loader"`` in it,
 #: and the spec ``"NAME:ARG"`` (e.g. ``"mtsac:runs/demo"``) becomes ``loader(ARG)``. The suite
 #: finds agents this way without importing any of them.
@@ -122,8 +123,27 @@ def load_factory(spec: str, **kwargs: Any) -> Any:
         raise AgentSpecError(f"agent spec {spec!r}: the factory raised {type(err).__name__}: {err}") from err
 
 
-def as_agent(obj: Any, seed: int | None = 0) -> Any:
-    """An object following the agent protocol, from an agent, a callable, an SB3 model or a spec."""
+def _planner(spec: str, env_kwargs: dict[str, Any] | None) -> Any:
+    from compenv.reference import PlannerAgent
+
+    _, _, horizon = spec.partition(":")
+    if horizon and not horizon.isdigit():
+        raise AgentSpecError(f"agent spec {spec!r}: the planner's horizon must be a positive int ('planner:4')")
+    env_kwargs = env_kwargs or {}
+    try:
+        kwargs = {"horizon": int(horizon)} if horizon else {}
+        return PlannerAgent(
+            process_seed=env_kwargs.get("process_seed", 0), process_config=env_kwargs.get("process_config"), **kwargs
+        )
+    except ValueError as err:
+        raise AgentSpecError(f"agent spec {spec!r}: {err}") from err
+
+
+def as_agent(obj: Any, seed: int | None = 0, env_kwargs: dict[str, Any] | None = None) -> Any:
+    """An object following the agent protocol, from an agent, a callable, an SB3 model or a spec.
+
+    ``env_kwargs`` are the evaluated envs' settings: the planner is built for their process.
+    """
     if isinstance(obj, str):
         from compenv.reference import ExpertAgent, RandomAgent
 
@@ -131,6 +151,8 @@ def as_agent(obj: Any, seed: int | None = 0) -> Any:
             return RandomAgent(seed=seed)
         if obj == "expert":
             return ExpertAgent()
+        if obj == "planner" or obj.startswith("planner:"):
+            return _planner(obj, env_kwargs)
         if obj.partition(":")[0] in agent_plugins():
             return as_agent(load_plugin(obj), seed=seed)
         return as_agent(load_factory(obj), seed=seed)

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from compenv.envs.vector import make_task_vec
 from compenv.eval.adapters import as_agent, describe, per_env_copies, start_episode
-from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, _bootstrap_task_rates, _ci
+from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, curve_point
 from compenv.registration import ENTRY_POINTS, make
 from compenv.tasks.catalog import TaskSpec, get_task
 from compenv.tasks.splits import Split, load_split
@@ -51,14 +51,13 @@ def env_class(family: str) -> type:
 _NOT_SETTINGS = ("self", "task", "render_mode", "render_size")
 
 
-def _check_success_family(split: Split) -> None:
-    """The protocol scores success: refuse a family whose environments report none."""
-    if not getattr(env_class(split.family), "reports_success", True):
-        raise ValueError(
-            f"split {split.name!r} is of family {split.family!r}, whose environments report no success: the "
-            "evaluation protocol measures success on CompMW splits; score CompSynth models by identification "
-            "(compenv.block_r2, compenv.imagination_r2)"
-        )
+def scored_by(family: str) -> str:
+    """How the protocol scores a family's episodes: ``"success"``, or ``"return"`` where its envs report no success.
+
+    CompSynth tasks have no goal: their episodes are scored by return, and their success is
+    recorded as not applicable (``None``), never as a failure.
+    """
+    return "success" if getattr(env_class(family), "reports_success", True) else "return"
 
 
 def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -> dict[str, Any]:
@@ -97,6 +96,8 @@ def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: An
         "versions": _versions(),
         "render": {"backend": backend, "quality": env_kwargs.get("render_quality")},
         "agent": describe(agent),
+        "privileged": bool(getattr(agent, "privileged", False)),
+        "scored_by": scored_by(split.family),
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
     }
     stamp.update(extra)
@@ -164,6 +165,7 @@ def run_episodes(
 
 def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> list[EpisodeRecord]:
     n = len(specs)
+    with_success = [scored_by(s.family) == "success" for s in specs]
     agents = per_env_copies(agent, n)
     vec = make_task_vec(specs, mode, **env_kwargs)
     space = vec.single_action_space
@@ -188,7 +190,7 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> l
                 for j in np.flatnonzero(~done):
                     returns[j] += float(reward[j])
                     lengths[j] += 1
-                    if first[j] is None and bool(info["success"][j]):
+                    if with_success[j] and first[j] is None and bool(info["success"][j]):
                         first[j] = int(lengths[j])
                     done[j] = bool(terminated[j] or truncated[j])
             for j, spec in enumerate(specs):
@@ -198,7 +200,7 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> l
                         episode=ep,
                         seed=seed,
                         reset_seed=seeds[j],
-                        success=first[j] is not None,
+                        success=(first[j] is not None) if with_success[j] else None,
                         episode_return=float(returns[j]),
                         length=int(lengths[j]),
                         first_success_step=first[j],
@@ -251,18 +253,19 @@ def evaluate(
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
 
     ``agent``: an object with ``act(obs, info)`` (and optionally ``reset(task)``), a callable, a
-    Stable-Baselines3 model, ``"random"``, ``"expert"``, ``"PLUGIN:ARG"`` or ``"MODULE:FACTORY"``. ``env_kwargs`` go to
-    every environment (e.g. ``obs_mode="state"``) and are recorded in the report's stamp.
+    Stable-Baselines3 model, ``"random"``, ``"expert"``, ``"planner"`` (CompSynth), ``"PLUGIN:ARG"`` or
+    ``"MODULE:FACTORY"``. ``env_kwargs`` go to every environment (e.g. ``obs_mode="state"``) and are
+    recorded in the report's stamp. CompMW episodes are scored by success, CompSynth's by return
+    (:func:`scored_by`).
     ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
     to some tasks of the phase.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     sp = load_split(split)
-    _check_success_family(sp)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
-    agent = as_agent(agent, seed=seed)
+    agent = as_agent(agent, seed=seed, env_kwargs=resolved)
     stamp = make_stamp(
         sp,
         resolved,
@@ -296,7 +299,8 @@ def evaluate_adaptation(
     another, and each evaluation runs on a copy of the adapted agent, so evaluation episodes never
     reach its adaptation. The env handed to ``adapt`` has been reset with a seed derived from the
     split, task, budget and ``seed`` (never one of the evaluation episodes' seeds). Agents without
-    ``adapt`` are evaluated zero-shot only, and the report says so.
+    ``adapt`` are evaluated zero-shot only, and the report says so. Curves are of success (CompMW)
+    or of mean return (CompSynth), as :func:`scored_by` says.
     """
     budgets = [int(b) for b in budgets]
     if any(b < 0 for b in budgets) or budgets != sorted(set(budgets)):
@@ -304,10 +308,9 @@ def evaluate_adaptation(
     if not budgets or budgets[0] != 0:
         budgets = [0, *budgets]
     sp = load_split(split)
-    _check_success_family(sp)
     specs = _phase_tasks(sp, "test", tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
-    base = as_agent(agent, seed=seed)
+    base = as_agent(agent, seed=seed, env_kwargs=resolved)
     adapted = hasattr(base, "adapt")
     plan = budgets if adapted else [0]
     bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
@@ -327,17 +330,7 @@ def evaluate_adaptation(
                         env.close()
                     done_steps = budget
                 records = run_episodes(learner, [spec], episodes, seed, sp.digest, progress=bar, **env_kwargs)
-                successes = np.array([float(r.success) for r in records])
-                boot = _bootstrap_task_rates({spec.name: successes}, salt=0)[spec.name]
-                rows.append(
-                    {
-                        "budget": budget,
-                        "success": float(successes.mean()),
-                        "ci": _ci(boot),
-                        "mean_return": float(np.mean([r.episode_return for r in records])),
-                        "episodes": len(records),
-                    }
-                )
+                rows.append(curve_point(budget, records))
             curves[spec.name] = rows
     finally:
         bar.close()

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import GROUPS, Report
+from compenv.eval.report import GROUPS, METRIC_NOTES, Report
 from compenv.io import atomic_write_bytes, atomic_write_text
 from compenv.tasks.catalog import get_family
 
@@ -34,9 +34,13 @@ def _save(fig, path: Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def _axis_label(report: Report) -> str:
+    return {"success": "success rate", "return": "mean return", "normalized": "normalized score"}[report.metric]
+
+
 def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
-    """Verb x object grid of success; each evaluated cell marked T (train), R (recombination) or N
-    (novel); hatched cells are combinations that the split does not evaluate."""
+    """Verb x object grid of the score (success, return or normalized score); each evaluated cell marked
+    T (train), R (recombination) or N (novel); hatched cells are combinations that the split does not evaluate."""
     plt = _pyplot()
     family = get_family(report.split.get("family", "metaworld"))
     comps = list(family.components)
@@ -47,7 +51,7 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
     cells: dict[tuple[str, str], list[tuple[float, str]]] = {}
     for task, row in per_task.items():
         tokens = report.split["tokens"][task]
-        cells.setdefault((tokens[rows_c], tokens[cols_c]), []).append((row["success"], row["kind"]))
+        cells.setdefault((tokens[rows_c], tokens[cols_c]), []).append((row["score"], row["kind"]))
     rows = [t for t in family.components[rows_c] if any(k[0] == t for k in cells)]
     cols = [t for t in family.components[cols_c] if any(k[1] == t for k in cells)]
     grid = np.full((len(rows), len(cols)), np.nan)
@@ -55,7 +59,8 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
         grid[rows.index(r), cols.index(c)] = np.mean([v for v, _ in vals])
     fig, ax = plt.subplots(figsize=(0.55 * len(cols) + 2.5, 0.45 * len(rows) + 1.8))
     ax.set_facecolor("white")
-    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    vmin, vmax = (0, 1) if report.metric == "success" else (np.nanmin(grid), np.nanmax(grid))
+    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto")
     for i in range(len(rows)):
         for j in range(len(cols)):
             vals = cells.get((rows[i], cols[j]))
@@ -71,7 +76,7 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
                 ha="center",
                 va="center",
                 fontsize=6.5,
-                color="white" if value < 0.6 else "black",
+                color="white" if value < vmin + 0.6 * (vmax - vmin) else "black",
             )
             if any(k != "train" for _, k in vals):
                 kind = next(k for _, k in vals if k != "train")
@@ -83,18 +88,19 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
     ax.set_xlabel(cols_c)
     ax.set_ylabel(rows_c)
     ax.set_title(
-        f"success per ({rows_c}, {cols_c}): T train, R recombination, N novel; hatched: not evaluated", fontsize=8
+        f"{report.metric_label} per ({rows_c}, {cols_c}): T train, R recombination, N novel; hatched: not evaluated",
+        fontsize=8,
     )
-    fig.colorbar(image, ax=ax, fraction=0.03, label="success rate")
+    fig.colorbar(image, ax=ax, fraction=0.03, label=_axis_label(report))
     return _save(fig, Path(path))
 
 
 def task_bars(report: Report, path: str | os.PathLike) -> Path:
-    """Success rate per task with its 95% CI, coloured by kind."""
+    """The score (success rate, mean return or normalized score) per task with its 95% CI, coloured by kind."""
     plt = _pyplot()
     per_task = report.per_task()
     order = sorted(per_task, key=lambda t: (GROUPS.index(per_task[t]["kind"]), t))
-    values = np.array([per_task[t]["success"] for t in order])
+    values = np.array([per_task[t]["score"] for t in order])
     lo = np.array([per_task[t]["ci"][0] for t in order])
     hi = np.array([per_task[t]["ci"][1] for t in order])
     colours = [KIND_COLOURS[per_task[t]["kind"]] for t in order]
@@ -107,8 +113,9 @@ def task_bars(report: Report, path: str | os.PathLike) -> Path:
         capsize=2,
     )
     ax.set_xticks(range(len(order)), order, rotation=70, ha="right", fontsize=7)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate (95% CI)")
+    if report.metric == "success":
+        ax.set_ylim(0, 1.05)
+    ax.set_ylabel(f"{_axis_label(report)} (95% CI)")
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for k, c in KIND_COLOURS.items()]
     ax.legend(handles, list(KIND_COLOURS), fontsize=7, loc="upper right")
     ax.set_title(f"{report.stamp.get('agent', 'agent')} on {report.split['name']}", fontsize=9)
@@ -116,9 +123,10 @@ def task_bars(report: Report, path: str | os.PathLike) -> Path:
 
 
 def token_bars(report: Report, path: str | os.PathLike) -> Path:
-    """Success on train tasks vs test tasks containing each token, one panel per component."""
+    """The score of the train tasks vs the test tasks containing each token, one panel per component."""
     plt = _pyplot()
     per_token = report.per_token()
+    label = report.metric_label
     fig, axes = plt.subplots(len(per_token), 1, figsize=(9, 2.8 * len(per_token)), squeeze=False)
     for ax, (comp, toks) in zip(axes[:, 0], per_token.items(), strict=True):
         names = list(toks)
@@ -127,16 +135,17 @@ def token_bars(report: Report, path: str | os.PathLike) -> Path:
             (-0.2, "train", KIND_COLOURS["train"]),
             (0.2, "test", KIND_COLOURS["recombination"]),
         ):
-            vals = [toks[n][f"{side}_success"] for n in names]
+            vals = [toks[n][f"{side}_{label}"] for n in names]
             ax.bar(x + offset, [0 if v is None else v for v in vals], width=0.4, color=colour, label=side)
             for xi, v in zip(x, vals, strict=True):
                 if v is None:
                     ax.text(xi + offset, 0.02, "-", ha="center", fontsize=7)
         ax.set_xticks(x, names, rotation=50, ha="right", fontsize=7)
-        ax.set_ylim(0, 1.05)
-        ax.set_ylabel(f"success ({comp})")
+        if report.metric == "success":
+            ax.set_ylim(0, 1.05)
+        ax.set_ylabel(f"{label} ({comp})")
         ax.legend(fontsize=7)
-    fig.suptitle("train vs test success of the tasks containing each token ('-': no such task)", fontsize=9)
+    fig.suptitle(f"train vs test {label} of the tasks containing each token ('-': no such task)", fontsize=9)
     return _save(fig, Path(path))
 
 
@@ -148,6 +157,7 @@ def markdown(report: Report, images: dict[str, str]) -> str:
     """The report as markdown: stamp, aggregates with CIs, gap, per-task and per-token tables."""
     stamp = report.stamp
     agg = report.aggregates()
+    label = report.metric_label
     lines = [
         f"# {stamp.get('agent', 'agent')} on split `{report.split['name']}`",
         "",
@@ -157,8 +167,14 @@ def markdown(report: Report, images: dict[str, str]) -> str:
         f"- rendering: {stamp.get('render')}",
         f"- versions: {stamp.get('versions')}",
         f"- date: {stamp.get('date')}",
+        f"- scored by: {METRIC_NOTES[report.metric]}",
+    ]
+    if report.references:
+        for role, ref in report.references.items():
+            lines.append(f"- {role} reference: {ref['agent']} (seeds {ref['seeds']}; {ref.get('source') or 'no file'})")
+    lines += [
         "",
-        "## Aggregates (success rate over tasks, 95% bootstrap CI)",
+        f"## Aggregates ({_axis_label(report)} over tasks, 95% bootstrap CI)",
         "",
         "| group | tasks | mean | mean CI | IQM | IQM CI |",
         "|---|---|---|---|---|---|",
@@ -171,29 +187,36 @@ def markdown(report: Report, images: dict[str, str]) -> str:
                 f"| {_fmt(a['iqm'])} | [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] |"
             )
     if "gap" in agg:
+        gap = agg["gap"]
         lines += [
             "",
-            f"Compositional gap (test success / train success): **{_fmt(agg['gap']['test_over_train'])}** "
-            f"[{_fmt(agg['gap']['ci'][0])}, {_fmt(agg['gap']['ci'][1])}]",
+            f"Compositional gap (test {label} - train {label}): **{_fmt(gap['test_minus_train'])}** "
+            f"[{_fmt(gap['difference_ci'][0])}, {_fmt(gap['difference_ci'][1])}]",
         ]
+        if report.metric != "return":
+            lines += [
+                "",
+                f"Compositional gap (test {label} / train {label}): **{_fmt(gap['test_over_train'])}** "
+                f"[{_fmt(gap['ci'][0])}, {_fmt(gap['ci'][1])}]",
+            ]
     lines += [
         "",
         "## Per task",
         "",
-        "| task | kind | success | 95% CI | mean return | episodes |",
+        f"| task | kind | {label} | 95% CI | mean return | episodes |",
         "|---|---|---|---|---|---|",
     ]
     for task, row in report.per_task().items():
         lines.append(
-            f"| {task} | {row['kind']} | {_fmt(row['success'])} | [{_fmt(row['ci'][0])}, {_fmt(row['ci'][1])}] "
+            f"| {task} | {row['kind']} | {_fmt(row['score'])} | [{_fmt(row['ci'][0])}, {_fmt(row['ci'][1])}] "
             f"| {row['mean_return']:.1f} | {row['episodes']} |"
         )
-    lines += ["", "## Per token (success of the train / test tasks containing it)", ""]
+    lines += ["", f"## Per token ({label} of the train / test tasks containing it)", ""]
     for comp, toks in report.per_token().items():
-        lines += [f"| {comp} | train success | train tasks | test success | test tasks |", "|---|---|---|---|---|"]
+        lines += [f"| {comp} | train {label} | train tasks | test {label} | test tasks |", "|---|---|---|---|---|"]
         for tok, c in toks.items():
             lines.append(
-                f"| {tok} | {_fmt(c['train_success'])} | {c['train_tasks']} | {_fmt(c['test_success'])} "
+                f"| {tok} | {_fmt(c[f'train_{label}'])} | {c['train_tasks']} | {_fmt(c[f'test_{label}'])} "
                 f"| {c['test_tasks']} |"
             )
         lines.append("")
@@ -202,16 +225,16 @@ def markdown(report: Report, images: dict[str, str]) -> str:
 
 
 def write_report(report: Report, out_dir: str | os.PathLike) -> dict[str, Path]:
-    """Write ``report.md``, ``report.json`` and the three plots into ``out_dir``."""
+    """Write ``report.md``, ``report.json`` and the plots into ``out_dir``: the token heatmap (families
+    of two language components only: CompMW's verb x object), the per-task and the per-token bars."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = {
-        "heatmap": token_heatmap(report, out / "heatmap.png"),
-        "tasks": task_bars(report, out / "tasks.png"),
-        "tokens": token_bars(report, out / "tokens.png"),
-    }
+    files = {}
+    if len(get_family(report.split.get("family", "metaworld")).components) == 2:
+        files["heatmap"] = token_heatmap(report, out / "heatmap.png")
+    files["tasks"] = task_bars(report, out / "tasks.png")
+    files["tokens"] = token_bars(report, out / "tokens.png")
+    images = {k: files[k].name for k in ("heatmap", "tasks", "tokens") if k in files}
     files["json"] = report.to_json(out / "report.json")
-    files["markdown"] = atomic_write_text(
-        out / "report.md", markdown(report, {k: files[k].name for k in ("heatmap", "tasks", "tokens")})
-    )
+    files["markdown"] = atomic_write_text(out / "report.md", markdown(report, images))
     return files

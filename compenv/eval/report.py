@@ -315,7 +315,7 @@ class Report:
             }
             for role, ref, means in (("random", random, low), ("planner", planner, high))
         }
-        return Report(split=dict(self.split), episodes=list(self.episodes), stamp=dict(self.stamp), references=references)
+        return Report(dict(self.split), list(self.episodes), dict(self.stamp), references=references)
 
     # ------------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:
@@ -452,7 +452,8 @@ class Report:
         if "gap" in agg:
             gap = agg["gap"]
             lo, hi = gap["difference_ci"]
-            lines.append(f"compositional gap (test - train {label}): {gap['test_minus_train']:.2f} [{lo:.2f}, {hi:.2f}]")
+            diff = gap["test_minus_train"]
+            lines.append(f"compositional gap (test - train {label}): {diff:.2f} [{lo:.2f}, {hi:.2f}]")
             if self.metric != "return":
                 ratio, (lo, hi) = gap["test_over_train"], gap["ci"]
                 ratio_text = f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
