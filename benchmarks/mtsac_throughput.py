@@ -29,8 +29,9 @@ from stable_baselines3.common.buffers import DictReplayBuffer
 from agents.common import load_config
 from agents.mtsac.config import PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
+from agents.mtsac.model import build_model
 from agents.mtsac.replay import FrameReplayBuffer
-from agents.mtsac.train import build_model, resolve_tasks
+from agents.mtsac.train import resolve_tasks
 
 
 def sb3_bytes_per_transition(model) -> float:

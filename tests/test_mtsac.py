@@ -12,10 +12,10 @@ import torch as th
 import compenv
 from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, load_config, save_checkpoint
 from agents.mtsac import cli
+from agents.mtsac.agent import MTSACAgent, load_agent
 from agents.mtsac.config import PRESETS, PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
-from agents.mtsac.protocol import MTSACAgent, load_agent
-from agents.mtsac.train import build_model, read_checkpoint, restore
+from agents.mtsac.model import build_model, read_checkpoint, restore
 
 TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100", "eval_every=150"]
 
@@ -52,7 +52,7 @@ def test_describe_names_every_key_that_shapes_the_policy():
         assert describe(key) != base, key
     assert describe("seed=3", "log_every=7", "torch_threads=2", "checkpoint_every=9") == base
     from agents.common import config_to_dict
-    from agents.mtsac.protocol import NOT_DESCRIBED
+    from agents.mtsac.agent import NOT_DESCRIBED
 
     cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny")
     keys = [k for k, v in config_to_dict(cfg).items() if not isinstance(v, dict)] + ["encoder.channels"]

@@ -19,7 +19,7 @@ def __getattr__(name: str):
 
         return train
     if name == "load_agent":
-        from agents.mtsac.protocol import load_agent
+        from agents.mtsac.agent import load_agent
 
         return load_agent
     raise AttributeError(f"module 'agents.mtsac' has no attribute {name!r}")

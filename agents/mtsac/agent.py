@@ -142,7 +142,7 @@ class MTSACAgent:
         from stable_baselines3.common.utils import set_random_seed
 
         from agents.mtsac.envs import SuiteVecEnv, TokenObservation
-        from agents.mtsac.train import build_model
+        from agents.mtsac.model import build_model
 
         task = compenv.get_task(task)
         if self.cfg.torch_threads > 0:  # as in training: torch threads would starve the CPU renderer
@@ -194,8 +194,8 @@ class MTSACAgent:
 
 def _policy_copy(policy: Any, cfg: MTSACConfig) -> Any:
     """A new policy (in eval mode) with ``policy``'s parameters (a deepcopy fails on SB3's cached tensors)."""
+    from agents.mtsac.model import policy_kwargs
     from agents.mtsac.networks import MTSACPolicy
-    from agents.mtsac.train import policy_kwargs
 
     other = MTSACPolicy(policy.observation_space, policy.action_space, lambda _: cfg.lr, **policy_kwargs(cfg))
     other.load_state_dict(policy.state_dict())
@@ -209,8 +209,8 @@ def load_agent(arg: str | os.PathLike, deterministic: bool = True) -> MTSACAgent
     Applies the run's ``torch_threads`` (1 in every preset) to this process, as training does: on a
     CPU machine torch's threads otherwise compete with the software renderer for the cores.
     """
+    from agents.mtsac.model import policy_kwargs, read_checkpoint
     from agents.mtsac.networks import MTSACPolicy
-    from agents.mtsac.train import policy_kwargs, read_checkpoint
 
     payload, cfg, _ = read_checkpoint(arg)
     if cfg.torch_threads > 0:

@@ -35,8 +35,9 @@ def _train(args: argparse.Namespace) -> int:
 
 def _adapt(args: argparse.Namespace, tasks: list[str] | None) -> int:
     import compenv
-    from agents.mtsac.protocol import load_agent
-    from agents.mtsac.train import env_settings, read_checkpoint, resolve_tasks
+    from agents.mtsac.agent import load_agent
+    from agents.mtsac.model import read_checkpoint
+    from agents.mtsac.train import env_settings, resolve_tasks
     from compenv.io import atomic_write_text
 
     agent = load_agent(args.checkpoint)

@@ -1,15 +1,14 @@
 """Training MT-SAC over a split's train tasks: run folder, logs, periodic evaluation, checkpoints, resume.
 
 Everything around the SB3 model goes through ``agents.common`` (run folder, config checks, metric
-logs, atomic checkpoints, curves); the SB3 model state is saved as module and optimizer state dicts
-in that one checkpoint, and the replay buffer (when ``save_replay``) beside it, also atomically.
+logs, atomic checkpoints, curves); the model itself is built, saved and restored by
+:mod:`agents.mtsac.model`.
 """
 
 from __future__ import annotations
 
 import os
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -20,80 +19,18 @@ from tqdm import tqdm
 
 import compenv
 from agents.common import (
-    CheckpointError,
     MetricLogger,
     RunDir,
-    config_from_dict,
     config_to_dict,
     load_checkpoint,
     plot_curves,
-    restore_rng_state,
-    save_checkpoint,
 )
+from agents.mtsac.agent import MTSACAgent
 from agents.mtsac.config import MTSACConfig
 from agents.mtsac.envs import SuiteVecEnv, make_train_env
-from agents.mtsac.networks import MTSACPolicy, PixelTokenExtractor
-from agents.mtsac.replay import FrameReplayBuffer
+from agents.mtsac.model import AGENT, RESUMABLE_KEYS, build_model, restore, save
 from agents.mtsac.sac import MultiTaskSAC
-from compenv.io import atomic_path, atomic_write_text
-
-AGENT = "mtsac"
-RESUMABLE_KEYS = ("steps",)  # a resumed run may ask for a longer budget
-
-
-def policy_kwargs(cfg: MTSACConfig) -> dict[str, Any]:
-    """The SB3 policy keyword arguments of a config."""
-    enc = cfg.encoder
-    return {
-        "net_arch": list(cfg.hidden),
-        "features_extractor_class": PixelTokenExtractor,
-        "features_extractor_kwargs": {
-            "channels": enc.channels,
-            "layers": enc.layers,
-            "features_dim": enc.features_dim,
-            "token_dim": enc.token_dim,
-        },
-        "normalize_images": True,
-    }
-
-
-def build_model(
-    cfg: MTSACConfig,
-    env: SuiteVecEnv,
-    n_temperatures: int,
-    buffer_size: int | None = None,
-    learning_starts: int | None = None,
-    seeded: bool = True,
-) -> MultiTaskSAC:
-    """A ``MultiTaskSAC`` on ``env`` for ``cfg`` (``buffer_size`` and ``learning_starts`` in env steps).
-
-    ``seeded``: SB3 seeds the global RNGs, the action space and ``env`` with ``cfg.seed`` (training);
-    false: it seeds nothing and ``env`` keeps the seed it was reset with (the caller seeds the rest).
-    """
-    episode_length = 500 // cfg.action_repeat
-    return MultiTaskSAC(
-        MTSACPolicy,
-        env,
-        n_temperatures=n_temperatures,
-        aug_pad=cfg.aug_pad,
-        alpha_lr=cfg.alpha_lr,
-        learning_rate=cfg.lr,
-        buffer_size=buffer_size or cfg.buffer_size,
-        # SB3 counts learning_starts in env steps summed over sub-envs, as we do
-        learning_starts=cfg.learning_starts if learning_starts is None else learning_starts,
-        batch_size=cfg.batch_size,
-        tau=cfg.tau,
-        gamma=cfg.gamma,
-        train_freq=(cfg.train_freq, "step"),
-        gradient_steps=cfg.gradient_steps,
-        ent_coef=f"auto_{cfg.init_temperature}",
-        replay_buffer_class=FrameReplayBuffer,
-        replay_buffer_kwargs={"min_episode_length": max(2, episode_length)},
-        policy_kwargs=policy_kwargs(cfg),
-        seed=cfg.seed if seeded else None,
-        device="auto",
-        verbose=0,
-    )
+from compenv.io import atomic_write_text
 
 
 def resolve_tasks(cfg: MTSACConfig, phase: str) -> list[str]:
@@ -117,81 +54,6 @@ def resolve_tasks(cfg: MTSACConfig, phase: str) -> list[str]:
 def env_settings(cfg: MTSACConfig) -> dict[str, Any]:
     """The environment settings every evaluation of this agent must use."""
     return {"size": cfg.size, "action_repeat": cfg.action_repeat}
-
-
-# ---------------------------------------------------------------------------------- checkpoints
-def replay_path(run: RunDir) -> Path:
-    return run.path / "replay.npz"
-
-
-def save(model: MultiTaskSAC, cfg: MTSACConfig, run: RunDir, tasks: list[str]) -> None:
-    """Checkpoint the model (and, with ``save_replay``, its replay buffer) into the run folder."""
-    if cfg.save_replay:
-        with atomic_path(replay_path(run)) as tmp, open(tmp, "wb") as handle:
-            np.savez(handle, checkpoint_step=model.num_timesteps, **model.replay_buffer.state())
-    save_checkpoint(
-        run.checkpoint_path,
-        agent=AGENT,
-        config=config_to_dict(cfg),
-        step=model.num_timesteps,
-        modules={"policy": model.policy},
-        optimizers={
-            "actor": model.actor.optimizer,
-            "critic": model.critic.optimizer,
-            "temperature": model.ent_coef_optimizer,
-        },
-        extra={
-            "log_ent_coef": model.log_ent_coef.detach().cpu(),
-            "n_updates": model._n_updates,
-            "train_tasks": tasks,
-            "observation_space": model.observation_space,
-            "action_space": model.action_space,
-            "replay_step": model.num_timesteps if cfg.save_replay else None,
-        },
-    )
-
-
-def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
-    """Load a checkpoint's state (and the replay saved with it, if any) into ``model``."""
-    model.policy.load_state_dict(payload["modules"]["policy"])
-    model.actor.optimizer.load_state_dict(payload["optimizers"]["actor"])
-    model.critic.optimizer.load_state_dict(payload["optimizers"]["critic"])
-    with th.no_grad():
-        model.log_ent_coef.copy_(payload["extra"]["log_ent_coef"])
-    model.ent_coef_optimizer.load_state_dict(payload["optimizers"]["temperature"])
-    model.num_timesteps = int(payload["step"])
-    model._n_updates = int(payload["extra"]["n_updates"])
-    restored = False
-    if payload["extra"].get("replay_step") == payload["step"] and replay_path(run).exists():
-        with np.load(replay_path(run)) as data:
-            # the replay is written just before the checkpoint: a crash between the two leaves a newer one
-            if int(data["checkpoint_step"]) == payload["step"]:
-                model.replay_buffer.load_state({k: data[k] for k in data.files})
-                # learn resets the env: the saved newest transition's episode ends there
-                model.replay_buffer.truncate_last()
-                restored = True
-            else:
-                warnings.warn(
-                    f"{replay_path(run)} is of step {int(data['checkpoint_step'])}, the checkpoint of step "
-                    f"{payload['step']}: resuming with an empty replay",
-                    stacklevel=2,
-                )
-    if not restored:  # an empty replay (save_replay: false, or a stale one): refill it before updating
-        model.replay_warmup = model.learning_starts
-    restore_rng_state(payload["rng"])
-
-
-def read_checkpoint(source: str | os.PathLike) -> tuple[dict[str, Any], MTSACConfig, RunDir | None]:
-    """A checkpoint of MT-SAC from a run folder or a checkpoint file (clear errors otherwise)."""
-    path = Path(source)
-    run = None
-    if path.is_dir():
-        run = RunDir.open(path, agent=AGENT)
-        path = run.checkpoint_path
-        if not path.exists():
-            raise CheckpointError(f"run {str(run.path)!r} has no checkpoint yet ({path.name} is missing)")
-    payload = load_checkpoint(path, agent=AGENT)
-    return payload, config_from_dict(MTSACConfig, payload["config"]), run
 
 
 # ---------------------------------------------------------------------------------- training
@@ -263,8 +125,6 @@ def evaluate_policy_model(
     model: MultiTaskSAC, cfg: MTSACConfig, tasks: list[str], phase: str, episodes: int, progress: bool = False
 ) -> compenv.Report:
     """``compenv.evaluate`` of the model's current policy on ``tasks`` of ``phase``."""
-    from agents.mtsac.protocol import MTSACAgent
-
     agent = MTSACAgent(model.policy, cfg, source=f"training step {model.num_timesteps}")
     return compenv.evaluate(
         agent,
