@@ -142,9 +142,15 @@ def run_episodes(
     vectorization_mode: str = "sync",
     num_envs: int | None = None,
     progress: bool | tqdm = True,
+    batched: bool = True,
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
-    """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all)."""
+    """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
+
+    With ``batched`` (the default) an agent with ``start_batch`` and ``act_batch`` acts for all the
+    tasks side by side in one call per step (:func:`acts_batched`); otherwise each task's own copy
+    of the agent is asked with ``act``.
+    """
     specs = [get_task(t) for t in tasks]
     num_envs = len(specs) if num_envs is None else num_envs
     if num_envs < 1:
@@ -155,7 +161,7 @@ def run_episodes(
     try:
         for start in range(0, len(specs), num_envs):
             chunk = specs[start : start + num_envs]
-            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, env_kwargs)
+            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, batched, env_kwargs)
     finally:
         if own_bar:
             bar.close()
@@ -163,10 +169,33 @@ def run_episodes(
     return sorted(records, key=lambda r: (order[r.task], r.episode))
 
 
-def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> list[EpisodeRecord]:
+def acts_batched(agent: Any) -> bool:
+    """Whether ``agent`` has the batched interface: ``start_batch(tasks)`` when the envs side by side
+    start an episode together, then ``act_batch(obs, infos) -> actions`` once per step, with ``obs``
+    stacked over the envs (as the vector env gives it) and ``infos`` a list of each env's info."""
+    return callable(getattr(agent, "start_batch", None)) and callable(getattr(agent, "act_batch", None))
+
+
+def _batch_actions(agent, obs, info, n: int, done: np.ndarray, space, specs, lengths, ep) -> np.ndarray:
+    """One ``act_batch`` call for all ``n`` envs; the actions of envs whose episode ended are dropped."""
+    where = f"tasks {[s.name for s in specs]}, episode {ep}, step {int(lengths.max()) + 1}"
+    raw = np.asarray(agent.act_batch(obs, [_slot_info(info, j) for j in range(n)]))
+    if raw.shape[:1] != (n,):
+        raise AgentActionError(f"{where}: act_batch returned actions of shape {raw.shape}; expected ({n}, ...)")
+    actions = np.zeros((n, *space.shape), dtype=space.dtype)
+    for j in np.flatnonzero(~done):
+        actions[j] = _checked_action(raw[j], space, specs[j].name, int(lengths[j]) + 1, ep)
+    return actions
+
+
+def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, env_kwargs) -> list[EpisodeRecord]:
     n = len(specs)
     with_success = [scored_by(s.family) == "success" for s in specs]
-    agents = per_env_copies(agent, n)
+    batched = batched and acts_batched(agent)
+    # one copy acts for the whole chunk, or one per env: the caller's agent is never changed
+    agents = per_env_copies(agent, 1 if batched else n)
+    if batched and agents[0] is agent:
+        agents = [agent.clone() if hasattr(agent, "clone") else copy.deepcopy(agent)]
     vec = make_task_vec(specs, mode, **env_kwargs)
     space = vec.single_action_space
     records = []
@@ -174,18 +203,24 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, env_kwargs) -> l
         for ep in range(episodes):
             bar.set_postfix_str(f"{', '.join(s.name for s in specs)[:60]} ep {ep + 1}/{episodes}")
             seeds = [episode_seed(digest, s.name, ep, seed) for s in specs]
-            for a, spec in zip(agents, specs, strict=True):
-                start_episode(a, spec)
+            if batched:
+                agents[0].start_batch(list(specs))
+            else:
+                for a, spec in zip(agents, specs, strict=True):
+                    start_episode(a, spec)
             obs, info = vec.reset(seed=seeds)
             done = np.zeros(n, dtype=bool)
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
             while not done.all():
-                actions = np.zeros((n, *space.shape), dtype=space.dtype)
-                for j in range(n):
-                    if not done[j]:
-                        raw = agents[j].act(_slot(obs, j), _slot_info(info, j))
-                        actions[j] = _checked_action(raw, space, specs[j].name, int(lengths[j]) + 1, ep)
+                if batched:
+                    actions = _batch_actions(agents[0], obs, info, n, done, space, specs, lengths, ep)
+                else:
+                    actions = np.zeros((n, *space.shape), dtype=space.dtype)
+                    for j in range(n):
+                        if not done[j]:
+                            raw = agents[j].act(_slot(obs, j), _slot_info(info, j))
+                            actions[j] = _checked_action(raw, space, specs[j].name, int(lengths[j]) + 1, ep)
                 obs, reward, terminated, truncated, info = vec.step(actions)
                 for j in np.flatnonzero(~done):
                     returns[j] += float(reward[j])
@@ -248,6 +283,7 @@ def evaluate(
     num_envs: int | None = None,
     tasks: Sequence[str] | None = None,
     progress: bool = True,
+    batched: bool = True,
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -258,7 +294,8 @@ def evaluate(
     recorded in the report's stamp. CompMW episodes are scored by success, CompSynth's by return
     (:func:`scored_by`).
     ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
-    to some tasks of the phase.
+    to some tasks of the phase. An agent with ``start_batch``/``act_batch`` acts for the tasks side
+    by side in one call per step unless ``batched=False`` (:func:`acts_batched`).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -275,9 +312,10 @@ def evaluate(
         episodes_per_task=episodes,
         vectorization_mode=vectorization_mode,
         num_envs=len(specs) if num_envs is None else num_envs,
+        batched_acting=batched and acts_batched(agent),
     )
     records = run_episodes(
-        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, **env_kwargs
+        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, batched, **env_kwargs
     )
     return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
 
