@@ -22,7 +22,7 @@ from agents.mtsac.config import PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
 from agents.mtsac.replay import TaskReplaySamples
 from agents.mtsac.sac import LOG_STD_MAX, LOG_STD_MIN
-from agents.mtsac.train import build_model
+from agents.mtsac.model import build_model
 
 TASKS = ["reach", "push"]
 N = 8

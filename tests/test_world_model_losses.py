@@ -148,10 +148,12 @@ def test_sparsity_term_is_each_masks_l1_while_its_ratio_is_below_the_threshold(m
 
 
 def test_total_is_the_weighted_sum_of_its_terms(monkeypatch):
-    model = _model(rep_scale=2.0, trans_scale=3.0, task_map_scale=0.5, sparsity_scale=0.0)
+    model = _model(rep_scale=2.0, trans_scale=3.0, sparsity_scale=0.0)
     post, prior = _states(model, torch.tensor([0.5, 2.0]))
     total, m, _ = _loss(model, post, prior, monkeypatch)
     assert m["loss/rep"] == pytest.approx(m["loss/obs"] + m["loss/reward"] + m["loss/cont"], rel=1e-5)
-    want = 2.0 * m["loss/rep"] + 3.0 * m["loss/trans"] + 0.5 * m["loss/task_map"]
+    want = 2.0 * m["loss/rep"] + 3.0 * m["loss/trans"]
+    if "loss/task_map" in m:  # the zero-shot task map's regression, where the model has one
+        want += model.cfg.task_map_scale * m["loss/task_map"]
     assert total.item() == pytest.approx(want, rel=1e-5)
     assert m["loss/total"] == pytest.approx(want, rel=1e-5)
