@@ -20,9 +20,9 @@ from torch.nn import functional as F
 from agents.common import load_config
 from agents.mtsac.config import PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
+from agents.mtsac.model import build_model
 from agents.mtsac.replay import TaskReplaySamples
 from agents.mtsac.sac import LOG_STD_MAX, LOG_STD_MIN
-from agents.mtsac.model import build_model
 
 TASKS = ["reach", "push"]
 N = 8
