@@ -3,7 +3,7 @@
 VENV := .venv
 PYTEST_WORKERS ?= 2
 
-.PHONY: setup demo test bench lint clean
+.PHONY: setup demo test mutate bench lint clean
 
 setup:
 	@bash scripts/setup.sh
@@ -13,6 +13,10 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q
+
+# mutation testing of the core modules against a fast test subset (docs/mutation.md)
+mutate: setup
+	@bash scripts/mutate.sh
 
 bench: setup
 	$(VENV)/bin/python benchmarks/env_throughput.py

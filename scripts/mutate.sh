@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# `make mutate`: mutation testing (mutmut) of the core modules' key functions against a fast test
+# subset, on a snapshot of the committed tree (build/mutate, so that edits in the working tree
+# neither disturb a run nor get mutated). Writes the score and every surviving mutant (with its
+# diff) to build/mutate/survivors.txt and prints the summary; docs/mutation.md records the result.
+# MUTATE_CHILDREN (default 1) parallel mutants; MUTATE_REF (default HEAD) the commit to snapshot.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+VENV=$ROOT/.venv
+WORK=$ROOT/build/mutate
+REF=${MUTATE_REF:-HEAD}
+CHILDREN=${MUTATE_CHILDREN:-1}
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
+
+# the functions that carry the behaviours the issue names (fnmatch patterns on mutmut's names;
+# mutmut writes a method of class C as xǁCǁmethod)
+PATTERNS=(
+    "compenv.envs.metaworld_env.xǁCompMWEnvǁstep__mutmut_*"
+    "compenv.envs.rendering.xǁRendererǁview__mutmut_*"
+    "compenv.envs.rendering.xǁRendererǁrender__mutmut_*"
+    "compenv.tasks.splits.x_parse_split__mutmut_*"
+    "compenv.eval.report.x_interquartile_mean__mutmut_*"
+    "compenv.eval.report.x__ci__mutmut_*"
+    "compenv.eval.report.x__bootstrap_task_rates__mutmut_*"
+    "compenv.eval.report.xǁReportǁper_task__mutmut_*"
+    "compenv.eval.report.xǁReportǁaggregates__mutmut_*"
+    "compenv.eval.report.xǁAdaptationReportǁarea_under_curve__mutmut_*"
+    "agents.wm3c.world_model.x_categorical_kl__mutmut_*"
+    "agents.wm3c.world_model.xǁWorldModelǁloss__mutmut_*"
+    "agents.wm3c.masks.*"
+    "agents.wm3c.mine.*"
+    "agents.mtsac.sac.xǁMultiTaskSACǁtrain__mutmut_*"
+    "agents.mtsac.sac.xǁMultiTaskSACǁ_actor_from_features__mutmut_*"
+)
+
+if [ ! -x "$VENV/bin/mutmut" ]; then
+    echo "mutate: mutmut is missing from .venv (make setup installs the test extras)" >&2
+    exit 2
+fi
+rm -rf "$WORK"
+mkdir -p "$WORK"
+git archive "$REF" compenv agents task_splits tests pyproject.toml setup.cfg | tar -x -C "$WORK"
+cat scripts/mutmut.toml >> "$WORK/pyproject.toml"
+cd "$WORK"
+echo "mutate: snapshot of $(git -C "$ROOT" rev-parse --short "$REF") in $WORK; $CHILDREN child process(es)"
+start=$(date +%s)
+nice -n 15 "$VENV/bin/mutmut" run --max-children "$CHILDREN" "${PATTERNS[@]}" > run.log 2>&1 || true
+end=$(date +%s)
+"$VENV/bin/python" "$ROOT/scripts/mutation_summary.py" "$WORK" "$ROOT/scripts/mutmut.toml" "$((end - start))" "${PATTERNS[@]}"
