@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -99,6 +100,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         vectorization_mode=args.mode,
         num_envs=args.num_envs,
+        run=args.run,
         **parse_env_kwargs(args.env),
     )
     print(report.table())
@@ -130,8 +132,28 @@ def _cmd_report(args: argparse.Namespace) -> int:
         merged = merged.normalized(read(args.random), read(args.planner))
     files = write_report(merged, args.out)
     print(merged.table())
+    print("\n" + halfwidth_lines(merged, args.target_halfwidth))
     print("\nwrote " + ", ".join(str(p) for p in files.values()))
     return 0
+
+
+def halfwidth_lines(report, target: float | None) -> str:
+    """Each group's CI half-width and the widest task's; with ``target``, how many episodes or runs would reach it."""
+    rows = report.halfwidths(target)
+    tasks = {k: v for k, v in rows.items() if not k.startswith("group:")}
+    widest = max(tasks, key=lambda t: tasks[t]["halfwidth"] if math.isfinite(tasks[t]["halfwidth"]) else -1.0)
+    lines = ["CI half-widths" + (f" (target {target:g})" if target is not None else "") + ":"]
+    for name in [*(k for k in rows if k.startswith("group:")), widest]:
+        row = rows[name]
+        label = name.removeprefix("group:") if name.startswith("group:") else f"{name} (widest task)"
+        text = f"  {label:32s} {row['halfwidth']:.3f}  ({row['runs']} run(s) x {row['episodes_per_run']} episodes)"
+        if "needed" in row:
+            ((unit, count),) = row["needed"].items()
+            have = row["runs"] if unit == "runs" else row["episodes_per_run"]
+            unit_text = "runs" if unit == "runs" else "episodes per task and run"
+            text += " target met" if count <= have else f"  -> about {count} {unit_text}"
+        lines.append(text)
+    return "\n".join(lines)
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
@@ -193,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes (default 0)")
+    p.add_argument("--run", help="id of the training run the agent comes from (runs on the same episodes merge)")
     p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
     p.add_argument("--num-envs", type=int, help="tasks run side by side (default: all of the phase)")
     p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. obs_mode=state")
@@ -215,6 +238,12 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="P.json",
         help="with --random: reports of the planner agent (on CompSynth; any upper reference) as its 1",
+    )
+    p.add_argument(
+        "--target-halfwidth",
+        type=float,
+        metavar="H",
+        help="print how many episodes per task (one run) or runs would bring each CI's half-width to H",
     )
     p.set_defaults(func=_cmd_report)
 

@@ -129,11 +129,19 @@ def test_aggregates_gap_and_per_token_known_answers():
     assert agg["train"]["mean"] == pytest.approx(0.7)
     assert agg["recombination"]["mean"] == pytest.approx(0.5) and agg["novel"]["mean"] == 0.0
     assert agg["test"]["mean"] == pytest.approx(0.25)
-    assert agg["gap"]["test_over_train"] == pytest.approx(0.25 / 0.7)
-    lo, hi = agg["gap"]["ci"]
-    assert lo < 0.25 / 0.7 < hi
+    gap = agg["gap"]
+    assert gap["test"]["ratio"] == pytest.approx(0.25 / 0.7) and gap["test"]["difference"] == pytest.approx(-0.45)
+    assert gap["recombination"]["ratio"] == pytest.approx(0.5 / 0.7) and gap["novel"]["difference"] == pytest.approx(
+        -0.7
+    )
+    for kind in ("test", "recombination", "novel"):
+        lo, hi = gap[kind]["ratio_ci"]
+        assert lo < gap[kind]["ratio"] < hi or gap[kind]["ratio"] == 0.0 == lo
+        lo, hi = gap[kind]["difference_ci"]
+        assert lo < gap[kind]["difference"] < hi
     per_task = r.per_task()
     assert per_task["door-open"]["ci"][0] < 0.8 < per_task["door-open"]["ci"][1]
+    assert per_task["door-open"]["ci_method"] == "wilson"
     tokens = r.per_token()
     assert tokens["object"]["door"] == {"train_success": 0.8, "test_success": 0.5, "train_tasks": 1, "test_tasks": 1}
     assert tokens["verb"]["open"]["test_success"] is None

@@ -40,9 +40,9 @@ def test_synthetic_episodes_are_scored_by_return_with_success_not_applicable(syn
     lo, hi = row["ci"]
     assert lo < row["score"] < hi
     agg = report.aggregates()
-    assert agg["gap"]["test_over_train"] is None  # no ratio of returns
+    assert agg["gap"]["recombination"]["ratio"] is None  # no ratio of returns
     train = np.mean([report.per_task()[t]["score"] for t in SYNTH_TASKS[:2]])
-    assert agg["gap"]["test_minus_train"] == pytest.approx(row["score"] - train)
+    assert agg["gap"]["recombination"]["difference"] == pytest.approx(row["score"] - train)
     table = report.table()
     assert "scored by return" in table and "success" not in table.split("(")[0].splitlines()[0]
     assert set(report.per_token()["l1"]["0"]) == {"train_return", "test_return", "train_tasks", "test_tasks"}
@@ -78,7 +78,7 @@ def test_normalized_scores_are_0_for_random_and_1_for_the_planner(synth_reports)
         want = (m[task]["mean_return"] - r[task]["mean_return"]) / (p[task]["mean_return"] - r[task]["mean_return"])
         assert row["score"] == pytest.approx(want)
         assert 0.0 < row["score"] <= 1.0 + 1e-9
-    assert "normalized score" in mid.table() and mid.aggregates()["gap"]["test_over_train"] is not None
+    assert "normalized score" in mid.table() and mid.aggregates()["gap"]["test"]["ratio"] is not None
     with pytest.raises(ReportError, match="normalized already"):
         mid.normalized(random, planner)
     with pytest.raises(ReportError, match="same on tasks"):

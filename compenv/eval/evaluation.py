@@ -8,6 +8,7 @@ different tasks run side by side in the suite's vector env, one sub-environment 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime as dt
 import hashlib
 import inspect
@@ -143,6 +144,7 @@ def run_episodes(
     num_envs: int | None = None,
     progress: bool | tqdm = True,
     batched: bool = True,
+    run: str | None = None,
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
@@ -165,6 +167,8 @@ def run_episodes(
     finally:
         if own_bar:
             bar.close()
+    if run is not None:
+        records = [dataclasses.replace(r, run=run) for r in records]
     order = {s.name: i for i, s in enumerate(specs)}
     return sorted(records, key=lambda r: (order[r.task], r.episode))
 
@@ -284,6 +288,7 @@ def evaluate(
     tasks: Sequence[str] | None = None,
     progress: bool = True,
     batched: bool = True,
+    run: str | None = None,
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -296,6 +301,11 @@ def evaluate(
     ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
     to some tasks of the phase. An agent with ``start_batch``/``act_batch`` acts for the tasks side
     by side in one call per step unless ``batched=False`` (:func:`acts_batched`).
+
+    ``run`` names the training run the agent comes from (default: the agent's ``run_id``, if it
+    has one), apart from ``seed``, which fixes the episodes: every run of every agent meets the
+    same episodes by default, and reports of several runs merge into one, paired per episode,
+    with run-level confidence intervals.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -303,6 +313,8 @@ def evaluate(
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
+    run = run if run is not None else getattr(agent, "run_id", None)
+    run = None if run is None else str(run)
     stamp = make_stamp(
         sp,
         resolved,
@@ -313,9 +325,10 @@ def evaluate(
         vectorization_mode=vectorization_mode,
         num_envs=len(specs) if num_envs is None else num_envs,
         batched_acting=batched and acts_batched(agent),
+        runs=[] if run is None else [run],
     )
     records = run_episodes(
-        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, batched, **env_kwargs
+        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, batched, run, **env_kwargs
     )
     return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import GROUPS, METRIC_NOTES, Report
+from compenv.eval.report import GROUPS, Report
 from compenv.io import atomic_write_bytes, atomic_write_text
 from compenv.tasks.catalog import get_family
 
@@ -167,7 +167,8 @@ def markdown(report: Report, images: dict[str, str]) -> str:
         f"- rendering: {stamp.get('render')}",
         f"- versions: {stamp.get('versions')}",
         f"- date: {stamp.get('date')}",
-        f"- scored by: {METRIC_NOTES[report.metric]}",
+        f"- runs: {', '.join(str(r) for r in report.runs)}; privileged: {bool(stamp.get('privileged'))}",
+        *(f"- {line}" for line in report.notes()),
     ]
     if report.references:
         for role, ref in report.references.items():
@@ -187,18 +188,17 @@ def markdown(report: Report, images: dict[str, str]) -> str:
                 f"| {_fmt(a['iqm'])} | [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] |"
             )
     if "gap" in agg:
-        gap = agg["gap"]
+        lines += ["", f"Compositional gap per test kind ({label}):", ""]
         lines += [
-            "",
-            f"Compositional gap (test {label} - train {label}): **{_fmt(gap['test_minus_train'])}** "
-            f"[{_fmt(gap['difference_ci'][0])}, {_fmt(gap['difference_ci'][1])}]",
+            "| kind | difference (kind - train) | 95% CI | ratio (kind / train) | 95% CI |",
+            "|---|---|---|---|---|",
         ]
-        if report.metric != "return":
-            lines += [
-                "",
-                f"Compositional gap (test {label} / train {label}): **{_fmt(gap['test_over_train'])}** "
-                f"[{_fmt(gap['ci'][0])}, {_fmt(gap['ci'][1])}]",
-            ]
+        for kind, gap in agg["gap"].items():
+            lines.append(
+                f"| {kind} | {_fmt(gap['difference'])} | [{_fmt(gap['difference_ci'][0])}, "
+                f"{_fmt(gap['difference_ci'][1])}] | {_fmt(gap['ratio'])} | [{_fmt(gap['ratio_ci'][0])}, "
+                f"{_fmt(gap['ratio_ci'][1])}] |"
+            )
     lines += [
         "",
         "## Per task",

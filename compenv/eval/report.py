@@ -2,8 +2,15 @@
 
 A :class:`Report` holds every episode record and the stamp of what affects results; all summary
 numbers are computed from the records, so a report read back from JSON, or merged from several
-seeds, gives the same tables. Confidence intervals are 95% percentile bootstraps that resample
-episodes within each task (seeds pooled), with a fixed generator so the numbers are reproducible.
+seeds or training runs, gives the same tables.
+
+Statistics follow rliable (Agarwal et al., 2021). Each record names its training ``run`` apart from
+its evaluation ``seed``, so several runs evaluated on the same episodes merge, paired. A task's
+score is the mean over runs of each run's mean over its episodes. Confidence intervals are 95%:
+per task, Wilson's score interval for a success rate of one run, else a percentile bootstrap;
+every bootstrap is stratified, resampling runs with replacement within each task (when there are
+several) and then episodes within each run, with fixed generators so the numbers are reproducible.
+The IQM is rliable's: the 25% trimmed mean of the runs x tasks matrix of scores.
 
 What a report scores (:attr:`Report.metric`): ``"success"`` on CompMW; ``"return"`` on CompSynth,
 whose tasks have no goal (its records' success is ``None``: not applicable); ``"normalized"`` once
@@ -29,17 +36,27 @@ from compenv.io import atomic_write_text
 FORMAT = "compenv-report/1"
 ADAPTATION_FORMAT = "compenv-adaptation-report/1"
 GROUPS = ("train", "recombination", "novel")
+#: The test kinds the compositional gap is given for ("test": recombination and novel together).
+GAP_KINDS = ("recombination", "novel", "test")
 N_BOOTSTRAP = 2000
+#: The normal quantile of a two-sided 95% interval (Wilson's interval).
+Z95 = 1.959963984540054
 METRICS = ("success", "return", "normalized")
 #: What each metric's per-task value is called in tables and in :meth:`Report.per_token`'s keys.
 METRIC_LABELS = {"success": "success", "return": "return", "normalized": "score"}
+#: How each per-task CI was computed (``per_task()[task]["ci_method"]``).
+CI_METHODS = {
+    "wilson": "Wilson score interval of the success rate (one run)",
+    "bootstrap": "percentile bootstrap over episodes (one run)",
+    "bootstrap-runs": "stratified percentile bootstrap over runs, then episodes within each run",
+}
 #: One line per metric, printed under each table: what the numbers are.
 METRIC_NOTES = {
-    "success": "success rate per task (success at any step of an episode), 95% bootstrap CI over episodes",
-    "return": "scored by return: these tasks report no success (not applicable); mean episode return per "
-    "task, 95% bootstrap CI over episodes",
+    "success": "score: success rate per task (an episode succeeds if success occurs at any step), 95% CIs",
+    "return": "scored by return: these tasks report no success (not applicable); score: mean episode return "
+    "per task, 95% CIs",
     "normalized": "normalized score per task: (mean return - random's) / (planner's - random's) on the same "
-    "tasks (0: random, 1: the planner), 95% bootstrap CI over this agent's episodes, the references held fixed",
+    "tasks (0: random, 1: the planner), 95% CIs over this agent's episodes, the references held fixed",
 }
 
 
@@ -60,15 +77,35 @@ class EpisodeRecord:
     episode_return: float
     length: int
     first_success_step: int | None
+    #: the training run the agent came from (``None``: one run, unnamed); apart from ``seed``, which
+    #: fixes the episodes, so that several runs can be evaluated on the same episodes and merged
+    run: str | None = None
 
 
-def interquartile_mean(values: Sequence[float]) -> float:
-    """Mean of the middle 50% of ``values`` (rliable's IQM; the plain mean below 4 values)."""
-    x = np.sort(np.asarray(values, dtype=float))
-    if x.size < 4:
-        return float(x.mean()) if x.size else math.nan
-    cut = int(math.floor(0.25 * x.size))
-    return float(x[cut : x.size - cut].mean())
+def interquartile_mean(values: Any, axis: int | None = None) -> Any:
+    """rliable's IQM: the 25% trimmed mean (``scipy.stats.trim_mean``) of ``values`` flattened, or along ``axis``.
+
+    Pass the runs x tasks matrix of scores (rliable's ``aggregate_iqm``); below 4 values it is the mean.
+    """
+    from scipy.stats import trim_mean
+
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        return math.nan
+    out = trim_mean(x, 0.25, axis=axis)
+    return float(out) if axis is None else out
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson's score interval of a success rate: covers well at small ``n``, and is never a point at 0/n or n/n."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return (lo, hi)
 
 
 def _ci(samples: np.ndarray) -> tuple[float, float]:
@@ -80,17 +117,34 @@ def _ci(samples: np.ndarray) -> tuple[float, float]:
 
 
 def _bootstrap_task_rates(scores: dict[str, np.ndarray], salt: int) -> dict[str, np.ndarray]:
-    """Bootstrap distribution of each task's mean score: ``N_BOOTSTRAP`` resamples of its episodes.
+    """Bootstrap distribution of each task's mean score over the episodes of one run: ``N_BOOTSTRAP`` resamples."""
+    return {t: cells[:, 0] for t, cells in stratified_bootstrap({t: {"": s} for t, s in scores.items()}, salt).items()}
 
-    Each task's resampling has its own generator, seeded by ``salt`` and the task's name, so a
-    task's CI depends on its own episodes only (not on which other tasks the report holds, nor on
-    the order reports were merged in); ``scores`` must be in (seed, episode) order.
+
+def stratified_bootstrap(cells: dict[str, dict[str, np.ndarray]], salt: int) -> dict[str, np.ndarray]:
+    """Bootstrap of each task's per-run mean scores: ``{task: (N_BOOTSTRAP, runs)}``.
+
+    ``cells[task][run]`` are the run's episode scores on the task, in (seed, episode) order. Each
+    resample draws the task's runs with replacement (rliable's stratified bootstrap: strata are
+    tasks), then each drawn run's episodes with replacement; a task of one run resamples its
+    episodes only. Each task has its own generator, seeded by ``salt`` and the task's name, so a
+    task's resamples depend on its own episodes only (not on the other tasks of the report, nor on
+    the order reports were merged in).
     """
     out = {}
-    for task, s in scores.items():
+    for task, runs in cells.items():
         rng = np.random.default_rng([salt, zlib.crc32(task.encode())])
-        idx = rng.integers(0, s.size, size=(N_BOOTSTRAP, s.size))
-        out[task] = s[idx].mean(axis=1)
+        arrays = list(runs.values())
+        if len(arrays) == 1:
+            s = arrays[0]
+            out[task] = s[rng.integers(0, s.size, size=(N_BOOTSTRAP, s.size))].mean(axis=1)[:, None]
+            continue
+        picks = rng.integers(0, len(arrays), size=(N_BOOTSTRAP, len(arrays)))
+        boot = np.empty(picks.shape)
+        for r, s in enumerate(arrays):
+            chosen = picks == r
+            boot[chosen] = s[rng.integers(0, s.size, size=(int(chosen.sum()), s.size))].mean(axis=1)
+        out[task] = boot
     return out
 
 
@@ -136,7 +190,13 @@ class Report:
 
     @property
     def seeds(self) -> list[int]:
+        """The evaluation seeds (which fix the episodes)."""
         return sorted({e.seed for e in self.episodes})
+
+    @property
+    def runs(self) -> list[str | None]:
+        """The training runs the episodes came from (``[None]``: one unnamed run)."""
+        return sorted({e.run for e in self.episodes}, key=lambda r: (r is not None, r or ""))
 
     def kind(self, task: str) -> str:
         return self.split["kinds"][task]
@@ -161,32 +221,48 @@ class Report:
     def _raw(self, e: EpisodeRecord) -> float:
         return float(e.success) if self.raw_metric == "success" else float(e.episode_return)
 
-    def _scores(self) -> dict[str, np.ndarray]:
-        """Each task's per-episode scores in (seed, episode) order, whatever order the records are in."""
-        out: dict[str, list[float]] = {}
-        for e in sorted(self.episodes, key=lambda e: (e.seed, e.episode)):
-            out.setdefault(e.task, []).append(self._raw(e))
-        scores = {t: np.asarray(v) for t, v in out.items()}
+    def _cells(self) -> dict[str, dict[str, np.ndarray]]:
+        """``{task: {run: episode scores}}``, runs in sorted order, episodes in (seed, episode) order."""
+        out: dict[str, dict[str, list[float]]] = {}
+        for e in sorted(self.episodes, key=lambda e: (e.run or "", e.seed, e.episode)):
+            out.setdefault(e.task, {}).setdefault(e.run or "", []).append(self._raw(e))
+        cells = {t: {r: np.asarray(v) for r, v in runs.items()} for t, runs in out.items()}
         if self.references:
             low, high = self.references["random"]["per_task"], self.references["planner"]["per_task"]
-            scores = {t: (v - low[t]) / (high[t] - low[t]) for t, v in scores.items()}
-        return scores
+            cells = {t: {r: (v - low[t]) / (high[t] - low[t]) for r, v in runs.items()} for t, runs in cells.items()}
+        return cells
+
+    def _scores(self) -> dict[str, np.ndarray]:
+        """Each task's score: the mean over runs of each run's mean (``{task: scalar array}``)."""
+        return {t: np.asarray(np.mean([v.mean() for v in runs.values()])) for t, runs in self._cells().items()}
+
+    def score_matrix(self, tasks: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """Each run's mean score on each task, ``{task: (runs,)}`` (rliable's runs x tasks matrix, by task)."""
+        cells = self._cells()
+        return {t: np.array([v.mean() for v in cells[t].values()]) for t in (tasks or self.tasks)}
 
     # ------------------------------------------------------------------------ summaries
     def per_task(self) -> dict[str, dict[str, Any]]:
         """For each task: kind, ``score`` (the :attr:`metric`'s value) with its 95% CI ``ci``, success
         rate (``None`` where not applicable), mean return, episodes and mean steps to success."""
-        scores = self._scores()
-        boot = _bootstrap_task_rates(scores, salt=0)
+        cells = self._cells()
+        boot = stratified_bootstrap(cells, salt=0)
         with_success = self.raw_metric == "success"
         out = {}
         for task in self.tasks:
             eps = [e for e in self.episodes if e.task == task]
             steps = [e.first_success_step for e in eps if e.first_success_step is not None]
+            runs = list(cells[task].values())
+            if len(runs) == 1 and self.metric == "success":
+                ci, method = wilson_interval(int(runs[0].sum()), runs[0].size), "wilson"
+            else:
+                ci, method = _ci(boot[task].mean(axis=1)), "bootstrap-runs" if len(runs) > 1 else "bootstrap"
             out[task] = {
                 "kind": self.kind(task),
-                "score": float(scores[task].mean()),
-                "ci": _ci(boot[task]),
+                "score": float(np.mean([v.mean() for v in runs])),
+                "ci": ci,
+                "ci_method": method,
+                "runs": len(runs),
                 "success": float(np.mean([bool(e.success) for e in eps])) if with_success else None,
                 "mean_return": float(np.mean([e.episode_return for e in eps])),
                 "episodes": len(eps),
@@ -223,52 +299,78 @@ class Report:
             for comp, toks in out.items()
         }
 
-    def aggregates(self) -> dict[str, Any]:
-        """Mean and IQM score over the tasks of each group, with CIs, and the compositional gap.
-
-        The gap is mean test score (recombination and novel tasks) over mean train score, and
-        their difference; a ratio of returns (whose sign is arbitrary) is not given.
-        """
-        successes = self._scores()
-        boot = _bootstrap_task_rates(successes, salt=1)
-        groups: dict[str, list[str]] = {g: [t for t in self.tasks if self.kind(t) == g] for g in GROUPS}
+    def groups(self) -> dict[str, list[str]]:
+        """The tasks of each group: ``train``, ``recombination``, ``novel`` and ``test`` (both test kinds)."""
+        groups = {g: [t for t in self.tasks if self.kind(t) == g] for g in GROUPS}
         groups["test"] = groups["recombination"] + groups["novel"]
+        return {g: tasks for g, tasks in groups.items() if tasks}
+
+    def aggregates(self) -> dict[str, Any]:
+        """Mean and IQM score over the tasks of each group, with CIs, and the compositional gap per kind.
+
+        ``mean``: the mean over the group's tasks of each task's score; ``iqm``: rliable's IQM of the
+        group's runs x tasks matrix; both CIs from one stratified bootstrap. ``gap[kind]`` for each
+        test kind (and ``test``, both): ``difference`` (kind's mean - train's) and ``ratio`` (kind's
+        mean / train's; not given for returns, whose sign is arbitrary), each with its CI; resamples
+        whose train mean is <= 0 have no ratio (``ratio_undefined_fraction``).
+        """
+        boot = stratified_bootstrap(self._cells(), salt=1)
+        matrix = self.score_matrix()
         out: dict[str, Any] = {}
         means_boot: dict[str, np.ndarray] = {}
-        for g, tasks in groups.items():
-            if not tasks:
-                continue
-            rates = [float(successes[t].mean()) for t in tasks]
-            stacked = np.stack([boot[t] for t in tasks])  # (tasks, N_BOOTSTRAP)
-            means_boot[g] = stacked.mean(axis=0)
-            iqm_boot = np.array([interquartile_mean(stacked[:, b]) for b in range(N_BOOTSTRAP)])
+        for g, tasks in self.groups().items():
+            means_boot[g] = np.mean([boot[t].mean(axis=1) for t in tasks], axis=0)
+            iqm_boot = interquartile_mean(np.concatenate([boot[t] for t in tasks], axis=1), axis=1)
             out[g] = {
                 "tasks": len(tasks),
-                "mean": float(np.mean(rates)),
+                "runs": max(matrix[t].size for t in tasks),
+                "mean": float(np.mean([matrix[t].mean() for t in tasks])),
                 "mean_ci": _ci(means_boot[g]),
-                "iqm": interquartile_mean(rates),
+                "iqm": interquartile_mean(np.concatenate([matrix[t] for t in tasks])),
                 "iqm_ci": _ci(iqm_boot),
             }
-        if "train" in out and "test" in out:
-            train_mean = out["train"]["mean"]
-            gap: dict[str, Any] = {
-                "test_minus_train": out["test"]["mean"] - train_mean,
-                "difference_ci": _ci(means_boot["test"] - means_boot["train"]),
-            }
-            if self.metric == "return":
-                gap.update({"test_over_train": None, "ci": (math.nan, math.nan), "ci_undefined_fraction": 1.0})
-            else:
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    ratio_boot = np.where(means_boot["train"] > 0, means_boot["test"] / means_boot["train"], np.nan)
-                gap.update(
-                    {
-                        "test_over_train": out["test"]["mean"] / train_mean if train_mean > 0 else None,
-                        "ci": _ci(ratio_boot),
-                        # resamples whose train score is <= 0 have no ratio: the CI is over the others
-                        "ci_undefined_fraction": float(np.mean(~np.isfinite(ratio_boot))),
-                    }
-                )
-            out["gap"] = gap
+        if "train" in out:
+            gap = {}
+            train_mean, train_boot = out["train"]["mean"], means_boot["train"]
+            for kind in GAP_KINDS:
+                if kind not in out:
+                    continue
+                row: dict[str, Any] = {
+                    "difference": out[kind]["mean"] - train_mean,
+                    "difference_ci": _ci(means_boot[kind] - train_boot),
+                    "ratio": None,
+                    "ratio_ci": (math.nan, math.nan),
+                    "ratio_undefined_fraction": 1.0,
+                }
+                if self.metric != "return":
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        ratio_boot = np.where(train_boot > 0, means_boot[kind] / train_boot, np.nan)
+                    row["ratio"] = out[kind]["mean"] / train_mean if train_mean > 0 else None
+                    row["ratio_ci"] = _ci(ratio_boot)
+                    row["ratio_undefined_fraction"] = float(np.mean(~np.isfinite(ratio_boot)))
+                gap[kind] = row
+            if gap:
+                out["gap"] = gap
+        return out
+
+    def halfwidths(self, target: float | None = None) -> dict[str, dict[str, Any]]:
+        """Each task's and group's CI half-width and, with ``target``, about how many episodes per task
+        (one run) or runs (several) would bring it to ``target`` (a half-width shrinks as 1/sqrt(n))."""
+        per_task, agg = self.per_task(), self.aggregates()
+        out: dict[str, dict[str, Any]] = {}
+        rows = [(t, r["ci"], r["runs"], r["episodes"] // max(r["runs"], 1)) for t, r in per_task.items()]
+        for g, tasks in self.groups().items():
+            runs = agg[g]["runs"]
+            rows.append((f"group:{g}", agg[g]["mean_ci"], runs, min(per_task[t]["episodes"] for t in tasks) // runs))
+        for name, (lo, hi), runs, episodes in rows:
+            half = (hi - lo) / 2 if math.isfinite(lo) and math.isfinite(hi) else math.nan
+            row: dict[str, Any] = {"halfwidth": half, "runs": runs, "episodes_per_run": episodes}
+            if target is not None and math.isfinite(half):
+                factor = (half / target) ** 2 if half > 0 else 0.0
+                unit = "runs" if runs > 1 else "episodes_per_run"
+                have = runs if runs > 1 else episodes
+                row["needed"] = {unit: max(have, math.ceil(have * factor))}
+            out[name] = row
         return out
 
     # ------------------------------------------------------------------------ normalization
@@ -365,10 +467,13 @@ class Report:
 
     @classmethod
     def merge(cls, reports: Iterable[Report]) -> Report:
-        """One report from several (seeds, or the train and test phases) of the same split and agent.
+        """One report from several (evaluation seeds, training runs, or the train and test phases) of the
+        same split and agent.
 
-        Refuses reports of different split digests, agents or environment settings, or that hold
-        the same episode twice. Package versions, renderer and run settings may differ: the merged
+        Refuses reports of different split digests, agents, environment settings or privileged
+        access, or that hold the same episode of the same run twice: runs evaluated on the same
+        episodes merge when their records name their runs (``evaluate(run=...)``). Package
+        versions, renderer and run settings may differ: the merged
         stamp keeps the first report's and lists every distinct value under ``stamp["mixed"]``, and
         :meth:`table` says so.
         """
@@ -388,6 +493,12 @@ class Report:
                     "cannot merge reports of different agents: "
                     f"{first.stamp.get('agent')!r} and {r.stamp.get('agent')!r}"
                 )
+            if bool(r.stamp.get("privileged")) != bool(first.stamp.get("privileged")):
+                raise ReportError(
+                    "cannot merge privileged results (the agent read the true state) with unprivileged ones: "
+                    f"{first.stamp.get('source', '?')} privileged={bool(first.stamp.get('privileged'))}, "
+                    f"{r.stamp.get('source', '?')} privileged={bool(r.stamp.get('privileged'))}"
+                )
             if r.references != first.references:
                 raise ReportError("cannot merge reports normalized by different references (or normalized with raw)")
             if r.stamp.get("env_kwargs") != first.stamp.get("env_kwargs"):
@@ -395,13 +506,18 @@ class Report:
                     f"cannot merge reports with different environment settings: {first.stamp.get('env_kwargs')} "
                     f"vs {r.stamp.get('env_kwargs')}"
                 )
-        seen: set[tuple[str, int, int]] = set()
+        seen: set[tuple[str | None, str, int, int]] = set()
         episodes: list[EpisodeRecord] = []
         for r in reports:
             for e in r.episodes:
-                key = (e.task, e.seed, e.episode)
+                key = (e.run, e.task, e.seed, e.episode)
                 if key in seen:
-                    raise ReportError(f"episode {e.episode} of task {e.task!r} with seed {e.seed} appears twice")
+                    run = "an unnamed run" if e.run is None else f"run {e.run!r}"
+                    raise ReportError(
+                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice; to merge "
+                        "training runs evaluated on the same episodes, name each run (compenv.evaluate(..., run=ID), "
+                        "compenv eval --run ID)"
+                    )
                 seen.add(key)
                 episodes.append(e)
         split = dict(first.split)
@@ -410,6 +526,7 @@ class Report:
         stamp = dict(first.stamp)
         stamp["phases"] = sorted({p for r in reports for p in r.stamp.get("phases", [])})
         stamp["seeds"] = sorted({s for r in reports for s in r.stamp.get("seeds", [])})
+        stamp["runs"] = sorted({e.run for e in episodes if e.run is not None})
         stamp["merged_from"] = [r.stamp.get("source") for r in reports]
         # conditions that may differ between mergeable reports: kept, and listed when they do
         mixed = {}
@@ -445,38 +562,56 @@ class Report:
         for g in (*GROUPS, "test"):
             if g in agg:
                 a = agg[g]
+                runs = f", {a['runs']} runs" if a["runs"] > 1 else ""
                 lines.append(
                     f"{g:14s} mean {a['mean']:.2f} [{a['mean_ci'][0]:.2f}, {a['mean_ci'][1]:.2f}]  "
-                    f"IQM {a['iqm']:.2f} [{a['iqm_ci'][0]:.2f}, {a['iqm_ci'][1]:.2f}]  ({a['tasks']} tasks)"
+                    f"IQM {a['iqm']:.2f} [{a['iqm_ci'][0]:.2f}, {a['iqm_ci'][1]:.2f}]  ({a['tasks']} tasks{runs})"
                 )
-        if "gap" in agg:
-            gap = agg["gap"]
+        for kind, gap in agg.get("gap", {}).items():
             lo, hi = gap["difference_ci"]
-            diff = gap["test_minus_train"]
-            lines.append(f"compositional gap (test - train {label}): {diff:.2f} [{lo:.2f}, {hi:.2f}]")
+            text = f"compositional gap, {kind} - train: {gap['difference']:.2f} [{lo:.2f}, {hi:.2f}]"
             if self.metric != "return":
-                ratio, (lo, hi) = gap["test_over_train"], gap["ci"]
-                ratio_text = f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
-                lines.append(f"compositional gap (test / train {label}): {ratio_text}")
-        lines.append(f"({METRIC_NOTES[self.metric]})")
+                ratio, (lo, hi) = gap["ratio"], gap["ratio_ci"]
+                text += f"; {kind} / train: " + (
+                    f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
+                )
+            lines.append(text)
+        lines += ["", *(f"({line})" for line in self.notes())]
         return "\n".join(lines)
+
+    def notes(self) -> list[str]:
+        """One line each on what the numbers of :meth:`table` and the markdown report mean."""
+        methods = sorted({row["ci_method"] for row in self.per_task().values()})
+        runs = self.runs
+        return [
+            METRIC_NOTES[self.metric],
+            "per-task CIs: " + ", ".join(CI_METHODS[m] for m in methods),
+            f"{len(runs)} training run(s) x {len(self.seeds)} evaluation seed(s); group CIs: stratified bootstrap "
+            + ("over runs, then episodes within run and task" if len(runs) > 1 else "over episodes within task"),
+            "IQM: rliable's, the 25% trimmed mean of the runs x tasks scores; gap: a test kind's mean minus (and "
+            "over) train's",
+            f"privileged: {'yes, the agent read the true state' if self.stamp.get('privileged') else 'no'}",
+        ]
 
 
 def curve_point(budget: int, records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     """One point of an adaptation curve: one task's episodes after ``budget`` adaptation steps.
 
     ``score`` is the success rate, or the mean return where success is not applicable (then
-    ``success`` is ``None``); ``ci`` is the score's 95% bootstrap CI.
+    ``success`` is ``None``); ``ci`` is the score's 95% CI (Wilson's for success, else a bootstrap).
     """
     task = records[0].task
     with_success = records[0].success is not None
     scores = np.array([float(r.success) if with_success else r.episode_return for r in records])
-    boot = _bootstrap_task_rates({task: scores}, salt=0)[task]
+    if with_success:
+        ci = wilson_interval(int(scores.sum()), scores.size)
+    else:
+        ci = _ci(_bootstrap_task_rates({task: scores}, salt=0)[task])
     return {
         "budget": int(budget),
         "score": float(scores.mean()),
         "success": float(scores.mean()) if with_success else None,
-        "ci": _ci(boot),
+        "ci": ci,
         "mean_return": float(np.mean([r.episode_return for r in records])),
         "episodes": len(records),
     }

@@ -1,0 +1,148 @@
+"""Statistics of reports across training runs (rliable's): run-level CIs, IQM, Wilson intervals, pairing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import compenv
+from compenv.eval.report import EpisodeRecord, Report, ReportError, interquartile_mean, wilson_interval
+
+
+def _report(scores: dict[str, dict[str | None, list[float]]], kinds: dict[str, str], agent="a") -> Report:
+    """A success-scored report: ``scores[task][run]`` are the run's episode successes (0/1)."""
+    records = [
+        EpisodeRecord(task, i, 0, i, bool(s), float(s), 10, 1 if s else None, run=run)
+        for task, runs in scores.items()
+        for run, successes in runs.items()
+        for i, s in enumerate(successes)
+    ]
+    tokens = {t: {"verb": t.split("-")[1], "object": t.split("-")[0]} for t in kinds}
+    split = {"name": "s", "digest": "d", "family": "metaworld", "kinds": kinds, "tokens": tokens}
+    return Report(split, records, {"agent": agent, "env_kwargs": {}})
+
+
+def test_three_runs_get_a_run_level_ci():
+    """Issue 16's example: runs at 10/10, 0/10, 0/10 are one success in three runs, not 10 in 30 episodes."""
+    kinds = {"door-open": "train"}
+    runs = _report({"door-open": {"r1": [1] * 10, "r2": [0] * 10, "r3": [0] * 10}}, kinds)
+    row = runs.per_task()["door-open"]
+    assert row["score"] == pytest.approx(1 / 3) and row["runs"] == 3 and row["ci_method"] == "bootstrap-runs"
+    assert row["ci"] == (0.0, 1.0)  # resampling 3 runs: 0, 1, 2 or 3 of them at 10/10
+    assert runs.aggregates()["train"]["mean_ci"] == (0.0, 1.0)
+    # pooled as 30 episodes of one run (the old behaviour), the interval is far narrower
+    pooled = _report({"door-open": {None: [1] * 10 + [0] * 20}}, kinds)
+    lo, hi = pooled.per_task()["door-open"]["ci"]
+    assert 0.15 < lo < 0.2 and 0.5 < hi < 0.55
+    assert "stratified bootstrap over runs, then episodes" in runs.table()
+
+
+def test_iqm_is_rliables_on_random_matrices():
+    metrics = pytest.importorskip("rliable.metrics")
+    rng = np.random.default_rng(0)
+    for shape in [(3, 5), (5, 2), (10, 7), (1, 3), (4, 1), (7, 13)]:
+        matrix = rng.random(shape)
+        assert interquartile_mean(matrix) == pytest.approx(metrics.aggregate_iqm(matrix), abs=1e-12)
+    # the report's IQM is over the runs x tasks matrix of per-run task scores (not over task means)
+    successes = rng.random((5, 4)) < rng.random(4)  # 5 runs x 4 tasks, 8 episodes each, per-task rates
+    tasks = ["door-open", "door-close", "drawer-open", "drawer-close"]
+    scores = {
+        t: {f"run{r}": list((rng.random(8) < successes[r, j] * 0.8 + 0.1).astype(int)) for r in range(5)}
+        for j, t in enumerate(tasks)
+    }
+    report = _report(scores, {t: "train" for t in tasks})
+    matrix = np.stack([report.score_matrix()[t] for t in tasks], axis=1)  # (runs, tasks)
+    assert matrix.shape == (5, 4)
+    assert report.aggregates()["train"]["iqm"] == pytest.approx(metrics.aggregate_iqm(matrix), abs=1e-12)
+    assert report.aggregates()["train"]["mean"] == pytest.approx(matrix.mean())
+    # and its CI is close to rliable's own stratified bootstrap of the same matrix (other generators)
+    from rliable import library as rly
+
+    _, cis = rly.get_interval_estimates({"a": matrix}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000)
+    lo, hi = report.aggregates()["train"]["iqm_ci"]
+    assert abs(lo - cis["a"][0, 0]) < 0.1 and abs(hi - cis["a"][1, 0]) < 0.1
+
+
+def test_wilson_intervals_are_never_points():
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(Z2 / (10 + Z2))  # 0.2775
+    lo, hi = wilson_interval(10, 10)
+    assert lo == pytest.approx(10 / (10 + Z2)) and hi == 1.0
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    report = _report(
+        {"door-open": {None: [1] * 10}, "door-close": {None: [0] * 10}}, {"door-open": "train", "door-close": "train"}
+    )
+    rows = report.per_task()
+    assert rows["door-open"]["ci"][0] == pytest.approx(0.7225, abs=1e-4) and rows["door-open"]["ci"][1] == 1.0
+    assert rows["door-close"]["ci"] == (0.0, pytest.approx(0.2775, abs=1e-4))
+    assert "Wilson score interval" in report.table()
+    assert math.isnan(wilson_interval(0, 0)[0])
+
+
+Z2 = 1.959963984540054**2
+
+
+def test_runs_evaluated_on_the_same_episodes_merge():
+    def run(name):
+        return compenv.evaluate("random", "synthetic", tasks=["synth-012"], episodes=2, run=name, progress=False)
+
+    a, b = run("a"), run("b")
+    assert [e.reset_seed for e in a.episodes] == [e.reset_seed for e in b.episodes]  # the same episodes
+    merged = Report.merge([a, b])
+    assert merged.runs == ["a", "b"] and merged.stamp["runs"] == ["a", "b"] and len(merged.episodes) == 4
+    assert merged.per_task()["synth-012"]["runs"] == 2
+    with pytest.raises(ReportError, match="of run 'a' appears twice"):
+        Report.merge([a, a])
+    unnamed = compenv.evaluate("random", "synthetic", tasks=["synth-012"], episodes=2, progress=False)
+    with pytest.raises(ReportError, match=r"unnamed run appears twice; .*run=ID"):
+        Report.merge([unnamed, unnamed])
+    # an agent can carry its run id
+    agent = compenv.RandomAgent(seed=0)
+    agent.run_id = "seed3"
+    assert {
+        e.run for e in compenv.evaluate(agent, "synthetic", tasks=["synth-012"], episodes=1, progress=False).episodes
+    } == {"seed3"}
+
+
+def test_privileged_and_unprivileged_reports_do_not_merge():
+    kinds = {"door-open": "train"}
+    a, b = _report({"door-open": {"a": [1]}}, kinds), _report({"door-open": {"b": [1]}}, kinds)
+    b.stamp["privileged"] = True
+    with pytest.raises(ReportError, match="cannot merge privileged results"):
+        Report.merge([a, b])
+
+
+def test_gap_per_kind_and_halfwidth_hint():
+    kinds = {"door-open": "train", "door-close": "recombination", "lid-close": "novel"}
+    r = _report(
+        {
+            "door-open": {None: [1] * 8 + [0] * 2},
+            "door-close": {None: [1] * 4 + [0] * 6},
+            "lid-close": {None: [0] * 10},
+        },
+        kinds,
+    )
+    gap = r.aggregates()["gap"]
+    assert gap["recombination"]["difference"] == pytest.approx(-0.4) and gap["recombination"]["ratio"] == 0.5
+    assert gap["novel"]["ratio"] == 0.0 and gap["test"]["ratio"] == pytest.approx(0.25)
+    hint = r.halfwidths(target=0.05)
+    half = hint["door-open"]["halfwidth"]
+    assert half == pytest.approx((r.per_task()["door-open"]["ci"][1] - r.per_task()["door-open"]["ci"][0]) / 2)
+    assert hint["door-open"]["needed"] == {"episodes_per_run": math.ceil(10 * (half / 0.05) ** 2)}
+    assert "group:test" in hint
+
+
+def test_report_cli_prints_halfwidths_and_the_episodes_to_reach_a_target(tmp_path, capsys):
+    from compenv.cli import main
+
+    kinds = {"door-open": "train", "door-close": "recombination"}
+    r = _report({"door-open": {None: [1, 0] * 5}, "door-close": {None: [1] * 3 + [0] * 7}}, kinds)
+    path = r.to_json(tmp_path / "r.json")
+    assert main(["report", str(path), "--out", str(tmp_path / "out"), "--target-halfwidth", "0.1"]) == 0
+    text = capsys.readouterr().out
+    half = r.halfwidths(0.1)["door-open"]
+    assert "CI half-widths (target 0.1):" in text and "door-open (widest task)" in text
+    assert f"about {half['needed']['episodes_per_run']} episodes per task and run" in text
+    assert half["needed"]["episodes_per_run"] == math.ceil(10 * (half["halfwidth"] / 0.1) ** 2) > 50
