@@ -36,7 +36,7 @@ class RandomAgent:
         """Use the action space of the task's family (the random agent ignores everything else)."""
         self._family = get_task(task).family
         if self._family not in self._spaces:
-            from compenv.envs.synthetic import FAMILY, N_ACTIONS
+            from compenv.envs.synthetic.config import FAMILY, N_ACTIONS
 
             if self._family != FAMILY:
                 raise ValueError(f"the random agent knows no action space of family {self._family!r}")
@@ -118,7 +118,8 @@ class PlannerAgent:
         process_seed: int = 0,
         process_config: Mapping[str, Any] | None = None,
     ):
-        from compenv.envs.synthetic import N_ACTIONS, get_process
+        from compenv.envs.synthetic.config import N_ACTIONS
+        from compenv.envs.synthetic.process import get_process
 
         self.horizon = int_at_least("horizon", horizon, 1)
         self.process = get_process(process_seed, process_config)
@@ -137,7 +138,7 @@ class PlannerAgent:
 
     @staticmethod
     def _token_ids(tasks: Sequence[TaskSpec | str]) -> np.ndarray:
-        from compenv.envs.synthetic import FAMILY
+        from compenv.envs.synthetic.config import FAMILY
 
         specs = [get_task(t) for t in tasks]
         for spec in specs:
@@ -185,7 +186,7 @@ class PlannerAgent:
         return self.sequences[best, 0]
 
     def _check_process(self, obs: np.ndarray, latents: np.ndarray) -> None:
-        from compenv.envs.synthetic import OBS_DIM
+        from compenv.envs.synthetic.config import OBS_DIM
 
         if obs.shape[-1:] != (OBS_DIM,):
             return
