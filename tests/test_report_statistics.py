@@ -1,12 +1,13 @@
 """Known answers for the statistics a report prints, against independent computations.
 
-Written against ``compenv.eval.report`` as it is now: per-task 95% percentile-bootstrap CIs
-(``_bootstrap_task_rates`` + ``_ci``, episodes resampled within each task), group means and IQMs
-whose CIs resample every task of the group independently (a stratified bootstrap), and the
-compositional gap. The intervals are compared with ``scipy.stats.bootstrap`` (percentile method;
-several samples resampled independently), point values with numbers worked out by hand or by
-``scipy.stats.trim_mean``. When the report's statistics change (Wilson intervals, run-level
-bootstrap: issue 16), this file is the one to update.
+Written against ``compenv.eval.report`` as of issue 16's statistics: per-task Wilson intervals
+for a success rate of one run (``wilson_interval``), else percentile bootstraps
+(``stratified_bootstrap``, ``_bootstrap_task_rates`` + ``_ci``: runs resampled within each task,
+then episodes within each run); group means and IQMs whose CIs resample every task of the group
+independently; the compositional gap per test kind. Intervals are compared with
+``scipy.stats.bootstrap`` (percentile method; several samples resampled independently) or
+published Wilson values, point values with numbers worked out by hand or by
+``scipy.stats.trim_mean``. When the report's statistics change, this file is the one to update.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from compenv.eval.report import (
     _bootstrap_task_rates,
     _ci,
     interquartile_mean,
+    stratified_bootstrap,
+    wilson_interval,
 )
 
 
@@ -129,12 +132,65 @@ def test_per_task_values_by_hand():
     assert 0.0 <= lo < 0.6 < hi <= 1.0
 
 
-def test_per_task_ci_matches_scipy():
+def test_wilson_interval_known_values():
+    # published 95% Wilson score intervals
+    assert wilson_interval(10, 20) == pytest.approx((0.2993, 0.7007), abs=1e-4)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson_interval(1, 4) == pytest.approx((0.0456, 0.6994), abs=1e-4)
+    lo, hi = wilson_interval(0, 0)
+    assert np.isnan(lo) and np.isnan(hi)
+
+
+def test_per_task_ci_of_one_run_is_wilsons():
     report = _report({"door-open": ("train", 10), "door-close": ("train", 16)})
     rows = report.per_task()
     for task, k in (("door-open", 10), ("door-close", 16)):
-        want = _scipy_ci([_successes(k)], lambda x, axis=-1: x.mean(axis=axis))
-        assert rows[task]["ci"] == pytest.approx(want, abs=0.051), task
+        assert rows[task]["ci"] == pytest.approx(wilson_interval(k, 20)) and rows[task]["ci_method"] == "wilson"
+
+
+def test_per_task_ci_of_returns_matches_scipy():
+    returns = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 20.0]
+    episodes = [EpisodeRecord("a", i, 0, i, None, r, 10, None) for i, r in enumerate(returns)]
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=episodes,
+    )
+    row = report.per_task()["a"]
+    assert row["ci_method"] == "bootstrap" and row["score"] == pytest.approx(5.6)
+    want = _scipy_ci([returns], lambda x, axis=-1: x.mean(axis=axis))
+    assert row["ci"] == pytest.approx(want, abs=0.3)  # 2,000 resamples of a skewed sample: the tail moves
+
+
+def test_stratified_bootstrap_resamples_runs_then_episodes():
+    """Two runs, one always succeeding and one never: drawing 2 runs with replacement gives a task mean
+    of 1, 0.5 or 0 with probabilities 1/4, 1/2, 1/4 (the episodes add nothing: each run is constant)."""
+    boot = stratified_bootstrap({"a": {"r1": np.ones(10), "r2": np.zeros(10)}}, salt=0)["a"]
+    assert boot.shape == (N_BOOTSTRAP, 2)
+    means = boot.mean(axis=1)
+    for value, p in ((1.0, 0.25), (0.5, 0.5), (0.0, 0.25)):
+        assert np.mean(means == value) == pytest.approx(p, abs=0.04)
+    assert _ci(means) == (0.0, 1.0)
+    # within one run, the episodes are resampled: a run of 10 episodes half solved varies
+    one = stratified_bootstrap({"a": {"r": _successes(5, 10)}}, salt=0)["a"]
+    assert one.shape == (N_BOOTSTRAP, 1) and one.std() == pytest.approx(np.sqrt(0.25 / 10), rel=0.1)
+
+
+def test_several_runs_give_a_run_level_interval():
+    episodes = [
+        EpisodeRecord("a", i, 0, i, bool(s), 0.0, 10, None, run=run)
+        for run, k in (("r1", 10), ("r2", 0), ("r3", 5))
+        for i, s in enumerate(_successes(k, 10))
+    ]
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=episodes,
+    )
+    row = report.per_task()["a"]
+    assert row["runs"] == 3 and row["ci_method"] == "bootstrap-runs"
+    assert row["score"] == pytest.approx(0.5)  # the mean of the runs' means: 1, 0, 0.5
+    lo, hi = row["ci"]
+    assert lo < 0.2 and hi > 0.8  # the runs disagree: the interval spans most of [0, 1]
 
 
 RATES = {
@@ -159,9 +215,13 @@ def test_group_means_iqms_and_gap_by_hand():
     assert agg["recombination"]["mean"] == pytest.approx(0.4) and agg["novel"]["mean"] == pytest.approx(0.1)
     assert agg["test"]["tasks"] == 3 and agg["test"]["mean"] == pytest.approx((0.3 + 0.5 + 0.1) / 3)
     assert agg["test"]["iqm"] == pytest.approx(0.3)  # under 4 values: the mean
-    assert agg["gap"]["test_over_train"] == pytest.approx(0.3 / 0.74)
-    assert agg["gap"]["test_minus_train"] == pytest.approx(0.3 - 0.74)
-    assert agg["gap"]["ci_undefined_fraction"] == 0.0
+    gap = agg["gap"]
+    assert set(gap) == {"recombination", "novel", "test"}
+    assert gap["test"]["ratio"] == pytest.approx(0.3 / 0.74)
+    assert gap["test"]["difference"] == pytest.approx(0.3 - 0.74)
+    assert gap["recombination"]["difference"] == pytest.approx(0.4 - 0.74)
+    assert gap["novel"]["ratio"] == pytest.approx(0.1 / 0.74)
+    assert gap["test"]["ratio_undefined_fraction"] == 0.0
 
 
 def test_group_cis_match_scipys_stratified_bootstrap():
@@ -179,8 +239,8 @@ def test_group_cis_match_scipys_stratified_bootstrap():
     ratio_ci = _scipy_ci(
         both, lambda *s, axis=-1: _mean_of_means(*s[5:], axis=axis) / _mean_of_means(*s[:5], axis=axis)
     )
-    assert agg["gap"]["ci"] == pytest.approx(ratio_ci, abs=0.04)
-    assert agg["gap"]["difference_ci"] == pytest.approx(_scipy_ci(both, difference), abs=0.02)
+    assert agg["gap"]["test"]["ratio_ci"] == pytest.approx(ratio_ci, abs=0.04)
+    assert agg["gap"]["test"]["difference_ci"] == pytest.approx(_scipy_ci(both, difference), abs=0.02)
 
 
 def test_interquartile_mean_by_hand():
@@ -196,3 +256,25 @@ def test_area_under_the_adaptation_curve_by_hand():
     # trapezoids: 100 * 0.25 + 200 * 0.75 = 175, over the range 300
     assert AdaptationReport.area_under_curve(rows) == pytest.approx(175 / 300)
     assert AdaptationReport.area_under_curve([{"budget": 0, "success": 0.4}]) == pytest.approx(0.4)
+
+
+def test_a_task_never_solved_has_no_steps_to_success():
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=_records("a", [0, 0, 0]),
+    )
+    row = report.per_task()["a"]
+    assert row["success"] == 0.0 and row["mean_steps_to_success"] is None
+    assert row["ci"] == pytest.approx(wilson_interval(0, 3))
+
+
+def test_return_scored_tasks_have_no_success_rate():
+    """Episodes without a success signal (CompSynth) are scored by their mean return."""
+    episodes = [EpisodeRecord("a", i, 0, i, None, float(r), 10, None) for i, r in enumerate([1.0, 2.0, 6.0])]
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=episodes,
+    )
+    row = report.per_task()["a"]
+    assert report.metric == "return"
+    assert row["success"] is None and row["score"] == pytest.approx(3.0) and row["mean_return"] == pytest.approx(3.0)
