@@ -1,6 +1,10 @@
 """``wm3c``: the WM3C world model's command line.
 
 wm3c identify --preset synthetic --out DIR [--seed S] [--set key=value ...] [--resume]
+wm3c train --split wm3c --preset tiny --steps N --out DIR [--env obs_mode=state] [--resume]
+wm3c adapt --checkpoint RUN --task TASK --steps N --out DIR [--budgets ...] [--full]
+wm3c adapt-all --checkpoint RUN --budgets 0 1000 5000 --out DIR [--full]
+wm3c plot RUN [RUN ...] --out curves.png
 """
 
 from __future__ import annotations
@@ -46,10 +50,75 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="PNG path (default: in the run folder)")
     p.add_argument("--context", type=int, default=8, help="observed steps before the swap (default 8)")
     p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser("train", help="train the agent online on the train tasks of a split (env steps)")
+    _common(p, "tiny")
+    p.add_argument("--split", default="wm3c", help="split whose train tasks are trained on (default wm3c)")
+    p.add_argument("--tasks", default=None, help="comma-separated subset of the split's train tasks")
+    p.add_argument("--steps", type=int, default=None, help="environment steps over all tasks (same as --set steps=N)")
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="environment setting, e.g. obs_mode=state (repeatable)",
+    )
+    p.add_argument("--device", default=None, help="auto (GPU when present), cpu or cuda (same as --set device=...)")
+    p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
+    for name, what in (
+        ("adapt", "adapt to one test task"),
+        ("adapt-all", "adapt to every test task of the run's split"),
+    ):
+        p = sub.add_parser(name, help=f"{what}, evaluating after each budget (dynamics only; --full: everything)")
+        p.add_argument("--checkpoint", required=True, help="a `wm3c train` run folder or its checkpoint.pt")
+        if name == "adapt":
+            p.add_argument("--task", required=True, help="the task to adapt to")
+            p.add_argument("--steps", type=int, required=True, help="adaptation env steps (the largest budget)")
+        else:
+            p.add_argument("--tasks", default=None, help="comma-separated subset of the test tasks")
+        p.add_argument(
+            "--budgets",
+            type=int,
+            nargs="+",
+            default=None,
+            help="env-step budgets evaluated (0 = zero-shot; default: 0 and --steps)",
+        )
+        p.add_argument("--full", action="store_true", help="fine-tune every parameter (the baselines' protocol)")
+        p.add_argument(
+            "--zero-shot",
+            default="map",
+            choices=("map", "mean"),
+            help="z of a task without a row: its tokens' map (default) or the mean train z",
+        )
+        p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p = sub.add_parser("plot", help="learning curves of `wm3c train` runs (train and test, per task)")
+    p.add_argument("runs", nargs="+", help="run folders; LABEL=RUN groups runs under a label (seeds of one agent)")
+    p.add_argument("--out", required=True, help="PNG path (a per-task figure is written beside it)")
+    p.add_argument(
+        "--metric",
+        default="auto",
+        choices=("auto", "success", "return"),
+        help="what is drawn (auto: return for CompSynth, success otherwise)",
+    )
     p = sub.add_parser("summarize", help="mean and spread of several identify runs (JSON + markdown)")
     p.add_argument("runs", nargs="+", help="identify run folders")
     p.add_argument("--out", required=True, help="JSON file (a .md file of the same name is written too)")
     args = parser.parse_args(argv)
+    if args.command == "plot":
+        from agents.wm3c.curves import plot_runs
+
+        try:
+            written = plot_runs(args.runs, args.out, args.metric)
+        except (RunDirError, ValueError) as err:
+            print(f"wm3c: error: {err}", file=sys.stderr)
+            return 2
+        print("wrote " + ", ".join(str(p) for p in written))
+        return 0
+    if args.command in ("adapt", "adapt-all"):
+        return _adapt(args)
     if args.command == "summarize":
         from agents.wm3c.summarize import load_runs, markdown, summarize, write
 
@@ -81,6 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     if getattr(args, "episodes", None) is not None:
         overrides.append(f"episodes={args.episodes}")
+    if args.command == "train":
+        if args.steps is not None:
+            overrides.append(f"steps={args.steps}")
+        if args.device is not None:
+            overrides.append(f"device={args.device}")
     try:
         cfg = load_wm3c_config(args.preset, overrides)
         if args.command == "identify":
@@ -94,6 +168,27 @@ def main(argv: list[str] | None = None) -> int:
                 f"diagonal min {s['diagonal_min']:.3f}, off-diagonal mean {s['off_diagonal_mean']:.3f}; "
                 f"wrote {args.out}"
             )
+        elif args.command == "train":
+            from agents.wm3c.online import train
+            from compenv.cli import parse_env_kwargs
+
+            tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
+            result = train(
+                cfg,
+                args.out,
+                split=args.split,
+                tasks=tasks,
+                env_kwargs=parse_env_kwargs(args.env),
+                resume=args.resume,
+                progress=not args.no_progress,
+                vectorization_mode=args.mode,
+            )
+            ev = result["eval"]
+            scores = ", ".join(f"{k} {v:.3f}" for k, v in ev.items() if k.count("/") == 1) or "no evaluation"
+            print(
+                f"{result['env_steps']} env steps, {result['updates']} updates; {scores}; "
+                f"replay {result['replay_bytes_per_step']:.0f} bytes/step; wrote {args.out}"
+            )
         elif args.command == "pretrain":
             from agents.wm3c.pixels import pretrain
 
@@ -106,6 +201,42 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, RunDirError, CheckpointError, ValueError) as err:
         print(f"wm3c: error: {err}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _adapt(args: argparse.Namespace) -> int:
+    """``wm3c adapt`` / ``adapt-all``: compenv.evaluate_adaptation of the run's agent on test tasks."""
+    import torch
+
+    import compenv
+    from compenv.io import atomic_write_text
+
+    torch.set_num_threads(max(1, args.threads))
+    try:
+        from agents.wm3c.agent import load_agent
+
+        agent = load_agent(args.checkpoint, full=args.full, device=args.device, zero_shot=args.zero_shot)
+        meta = agent.train_meta
+        split = compenv.load_split(meta["split"])
+        if args.command == "adapt":
+            task = compenv.get_task(args.task).name
+            tasks, top = [task], args.steps
+        else:
+            tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
+            top = None
+        budgets = sorted(set(args.budgets or [0, top or 0]))
+        if top is not None and (top < 0 or budgets[-1] != top):
+            raise ValueError(f"--steps must be >= 0 and the largest of --budgets, got {top} and {budgets}")
+        report = compenv.evaluate_adaptation(
+            agent, split, budgets=budgets, episodes=args.episodes, seed=args.seed, tasks=tasks, **meta["env_kwargs"]
+        )
+    except (ConfigError, RunDirError, CheckpointError, ValueError) as err:
+        print(f"wm3c: error: {err}", file=sys.stderr)
+        return 2
+    report.to_json(f"{args.out}/adaptation.json")
+    atomic_write_text(f"{args.out}/adaptation.md", report.table() + "\n")
+    print(report.table())
+    print(f"wrote {args.out}/adaptation.json")
     return 0
 
 

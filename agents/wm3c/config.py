@@ -26,6 +26,10 @@ class WM3CConfig:
     mutual_information: bool = True
     masks: bool = True
     task_embedding: bool = True
+    # the baseline's conditioning (factorized: false only): false is the DreamerV3-like baseline
+    # without tokens or task embedding; true keeps both (its one latent reads every token embedding),
+    # so that a comparison with WM3C isolates factorization from conditioning
+    baseline_tokens: bool = False
     # ---- sizes (per component)
     deter: int = 512
     stoch: int = 16
@@ -99,7 +103,29 @@ class WM3CConfig:
     grad_clip: float = 1000.0
     batch_size: int = 50
     batch_length: int = 50
-    # ---- runs (identify / pretrain)
+    # ---- behaviour (actor-critic in imagination, DreamerV3)
+    actor_layers: int = 3
+    actor_units: int = 640
+    horizon: int = 15
+    imag_starts: int = 0  # replayed states imagination starts from per update (0: all batch x length)
+    discount: float = 0.997
+    return_lambda: float = 0.95
+    actor_entropy: float = 3e-4
+    actor_lr: float = 3e-5
+    critic_lr: float = 3e-5
+    critic_ema: float = 0.98  # decay of the slow target critic
+    critic_slow_reg: float = 1.0  # weight of the regularizer towards the slow critic
+    return_norm_decay: float = 0.99  # EMA decay of the 5th and 95th return percentiles
+    actor_min_std: float = 0.1
+    actor_max_std: float = 1.0
+    # ---- online training (wm3c train): steps, prefill and the eval/checkpoint periods count env steps
+    train_ratio: float = 500.0  # replayed steps per env step: updates = env steps * ratio / (batch x length)
+    prefill: int = 5000  # env steps of uniform random actions before the first update
+    replay_capacity: int = 1000000  # env steps kept (oldest episodes dropped first)
+    eval_episodes_per_task: int = 10  # episodes per task of each periodic evaluation (wm3c train)
+    adapt_sparsity_rate: float = 0.35  # the adaptation table's sparsity threshold
+    task_map_scale: float = 1.0  # weight of the token-to-task-embedding map's regression loss
+    # ---- runs (identify / pretrain / train)
     steps: int = 10000
     episodes: int = 240
     eval_episodes: int = 96
@@ -117,12 +143,14 @@ class WM3CConfig:
         positive = (
             "deter stoch classes hidden units layers cnn_depth image_size task_dim token_dim reward_bins "
             "mine_hidden mine_updates mine_samples batch_size batch_length steps episodes eval_episodes episode_length "
-            "imagine_horizon fit_size eval_size log_every checkpoint_every"
+            "imagine_horizon fit_size eval_size log_every checkpoint_every actor_layers actor_units horizon "
+            "replay_capacity eval_episodes_per_task"
         ).split()
         require_at_least(self, 1, positive)
         non_negative = (
             "rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep free_bits post_entropy sparsity_warmup "
-            "mine_optimize_after mine_maximize_after mine_minimize_after mi_anneal_steps eval_every"
+            "mine_optimize_after mine_maximize_after mine_minimize_after mi_anneal_steps eval_every actor_entropy "
+            "critic_slow_reg prefill task_map_scale imag_starts"
         ).split()
         require_at_least(self, 0, non_negative)
         if not 0 <= self.unimix < 1:
@@ -131,7 +159,16 @@ class WM3CConfig:
             raise ConfigError(f"sparsity_rate must be in [0, 1), got {self.sparsity_rate!r}")
         if not 0 < self.mine_ma_rate <= 1:
             raise ConfigError(f"mine_ma_rate must be in (0, 1], got {self.mine_ma_rate!r}")
-        for name in ("lr", "mine_lr", "eps", "grad_clip"):
+        for name in ("discount", "return_lambda", "critic_ema", "return_norm_decay"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not 0 < self.actor_min_std <= self.actor_max_std:
+            raise ConfigError(
+                f"actor_min_std must be > 0 and <= actor_max_std, got {self.actor_min_std!r}, {self.actor_max_std!r}"
+            )
+        if not 0 <= self.adapt_sparsity_rate < 1:
+            raise ConfigError(f"adapt_sparsity_rate must be in [0, 1), got {self.adapt_sparsity_rate!r}")
+        for name in ("lr", "mine_lr", "eps", "grad_clip", "actor_lr", "critic_lr", "train_ratio"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.reward_bins < 2:
@@ -142,11 +179,18 @@ class WM3CConfig:
     # effective switches: the unfactorized baseline has no components to condition or constrain
     @property
     def use_tokens(self) -> bool:
-        return self.factorized
+        return self.factorized or self.baseline_tokens
 
     @property
     def use_task_embedding(self) -> bool:
-        return self.factorized and self.task_embedding
+        return self.task_embedding and (self.factorized or self.baseline_tokens)
+
+    @property
+    def variant(self) -> str:
+        """The agent's name in reports: ``wm3c``, ``dreamerv3`` or ``dreamerv3+tokens`` (the baselines)."""
+        if self.factorized:
+            return "wm3c"
+        return "dreamerv3+tokens" if self.baseline_tokens else "dreamerv3"
 
     @property
     def use_mi(self) -> bool:

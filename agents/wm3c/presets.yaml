@@ -20,6 +20,15 @@ paper:
   mine_minimize_after: 10000
   steps: 5000000
   lr: 1.0e-4
+  # behaviour and online training (the paper's table: actor & critic 3 x 640, train ratio 500,
+  # training fill 5000; DreamerV3's horizon, discount, lambda and learning rates)
+  actor_layers: 3
+  actor_units: 640
+  horizon: 15
+  train_ratio: 500
+  prefill: 5000
+  eval_every: 100000
+  checkpoint_every: 50000
 
 # `small`: a GPU-friendly fraction of `paper`.
 small:
@@ -39,6 +48,12 @@ small:
   mine_maximize_after: 2000
   mine_minimize_after: 2000
   mi_anneal_steps: 5000
+  actor_layers: 2
+  actor_units: 256
+  train_ratio: 64
+  prefill: 5000
+  eval_every: 10000
+  checkpoint_every: 10000
 
 # `tiny`: CPU tests and smoke runs (pixels at 16x16).
 tiny:
@@ -70,6 +85,14 @@ tiny:
   log_every: 5
   checkpoint_every: 10
   lr: 1.0e-3
+  actor_layers: 1
+  actor_units: 16
+  actor_lr: 1.0e-3
+  critic_lr: 1.0e-3
+  train_ratio: 32
+  prefill: 32
+  replay_capacity: 20000
+  eval_episodes_per_task: 1
 
 # `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations). The choices below
 # that depart from `paper` were measured on CompSynth (docs/results.md, "How the preset got here"):
@@ -130,3 +153,38 @@ synthetic:
   mi_anneal_steps: 1000
   log_every: 25
   checkpoint_every: 500
+
+# `control`: CompSynth as a control task (wm3c train --split synthetic): the 24 train tasks side by
+# side, MLP encoder on the 6-dim observations, a small latent and actor-critic for this CPU.
+control:
+  base: paper
+  encoder: mlp
+  deter: 32
+  stoch: 4
+  classes: 8
+  hidden: 64
+  units: 64
+  layers: 1
+  task_dim: 8
+  token_dim: 8
+  mine_hidden: 32
+  actor_layers: 2
+  actor_units: 64
+  batch_size: 16
+  batch_length: 32
+  lr: 3.0e-4
+  actor_lr: 1.0e-4
+  critic_lr: 1.0e-4
+  train_ratio: 64
+  imag_starts: 256
+  prefill: 2400
+  steps: 60000
+  sparsity_warmup: 2000
+  mine_maximize_after: 1000
+  mine_minimize_after: 1000
+  mi_anneal_steps: 1000
+  replay_capacity: 200000
+  eval_every: 12000
+  eval_episodes_per_task: 5
+  checkpoint_every: 12000
+  log_every: 1200

@@ -21,7 +21,13 @@ components run as one batched op:
 
 ``factorized: false`` is the DreamerV3-like baseline: one component of ``m * deter`` units and
 ``m * stoch`` variables, no token embeddings, no task embedding, no MI terms (masks follow
-their own switch).
+their own switch). With ``baseline_tokens: true`` it keeps the token embeddings (its one latent
+reads all ``m`` of them) and the task embedding: a baseline that differs from WM3C only in
+factorization.
+
+**Task embedding** ``z``: a table row per trained task; a task without a row (id -1) gets the
+zero-shot rule, a small map from its token embeddings to ``z`` trained beside the table
+(:meth:`WorldModel.task_vector`); adaptation adds a row started from that map (:meth:`add_task`).
 
 **Estimated blocks** (:meth:`WorldModel.component_features`): block ``i`` is the posterior (or,
 when imagining, prior) class probabilities of component ``i``'s ``stoch`` variables, ``stoch *
@@ -52,6 +58,7 @@ from agents.wm3c.networks import (
     TwoHotHead,
     VectorDecoder,
     VectorEncoder,
+    mlp,
 )
 
 __all__ = ["State", "WorldModel", "categorical_kl"]
@@ -103,7 +110,8 @@ class WorldModel(nn.Module):
         self.deter_dim = cfg.deter if cfg.factorized else m * cfg.deter
         self.stoch_dim = cfg.stoch if cfg.factorized else m * cfg.stoch
         k, s, d, h = cfg.classes, self.stoch_dim, self.deter_dim, cfg.hidden
-        tok = cfg.token_dim if cfg.use_tokens else 0
+        # token input of each group: its own token's embedding, or all m of them for the one-latent baseline
+        tok = (cfg.token_dim if cfg.factorized else m * cfg.token_dim) if cfg.use_tokens else 0
         # encoders / decoders
         if cfg.encoder == "mlp":
             if len(self.obs_shape) != 1:
@@ -122,6 +130,10 @@ class WorldModel(nn.Module):
             self.register_buffer("token_offsets", offsets, persistent=False)
         if cfg.use_task_embedding:
             self.task_embedding = nn.Embedding(self.n_tasks, cfg.task_dim)
+        #: what an unknown task (id -1) gets as z: "map" (of its tokens) or "mean" (of the table's rows)
+        self.zero_shot = "map"
+        #: adaptation: a (rows, 1) 0/1 mask of the token embedding rows that updates may change (None: all)
+        self.token_rows: torch.Tensor | None = None
         # RSSM, one group per component. Inputs shared by every component (z_{t-1}, a_{t-1}, x_t) go
         # through one dense layer of G * hidden outputs; per-component weights are grouped layers.
         if cfg.transition_inputs == "all":
@@ -156,6 +168,13 @@ class WorldModel(nn.Module):
             comp = s * k + (d if cfg.mine_features == "state" else 0)
             past = g * comp + self.action_dim if cfg.mine_past else 0
             self.mine = MINEGroup(m * m, vmax, comp + vmax, past, cfg.mine_hidden, cfg.mine_ma_rate)
+        if cfg.use_task_embedding:
+            # the zero-shot rule for a task without a row: a map from its token embeddings to z,
+            # regressed onto the table's rows during training (beyond the paper, which adapts only).
+            # Initialized from its own generator so that every other tensor starts as it did without it.
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
+                self.task_map = mlp(m * cfg.token_dim, cfg.units, 1, cfg.task_dim)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ parameter groups
@@ -165,8 +184,10 @@ class WorldModel(nn.Module):
         return [p for p in self.parameters() if id(p) not in mine]
 
     def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        """Adam for the world model and, with MI on, a second Adam for the estimators."""
-        opts = {"model": torch.optim.Adam(self.world_model_parameters(), lr=self.cfg.lr, eps=self.cfg.eps)}
+        """Adam for the world model (its parameters that require gradients) and, with MI on, a second
+        Adam for the estimators."""
+        params = [p for p in self.world_model_parameters() if p.requires_grad]
+        opts = {"model": torch.optim.Adam(params, lr=self.cfg.lr, eps=self.cfg.eps)}
         if hasattr(self, "mine"):
             opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine_lr, eps=self.cfg.eps)
         return opts
@@ -221,6 +242,7 @@ class WorldModel(nn.Module):
             ctx["img_own"] = self.img_own.block()
         tokens = self.tokens(token_ids) if token_ids is not None else None
         if tokens is not None:
+            tokens = tokens.reshape(batch, g, -1)  # the one-latent baseline reads all m embeddings
             ctx["img_tok"] = self.img_token(tokens).reshape(batch, g * h)
             if self.post_token is not None:
                 ctx["post_tok"] = self.post_token(tokens).reshape(batch, g * h)
@@ -282,17 +304,58 @@ class WorldModel(nn.Module):
             out.append(state)
         return State.stack(out)
 
+    # ------------------------------------------------------------------ task embedding
+    def task_from_tokens(self, token_ids: torch.Tensor) -> torch.Tensor:
+        """The zero-shot task embedding of tasks ``(B, m)`` from their (detached) token embeddings."""
+        return self.task_map(self.tokens(token_ids).detach().flatten(-2))
+
+    def task_vector(self, task: torch.Tensor, token_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """``z`` of tasks ``(B,)``: the table's row, or for id -1 (a task without a row) the zero-shot rule."""
+        idx = task.long()
+        z = self.task_embedding(idx.clamp(min=0))
+        unknown = idx < 0
+        if bool(unknown.any()):
+            if self.zero_shot == "mean":
+                guess = self.task_embedding.weight.mean(0).expand_as(z)
+            elif token_ids is None:
+                raise ValueError("a task without a row of the task table (id -1) needs its token ids")
+            else:
+                guess = self.task_from_tokens(token_ids)
+            z = torch.where(unknown.unsqueeze(-1), guess, z)
+        return z
+
+    def add_task(self, token_ids: torch.Tensor) -> int:
+        """A new row of the task table for a task of tokens ``(m,)``, started from the zero-shot rule; its id."""
+        old = self.task_embedding
+        with torch.no_grad():
+            start = self.task_vector(torch.tensor([-1], device=old.weight.device), token_ids.reshape(1, -1).long())
+            table = nn.Embedding(old.num_embeddings + 1, old.embedding_dim).to(old.weight.device)
+            table.weight.copy_(torch.cat([old.weight, start], 0))
+        self.task_embedding = table
+        self.n_tasks += 1
+        return self.n_tasks - 1
+
     # ------------------------------------------------------------------ decoding
-    def features(self, state: State, task: torch.Tensor | None) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        """Decoder inputs per head (``obs``, ``reward``, ``cont``) and the masks' L1 terms and ratios."""
+    def features(
+        self,
+        state: State,
+        task: torch.Tensor | None,
+        token_ids: torch.Tensor | None = None,
+        heads: tuple[str, ...] = ("obs", "reward", "cont"),
+    ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Decoder inputs per head (``obs``, ``reward``, ``cont``) and the masks' L1 terms and ratios.
+
+        The ``reward`` features (reward-masked deterministic part, stochastic part, ``z``) are also
+        what the actor and critic read.
+        """
         lead = state.deter.shape[:-2]
         deter = state.deter.reshape(*lead, -1)
         rest = [state.stoch.reshape(*lead, -1)]
         if self.cfg.use_task_embedding:
-            z = self.task_embedding(task.long())
+            z = self.task_vector(task, token_ids)
             rest.append(z.reshape(z.shape[0], *([1] * (len(lead) - 1)), -1).expand(*lead, -1))
         feats, mask_info = {}, {}
-        for name in ("obs", "reward", "cont"):
+        for name in heads:
             if self.cfg.masks:
                 masked, l1, ratio = self.masks[name](deter)
                 mask_info[name] = (l1, ratio)
@@ -301,9 +364,9 @@ class WorldModel(nn.Module):
             feats[name] = torch.cat([masked, *rest], -1)
         return feats, mask_info
 
-    def decode(self, state: State, task: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    def decode(self, state: State, task: torch.Tensor | None, token_ids=None) -> dict[str, torch.Tensor]:
         """Predicted observation (decoded), reward mean and continuation probability."""
-        feats, _ = self.features(state, task)
+        feats, _ = self.features(state, task, token_ids)
         return {
             "obs": self.obs_decoder.decode(self.obs_decoder(feats["obs"])),
             "reward": self.reward_head.mean(self.reward_head(feats["reward"])),
@@ -348,6 +411,8 @@ class WorldModel(nn.Module):
     def loss(self, batch: dict[str, torch.Tensor], step: int | None = None):
         """The total loss and every term, at ``step`` (default: the model's own update count).
 
+        ``extras`` also holds the posterior states (``post``, with gradients) for the behaviour.
+
         ``batch``: ``obs (B, T, ...)``, ``prev_action (B, T, A)`` (``a_{t-1}``, zero at a first step),
         ``reward (B, T)`` (received on arriving at ``o_t``), ``cont (B, T)``, ``is_first (B, T)``,
         ``task (B,)``, ``tokens (B, m)``.
@@ -358,7 +423,7 @@ class WorldModel(nn.Module):
         step = int(self.step) if step is None else int(step)
         sched = self.schedules(step)
         post, prior = self.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"])
-        feats, mask_info = self.features(post, batch["task"])
+        feats, mask_info = self.features(post, batch["task"], batch["tokens"])
         obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), batch["obs"]).mean()
         reward_loss = self.reward_head.loss(self.reward_head(feats["reward"]), batch["reward"]).mean()
         cont_loss = self.cont_head.loss(self.cont_head(feats["cont"]), batch["cont"]).mean()
@@ -431,20 +496,36 @@ class WorldModel(nn.Module):
             metrics["mi/coef"] = sched["mi_coef"]
         metrics["loss/mi"] = l_mi.item()
         total = cfg.rep_scale * l_rep + cfg.trans_scale * l_trans + sched["mi_coef"] * l_mi
+        if cfg.use_task_embedding and cfg.task_map_scale:  # the zero-shot map regresses onto the table's rows
+            known = batch["task"].long() >= 0
+            target = self.task_embedding(batch["task"].long().clamp(min=0)).detach()
+            err = ((self.task_from_tokens(batch["tokens"]) - target) ** 2).sum(-1)
+            map_loss = (err * known).sum() / known.sum().clamp(min=1)
+            metrics["loss/task_map"] = map_loss.item()
+            total = total + cfg.task_map_scale * map_loss
         total = total + cfg.sparsity_scale * l_spar
         if cfg.post_entropy:
             total = total + cfg.post_entropy * entropy
         metrics["loss/total"] = total.item()
         return total, metrics, extras
 
-    def update(self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, float]:
-        """One training step of the world model (and of the MINE estimators); advances ``step``."""
+    def update(
+        self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer], extras_out=None
+    ) -> dict[str, float]:
+        """One training step of the world model (and of the MINE estimators); advances ``step``.
+
+        ``extras_out``: a dict that receives the loss's extras (the posterior states, for the behaviour).
+        """
         self.train()
         step = int(self.step)
         total, metrics, extras = self.loss(batch, step)
+        if extras_out is not None:
+            extras_out.update(extras)
         opt = optimizers["model"]
         opt.zero_grad(set_to_none=True)
         total.backward()
+        if self.token_rows is not None and self.token_embedding.weight.grad is not None:
+            self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
         metrics["grad/model_norm"] = float(nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.grad_clip))
         opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:

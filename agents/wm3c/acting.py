@@ -1,0 +1,89 @@
+"""Acting with a WM3C model: one recurrent posterior per environment, a batch in one forward pass.
+
+:class:`PolicyState` holds the posterior ``s_t`` and the last action of ``n`` environments; each
+:meth:`PolicyState.act` call takes the ``n`` observations at once, advances every posterior
+(transition from ``s_{t-1}, a_{t-1}``, then representation from ``o_t``) and samples the ``n``
+actions from the actor on the reward-masked features. An environment whose episode starts is
+marked with :meth:`PolicyState.reset`: its state and last action are zeroed, as in training.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from agents.wm3c.behavior import Behavior
+from agents.wm3c.world_model import State, WorldModel
+
+__all__ = ["PolicyState", "action_spec", "observation_spec"]
+
+
+def observation_spec(space: gym.Space) -> tuple[tuple[int, ...], str]:
+    """The shape and kind (``"image"`` or ``"vector"``) of observations the model reads from ``space``."""
+    if isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3:
+        return tuple(space.shape), "image"
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        return tuple(space.shape), "vector"
+    raise ValueError(
+        f"WM3C reads uint8 images (H, W, C) or float vectors; got the observation space {space} "
+        "(for CompMW use obs_mode='pixels' or 'state', without include_tokens)"
+    )
+
+
+def action_spec(space: gym.Space) -> tuple[int, bool]:
+    """``(action_dim, discrete)`` of an action space: ``Discrete(n)`` (one-hot) or a bounded ``Box``."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.n), True
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        if not (np.all(space.low == -1) and np.all(space.high == 1)):
+            raise ValueError(f"WM3C's continuous actor acts in [-1, 1]; the action space is {space}")
+        return int(space.shape[0]), False
+    raise ValueError(f"WM3C acts in Discrete or 1-d Box action spaces, got {space}")
+
+
+class PolicyState:
+    """The posterior and last action of ``n`` environments, advanced together."""
+
+    def __init__(self, model: WorldModel, behavior: Behavior, n: int):
+        self.model, self.behavior, self.n = model, behavior, int(n)
+        dev = model.step.device
+        self.state: State = model.initial(self.n)
+        self.prev_action = torch.zeros(self.n, model.action_dim, device=dev)
+        self.first = torch.ones(self.n, device=dev)
+
+    def reset(self, index: int | np.ndarray | None = None) -> None:
+        """Mark environments (all when ``index`` is None) as starting an episode."""
+        if index is None:
+            self.first[:] = 1.0
+        else:
+            self.first[torch.as_tensor(np.atleast_1d(index), dtype=torch.long)] = 1.0
+
+    @torch.no_grad()
+    def act(self, obs: Any, task: np.ndarray, tokens: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Actions for the ``n`` observations ``obs`` of tasks ``task (n,)`` (table ids, -1 for none)
+        with token ids ``tokens (n, m)``: class ids ``(n,)`` or vectors ``(n, A)``."""
+        model, dev = self.model, self.model.step.device
+        was_training = model.training
+        model.eval()
+        try:
+            obs_t = torch.as_tensor(np.asarray(obs), device=dev)
+            if obs_t.dtype != torch.uint8:
+                obs_t = obs_t.float()
+            task_t = torch.as_tensor(np.asarray(task, dtype=np.int64), device=dev)
+            tokens_t = torch.as_tensor(np.asarray(tokens, dtype=np.int64), device=dev)
+            keep = (1.0 - self.first).reshape(self.n, 1, 1)
+            state = State(self.state.deter * keep, self.state.stoch * keep.unsqueeze(-1), self.state.logits)
+            ctx = model.context(tokens_t, self.n)
+            prior = model.img_step(state, self.prev_action * keep.reshape(self.n, 1), ctx)
+            post = model.obs_step(prior, model.post_embed(model.encoder(obs_t)), ctx)
+            feat = Behavior.policy_features(model, post, task_t, tokens_t)
+            sample = self.behavior.actor.act(feat, deterministic)
+            self.prev_action = self.behavior.actor.encode(sample)
+            self.state = post
+            self.first[:] = 0.0
+        finally:
+            model.train(was_training)
+        return sample.cpu().numpy()

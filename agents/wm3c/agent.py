@@ -1,0 +1,266 @@
+"""WM3C under the suite's agent protocol: ``act``/``act_batch``, ``reset(task)``, ``adapt(task, env, steps)``.
+
+``compenv eval --agent wm3c:runs/NAME`` finds :func:`load_agent` through the ``compenv.agents``
+entry point. A task the model was trained on acts with its row of the task table; any other task
+acts zero-shot (the token-to-``z`` map, or the mean train ``z`` with ``zero_shot="mean"``).
+
+``adapt`` is the paper's dynamics-only adaptation (appendix "Adaptation Details"): a new row of the
+task table, started from the zero-shot map, and only the task encoder (that row and the map), the
+representation and transition models, the decoding masks and the policy (actor and critic) are
+trained; the encoder, the decoders and the reward and continuation heads stay frozen, bit for bit.
+Token embeddings stay frozen too, except those of tokens no trained task has (a novel token), which
+are trained. The sparsity threshold is ``adapt_sparsity_rate`` (0.35) and MINE is on from step 0.
+With ``full=True`` every parameter is fine-tuned (the baselines' protocol).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import compenv
+from agents.common import config_from_dict, config_to_dict, load_checkpoint
+from agents.wm3c.acting import PolicyState
+from agents.wm3c.behavior import Behavior
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.world_model import WorldModel
+
+__all__ = ["ADAPTED_PREFIXES", "NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run", "trainable_split"]
+
+#: config keys left out of :meth:`WM3CAgent.describe`: they do not change what is learned
+NOT_DESCRIBED = frozenset(
+    {
+        "seed",
+        "device",
+        "log_every",
+        "eval_every",
+        "eval_episodes_per_task",
+        "checkpoint_every",
+        "steps",
+        "episodes",
+        "eval_episodes",
+        "fit_size",
+        "eval_size",
+        "block_features",
+        "imagine_horizon",
+    }
+)
+#: world-model parameters that dynamics-only adaptation trains: representation, transition, masks, task encoder
+ADAPTED_PREFIXES = (
+    "post_",
+    "img_",
+    "gru_",
+    "prior_",
+    "masks.",
+    "task_embedding.",
+    "task_map.",
+    "token_embedding.",
+)
+
+
+def trainable_split(model: WorldModel, full: bool) -> tuple[list[str], list[str]]:
+    """Names of the world model's parameters that adaptation trains and those it freezes."""
+    names = [n for n, _ in model.named_parameters() if not n.startswith("mine.")]
+    if full:
+        return names, []
+    trained = [n for n in names if n.startswith(ADAPTED_PREFIXES)]
+    return trained, [n for n in names if n not in trained]
+
+
+class WM3CAgent:
+    """A trained WM3C (or baseline) model acting on a suite env's observations and its task's tokens."""
+
+    def __init__(
+        self,
+        model: WorldModel,
+        behavior: Behavior,
+        cfg: WM3CConfig,
+        tasks: list[str],
+        family: str,
+        env_kwargs: dict[str, Any] | None = None,
+        obs_shape: tuple[int, ...] | None = None,
+        source: str = "",
+        step: int | None = None,
+        deterministic: bool = True,
+        full: bool = False,
+    ):
+        self.model, self.behavior, self.cfg = model, behavior, cfg
+        self.tasks = list(tasks)  # row i of the task table is task tasks[i]
+        self.family, self.env_kwargs = family, dict(env_kwargs or {})
+        self.obs_shape = tuple(obs_shape or model.obs_shape)
+        self.source, self.step, self.deterministic, self.full = source, step, deterministic, full
+        self.adapted_steps = 0
+        self._task: compenv.TaskSpec | None = None
+        self._policy: PolicyState | None = None
+        self._batch: tuple[PolicyState, np.ndarray, np.ndarray] | None = None
+        self._adapt: Any = None  # the running adaptation (its learner), see adapt()
+        self._base = (model, behavior, list(tasks))  # what every new task's adaptation starts from
+        self.train_meta: dict[str, Any] = {"tasks": list(tasks), "family": family, "env_kwargs": self.env_kwargs}
+
+    # ------------------------------------------------------------------ protocol
+    def describe(self) -> str:
+        """The variant and every config key that shapes the policy (so reports of ablations never merge)."""
+        items = config_to_dict(self.cfg)
+        keys = ", ".join(f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED)
+        adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
+        zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
+        return f"{self.cfg.variant}({keys}{zero_shot}{adapted})"
+
+    def clone(self) -> WM3CAgent:
+        """A snapshot for another env or test task: shares the (never changed in place) model, own state."""
+        other = copy.copy(self)
+        other._task, other._policy, other._batch, other._adapt = None, None, None, None
+        return other
+
+    def task_id(self, task: compenv.TaskSpec | str) -> int:
+        """The task's row of the task table, or -1 (zero-shot) for a task the model has no row for."""
+        name = compenv.get_task(task).name
+        return self.tasks.index(name) if name in self.tasks else -1
+
+    def reset(self, task: compenv.TaskSpec | str) -> None:
+        self._task = compenv.get_task(task)
+        if self._task.family != self.family:
+            raise ValueError(
+                f"this WM3C run was trained on the {self.family!r} family; task {self._task.name!r} "
+                f"is of family {self._task.family!r}"
+            )
+        if self._policy is None:
+            self._policy = PolicyState(self.model, self.behavior, 1)
+        self._policy.reset()
+
+    def _check_obs(self, obs: np.ndarray, batch: bool) -> np.ndarray:
+        obs = np.asarray(obs)
+        shape = obs.shape[1:] if batch else obs.shape
+        if tuple(shape) != self.obs_shape:
+            settings = ", ".join(f"{k}={v}" for k, v in self.env_kwargs.items()) or "the defaults"
+            raise ValueError(
+                f"this WM3C run reads observations of shape {self.obs_shape}, got {tuple(shape)}; "
+                f"evaluate with the run's env settings ({settings})"
+            )
+        return obs
+
+    def act(self, obs: Any, info: dict[str, Any] | None = None) -> Any:
+        if self._task is None or self._policy is None:
+            raise RuntimeError("call reset(task) before act(): WM3C needs the task's tokens")
+        obs = self._check_obs(obs, batch=False)
+        task = np.array([self.task_id(self._task)])
+        tokens = np.asarray(self._task.token_ids, dtype=np.int64)[None]
+        action = self._policy.act(obs[None], task, tokens, self.deterministic)[0]
+        return int(action) if self.behavior.actor.discrete else np.asarray(action, dtype=np.float32)
+
+    def start_batch(self, tasks: list[compenv.TaskSpec | str]) -> None:
+        """Start an episode in each of ``len(tasks)`` envs acted on together by :meth:`act_batch`."""
+        specs = [compenv.get_task(t) for t in tasks]
+        ids = np.array([self.task_id(s) for s in specs])
+        tokens = np.stack([np.asarray(s.token_ids, dtype=np.int64) for s in specs])
+        self._batch = (PolicyState(self.model, self.behavior, len(specs)), ids, tokens)
+
+    def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
+        """Actions for the observations of every env started by :meth:`start_batch`, in one forward pass."""
+        if self._batch is None:
+            raise RuntimeError("call start_batch(tasks) before act_batch()")
+        policy, ids, tokens = self._batch
+        return policy.act(self._check_obs(obs, batch=True), ids, tokens, self.deterministic)
+
+    # ------------------------------------------------------------------ adaptation
+    def adapt(self, task: compenv.TaskSpec | str, env: gym.Env, steps: int) -> None:
+        """Adapt to ``task`` for ``steps`` env steps of ``env`` (dynamics only, or everything with ``full``).
+
+        Repeated calls on the same task continue the same adaptation (replay and optimizers kept), so
+        ``compenv.evaluate_adaptation``'s budgets are cumulative; another task starts afresh from the
+        model as it was before any adaptation.
+        """
+        from agents.wm3c.adapt import Adaptation
+
+        spec = compenv.get_task(task)
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        if self._adapt is None or self._adapt.task.name != spec.name:
+            self._adapt = Adaptation(self, spec, full=self.full)
+        if steps:
+            self._adapt.run(env, int(steps))
+        self.model, self.behavior = self._adapt.acting_parts()
+        self.tasks = self._adapt.tasks
+        self.adapted_steps = self._adapt.env_steps
+
+
+def load_run(arg: str | os.PathLike, device: str = "cpu") -> tuple[dict[str, Any], WM3CConfig]:
+    """The checkpoint payload and config of a ``wm3c train`` run folder (or its checkpoint file)."""
+    from agents.wm3c.online import AGENT
+
+    path = Path(arg)
+    ckpt = path / "checkpoint.pt" if path.is_dir() else path
+    payload = load_checkpoint(ckpt, agent=AGENT, map_location=device)
+    if "behavior" not in payload["modules"]:
+        raise ValueError(
+            f"{str(ckpt)!r} is a WM3C world model without a policy (from wm3c identify or pretrain); "
+            "compenv eval and adapt need a `wm3c train` run"
+        )
+    cfg = dataclasses.replace(config_from_dict(WM3CConfig, payload["config"]), device=device)
+    return payload, cfg
+
+
+def load_agent(
+    arg: str | os.PathLike,
+    deterministic: bool = True,
+    full: bool = False,
+    device: str = "cpu",
+    zero_shot: str = "map",
+) -> WM3CAgent:
+    """The agent of a ``wm3c train`` run folder or checkpoint (the ``compenv.agents`` entry point).
+
+    ``arg`` may carry options after ``?``: ``full`` (``adapt`` fine-tunes everything), ``mean``
+    (a task without a row acts with the mean train ``z``), ``stochastic`` (sample actions), e.g.
+    ``compenv eval --agent "wm3c:runs/NAME?mean"``.
+    """
+    from agents.wm3c.online import build_agent_parts
+
+    text, _, query = str(arg).partition("?")
+    for option in filter(None, query.split("&")):
+        if option == "full":
+            full = True
+        elif option == "mean":
+            zero_shot = "mean"
+        elif option == "stochastic":
+            deterministic = False
+        else:
+            raise ValueError(f"unknown wm3c agent option {option!r} in {str(arg)!r}; allowed: full, mean, stochastic")
+    if zero_shot not in ("map", "mean"):
+        raise ValueError(f"zero_shot must be 'map' or 'mean', got {zero_shot!r}")
+    payload, cfg = load_run(text, device)
+    meta = payload["extra"]["meta"]
+    specs = [compenv.get_task(t) for t in meta["tasks"]]
+    env = compenv.make(specs[0].name, **meta["env_kwargs"])
+    try:
+        model, behavior = build_agent_parts(cfg, env.observation_space, env.action_space, len(specs), meta["family"])
+    finally:
+        env.close()
+    n_rows = payload["modules"]["world_model"].get("task_embedding.weight")
+    while n_rows is not None and model.n_tasks < n_rows.shape[0]:  # an adapted checkpoint has more rows
+        model.add_task(torch.zeros(model.m, dtype=torch.long))
+    model.load_state_dict(payload["modules"]["world_model"])
+    behavior.load_state_dict(payload["modules"]["behavior"])
+    model.eval()
+    model.zero_shot = zero_shot
+    tasks = list(meta.get("table", meta["tasks"]))
+    agent = WM3CAgent(
+        model,
+        behavior,
+        cfg,
+        tasks,
+        meta["family"],
+        meta["env_kwargs"],
+        source=text,
+        step=int(payload["step"]),
+        deterministic=deterministic,
+        full=full,
+    )
+    agent.train_meta = dict(meta)
+    return agent

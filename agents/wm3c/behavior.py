@@ -1,0 +1,225 @@
+"""WM3C's behaviour: DreamerV3's actor-critic, learned in imagination from replayed posterior states.
+
+What the actor and critic read is the paper's compact state (section "Compact states for policy
+learning"): the reward-masked deterministic part ``m_r * h``, the stochastic part and the task
+embedding ``z``, i.e. the reward head's input (:meth:`WorldModel.features`); with ``masks`` off it
+is the full state. One behaviour update (:meth:`Behavior.update`):
+
+1. start from every replayed posterior state of the world model's batch (detached);
+2. imagine ``horizon`` steps with the actor sampling actions and the prior transition, without
+   gradients (the actor is trained with REINFORCE, as DreamerV3 does for discrete and continuous
+   actions alike, so nothing backpropagates through the world model);
+3. rewards and continuation flags from the world model's heads, values from the critic, and
+   lambda-returns (:func:`lambda_returns`) weighted by the cumulative discounted continuation;
+4. critic: two-hot symexp cross-entropy towards the returns, plus a regularizer towards the slow
+   (EMA) critic's predictions; actor: ``-log pi(a) * sg((R - v) / max(1, S))`` minus the entropy
+   bonus, with ``S`` the EMA of the 95th minus the 5th return percentile.
+
+The actor is a bounded normal for ``Box`` actions (mean ``tanh``, std in ``[min_std, max_std]``;
+actions are clipped to [-1, 1] when acting) and a categorical with 1% unimix for ``Discrete``.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.networks import TwoHotHead, mlp
+from agents.wm3c.world_model import State, WorldModel
+
+__all__ = ["Actor", "Behavior", "ReturnNormalizer", "lambda_returns"]
+
+
+def lambda_returns(
+    reward: torch.Tensor, value: torch.Tensor, cont: torch.Tensor, discount: float, lam: float
+) -> torch.Tensor:
+    """TD(lambda) returns along an imagined trajectory of ``H + 1`` states (time in axis 0).
+
+    ``reward[t]`` and ``cont[t]`` are received on arriving at state ``t`` (so index 0 is unused),
+    ``value[t]`` is the critic's value of state ``t``. Returns ``R[0..H-1]`` with
+    ``R[t] = r[t+1] + discount * cont[t+1] * ((1 - lam) * v[t+1] + lam * R[t+1])`` and ``R[H] = v[H]``.
+    """
+    horizon = value.shape[0] - 1
+    out = [value[-1]]
+    for t in reversed(range(horizon)):
+        nxt = (1.0 - lam) * value[t + 1] + lam * out[-1]
+        out.append(reward[t + 1] + discount * cont[t + 1] * nxt)
+    return torch.stack(out[1:][::-1], 0)
+
+
+class ReturnNormalizer(nn.Module):
+    """The EMA of the returns' 5th and 95th percentiles; advantages are divided by ``max(1, p95 - p5)``."""
+
+    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95):
+        super().__init__()
+        self.decay, self.low, self.high = decay, low, high
+        self.register_buffer("lo", torch.zeros(()))
+        self.register_buffer("hi", torch.zeros(()))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    def update(self, returns: torch.Tensor) -> torch.Tensor:
+        """Update with a batch of returns; the scale ``max(1, hi - lo)``."""
+        flat = returns.detach().flatten().float()
+        q = torch.quantile(flat, torch.tensor([self.low, self.high], device=flat.device))
+        if int(self.count) == 0:
+            self.lo.copy_(q[0])
+            self.hi.copy_(q[1])
+        else:
+            self.lo.mul_(self.decay).add_((1 - self.decay) * q[0])
+            self.hi.mul_(self.decay).add_((1 - self.decay) * q[1])
+        self.count += 1
+        return self.scale()
+
+    def scale(self) -> torch.Tensor:
+        return torch.clamp(self.hi - self.lo, min=1.0)
+
+
+class Actor(nn.Module):
+    """The policy head: a bounded normal (``discrete=False``) or a categorical with unimix."""
+
+    def __init__(self, in_dim: int, action_dim: int, discrete: bool, cfg: WM3CConfig):
+        super().__init__()
+        self.discrete, self.action_dim = discrete, action_dim
+        self.min_std, self.max_std, self.unimix = cfg.actor_min_std, cfg.actor_max_std, cfg.unimix
+        out = action_dim if discrete else 2 * action_dim
+        self.net = mlp(in_dim, cfg.actor_units, cfg.actor_layers, out)
+
+    def dist(self, feat: torch.Tensor) -> torch.distributions.Distribution:
+        raw = self.net(feat)
+        if self.discrete:
+            probs = raw.softmax(-1)
+            probs = (1 - self.unimix) * probs + self.unimix / self.action_dim
+            return torch.distributions.Categorical(probs=probs)
+        mean, std = raw.chunk(2, -1)
+        std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
+        return torch.distributions.Independent(torch.distributions.Normal(torch.tanh(mean), std), 1)
+
+    def encode(self, sample: torch.Tensor) -> torch.Tensor:
+        """The action as the world model reads it: one-hot for discrete, clipped to [-1, 1] otherwise."""
+        if self.discrete:
+            return F.one_hot(sample.long(), self.action_dim).float()
+        return sample.float().clamp(-1.0, 1.0)
+
+    def act(self, feat: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """A sampled (or the most likely) action: class ids ``(B,)`` or vectors ``(B, A)`` in [-1, 1]."""
+        dist = self.dist(feat)
+        if deterministic:
+            sample = dist.probs.argmax(-1) if self.discrete else dist.mean
+        else:
+            sample = dist.sample()
+        return sample if self.discrete else sample.clamp(-1.0, 1.0)
+
+
+class Behavior(nn.Module):
+    """Actor, critic, slow critic and return normalizer, on the world model's reward features."""
+
+    def __init__(self, cfg: WM3CConfig, model: WorldModel, discrete: bool):
+        super().__init__()
+        self.cfg = cfg
+        self.feat_dim = model.groups * model.deter_dim + model.groups * model.stoch_dim * cfg.classes
+        if cfg.use_task_embedding:
+            self.feat_dim += cfg.task_dim
+        self.actor = Actor(self.feat_dim, model.action_dim, discrete, cfg)
+        self.critic = TwoHotHead(self.feat_dim, cfg.actor_units, cfg.actor_layers, cfg.reward_bins)
+        self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.returns = ReturnNormalizer(cfg.return_norm_decay)
+
+    def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        eps = self.cfg.eps
+        return {
+            "actor": torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, eps=eps),
+            "critic": torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr, eps=eps),
+        }
+
+    @staticmethod
+    def policy_features(model: WorldModel, state: State, task: torch.Tensor, token_ids: torch.Tensor):
+        """What actor and critic read: the reward head's input (``m_r * h``, stochastic part, ``z``)."""
+        feats, _ = model.features(state, task, token_ids, heads=("reward",))
+        return feats["reward"]
+
+    @torch.no_grad()
+    def imagine(self, model: WorldModel, start: State, task: torch.Tensor, token_ids: torch.Tensor):
+        """``horizon`` imagined steps from ``start`` (flat batch): features ``(H+1, N, F)``, actions ``(H, N, ...)``,
+        and the predicted rewards and continuation probabilities ``(H+1, N)`` (index 0 unused)."""
+        ctx = model.context(token_ids, start.deter.shape[0])
+        state, feats, conts, actions = start, [], [], []
+        for t in range(self.cfg.horizon + 1):
+            heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"))
+            feats.append(heads["reward"])
+            conts.append(heads["cont"])
+            if t == self.cfg.horizon:
+                break
+            sample = self.actor.dist(feats[-1]).sample()
+            actions.append(sample)
+            state = model.img_step(state, self.actor.encode(sample), ctx)
+        feat = torch.stack(feats, 0)
+        reward = model.reward_head.mean(model.reward_head(feat))
+        cont = torch.sigmoid(model.cont_head(torch.stack(conts, 0)))
+        return feat, torch.stack(actions, 0), reward, cont
+
+    def update(
+        self,
+        model: WorldModel,
+        post: State,
+        batch: dict[str, torch.Tensor],
+        optimizers: dict[str, torch.optim.Optimizer],
+    ) -> dict[str, float]:
+        """One actor-critic update from the world model's posterior states ``post (B, T, ...)`` of ``batch``."""
+        cfg = self.cfg
+        b, t_len = post.deter.shape[:2]
+        flat = State(*(getattr(post, f).detach().flatten(0, 1) for f in ("deter", "stoch", "logits")))
+        task = batch["task"].long().repeat_interleave(t_len)
+        tokens = batch["tokens"].long().repeat_interleave(t_len, 0)
+        cont0 = batch["cont"].reshape(-1).float()
+        if cfg.imag_starts and cfg.imag_starts < b * t_len:  # a random subset of the start states
+            pick = torch.randperm(b * t_len, device=task.device)[: cfg.imag_starts]
+            flat = State(flat.deter[pick], flat.stoch[pick], flat.logits[pick])
+            task, tokens, cont0 = task[pick], tokens[pick], cont0[pick]
+        was_training = model.training
+        model.eval()
+        feats, actions, reward, cont = self.imagine(model, flat, task, tokens)
+        model.train(was_training)
+        # the start state is real: its continuation is the replayed one
+        cont = torch.cat([cont0.unsqueeze(0), cont[1:]], 0)
+        with torch.no_grad():
+            value = self.critic.mean(self.critic(feats))
+            slow = self.slow_critic.mean(self.slow_critic(feats))
+            ret = lambda_returns(reward, value, cont, cfg.discount, cfg.return_lambda)
+            weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.discount * cont[1:-1]], 0), 0)
+            scale = self.returns.update(ret)
+            adv = (ret - value[:-1]) / scale
+        # critic: returns and the slow critic's predictions as two-hot targets
+        logits = self.critic(feats[:-1])
+        critic_loss = self.critic.loss(logits, ret) + cfg.critic_slow_reg * self.critic.loss(logits, slow[:-1])
+        critic_loss = (critic_loss * weight).mean()
+        # actor: REINFORCE with normalized advantages and an entropy bonus
+        dist = self.actor.dist(feats[:-1])
+        entropy = dist.entropy()
+        actor_loss = (-(dist.log_prob(actions) * adv + cfg.actor_entropy * entropy) * weight).mean()
+        metrics: dict[str, Any] = {}
+        for name, loss, module in (("actor", actor_loss, self.actor), ("critic", critic_loss, self.critic)):
+            opt = optimizers[name]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip))
+            opt.step()
+        with torch.no_grad():  # the slow critic follows the critic
+            for slow_p, p in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
+                slow_p.mul_(cfg.critic_ema).add_((1 - cfg.critic_ema) * p)
+        metrics.update(
+            {
+                "behavior/actor_loss": actor_loss.item(),
+                "behavior/critic_loss": critic_loss.item(),
+                "behavior/entropy": entropy.mean().item(),
+                "behavior/return": ret.mean().item(),
+                "behavior/value": value.mean().item(),
+                "behavior/imag_reward": reward[1:].mean().item(),
+                "behavior/return_scale": float(scale),
+            }
+        )
+        return metrics

@@ -1,0 +1,126 @@
+"""Learning curves of ``wm3c train`` runs: mean success (or return) on train and test tasks, per task.
+
+Runs are grouped by label (``LABEL=RUN``; without a label, the run's variant from its config, e.g.
+``wm3c`` or ``dreamerv3``); a group's curve is the mean over its runs at each evaluated step with a
+band from the lowest to the highest run, so several seeds of one agent draw as one line with
+its spread and several agents overlay.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+import compenv
+from agents.common import RunDir, config_from_dict
+from agents.wm3c.config import WM3CConfig
+from compenv.io import atomic_write_bytes
+
+__all__ = ["load_curves", "plot_runs"]
+
+
+def _label(spec: str) -> tuple[str, Path]:
+    label, sep, path = spec.partition("=")
+    if sep and not Path(spec).exists():
+        return label, Path(path)
+    run = RunDir.open(spec, agent="wm3c")
+    return config_from_dict(WM3CConfig, run.config()).variant, Path(spec)
+
+
+def load_curves(specs: list[str], metric: str) -> dict[str, dict[str, dict[int, list[float]]]]:
+    """``{label: {key: {step: [value per run]}}}`` for keys ``train``, ``test`` and ``task/NAME``."""
+    out: dict[str, dict[str, dict[int, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for spec in specs:
+        label, path = _label(spec)
+        rows = RunDir.open(path, agent="wm3c").metrics()
+        found = False
+        for row in rows:
+            for phase in ("train", "test"):
+                value = row.get(f"eval/{phase}_{metric}")
+                if value is not None:
+                    out[label][phase][row["step"]].append(value)
+                    found = True
+            for key, value in row.items():
+                if key.startswith("eval_task/") and key.endswith(f"/{metric}") and value is not None:
+                    out[label]["task/" + key.split("/")[1]][row["step"]].append(value)
+        if not found:
+            raise ValueError(
+                f"run {str(path)!r} has no evaluations of {metric!r} (was it trained with eval_every > 0?)"
+            )
+    return out
+
+
+def _metric(specs: list[str], metric: str) -> str:
+    """``auto``: return for CompSynth runs (no success there), success for Meta-World."""
+    if metric != "auto":
+        return metric
+    _, path = _label(specs[0])
+    meta = json.loads((path / "train.json").read_text())
+    return "return" if compenv.load_split(meta["split"]).family == "synthetic" else "success"
+
+
+def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") -> list[Path]:
+    """Draw the mean train/test curve (``out``) and the per-task curves (``out`` with ``-tasks``)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    metric = _metric(specs, metric)
+    curves = load_curves(specs, metric)
+    out = Path(out)
+    written = []
+
+    def band(ax, series: dict[int, list[float]], label: str, color) -> None:
+        steps = np.array(sorted(series))
+        vals = [np.asarray(series[s]) for s in steps]
+        mean = np.array([v.mean() for v in vals])
+        ax.plot(steps, mean, color=color, label=label, lw=1.5)
+        if max(len(v) for v in vals) > 1:
+            ax.fill_between(steps, [v.min() for v in vals], [v.max() for v in vals], color=color, alpha=0.2)
+
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    phases = [p for p in ("train", "test") if any(p in c for c in curves.values())]
+    fig, axes = plt.subplots(1, len(phases), figsize=(5 * len(phases), 3.4), squeeze=False)
+    for ax, phase in zip(axes[0], phases, strict=True):
+        for i, (label, keys) in enumerate(curves.items()):
+            if phase in keys:
+                n = max(len(v) for v in keys[phase].values())
+                band(ax, keys[phase], f"{label} ({n} run{'s' * (n > 1)})", colors[i % len(colors)])
+        ax.set_title(f"{phase} tasks: mean {metric}")
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    written.append(_save(fig, out))
+    tasks = sorted({k[5:] for keys in curves.values() for k in keys if k.startswith("task/")})
+    if tasks:
+        cols = min(4, len(tasks))
+        n_rows = (len(tasks) + cols - 1) // cols
+        fig, axes = plt.subplots(n_rows, cols, figsize=(3.3 * cols, 2.4 * n_rows), squeeze=False)
+        for ax, task in zip(axes.flat, tasks, strict=False):
+            for i, (label, keys) in enumerate(curves.items()):
+                if f"task/{task}" in keys:
+                    band(ax, keys[f"task/{task}"], label, colors[i % len(colors)])
+            ax.set_title(task, fontsize=9)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        for ax in list(axes.flat)[len(tasks) :]:
+            ax.set_visible(False)
+        axes.flat[0].legend(fontsize=7)
+        written.append(_save(fig, out.with_name(out.stem + "-tasks" + out.suffix)))
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buffer.getvalue())

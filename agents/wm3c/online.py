@@ -1,0 +1,427 @@
+"""Online training of WM3C: act in a vector env, replay, update world model and behaviour alternately.
+
+``wm3c train`` (:func:`train`) runs every train task of a split at once, one sub-environment per
+task. ``steps``, ``prefill``, ``eval_every`` and ``checkpoint_every`` count **environment steps**
+(summed over sub-environments, as the paper's 5M does). The schedule is DreamerV3's: ``prefill``
+env steps of uniform random actions, then ``train_ratio`` replayed steps per env step, i.e.
+``train_ratio / (batch_size * batch_length)`` updates per env step, each a world-model update
+followed by a behaviour update on the posterior states of that batch.
+
+The loop itself (:class:`OnlineLoop`) is shared with adaptation (:mod:`agents.wm3c.adapt`), which
+runs it on one test task with some parameters frozen.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import compenv
+from agents.common import MetricLogger, RunDir, config_to_dict, load_checkpoint, restore_rng_state, save_checkpoint
+from agents.wm3c.acting import PolicyState, action_spec, observation_spec
+from agents.wm3c.behavior import Behavior
+from agents.wm3c.config import WM3CConfig
+from agents.wm3c.replay import EpisodeBuilder, EpisodeReplay
+from agents.wm3c.world_model import WorldModel
+from compenv.io import atomic_write_text
+
+AGENT = "wm3c"
+#: config keys a resumed run may change (a longer budget, how often it logs, evaluates, checkpoints)
+RESUMABLE_KEYS = ("steps", "log_every", "checkpoint_every", "eval_every", "eval_episodes_per_task", "device")
+
+__all__ = ["AGENT", "OnlineLoop", "build_agent_parts", "resolve_device", "train"]
+
+
+def resolve_device(name: str) -> str:
+    """``auto``: CUDA when present, else CPU; otherwise the name, checked."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but torch sees no CUDA GPU; use --device cpu or auto")
+    if name != "cpu" and not name.startswith("cuda"):
+        raise ValueError(f"unknown device {name!r}; allowed: auto, cpu, cuda, cuda:N")
+    return name
+
+
+def build_agent_parts(cfg: WM3CConfig, obs_space: gym.Space, action_space: gym.Space, n_tasks: int, family: str):
+    """The world model and behaviour for envs of these spaces (encoder from the observation's kind)."""
+    obs_shape, kind = observation_spec(obs_space)
+    want = "cnn" if kind == "image" else "mlp"
+    if cfg.encoder != want:
+        raise ValueError(
+            f"the env gives {kind} observations of shape {obs_shape}, which need encoder {want!r}; the config has "
+            f"encoder {cfg.encoder!r} (use a preset for this observation mode or --set encoder={want})"
+        )
+    if kind == "image" and obs_shape[0] != cfg.image_size:
+        raise ValueError(
+            f"the env gives {obs_shape[0]}x{obs_shape[1]} images and the config image_size is {cfg.image_size}; "
+            f"make the env with size={cfg.image_size} (--env size={cfg.image_size})"
+        )
+    action_dim, discrete = action_spec(action_space)
+    nvec = compenv.get_family(family).nvec.tolist()
+    model = WorldModel(cfg, obs_shape, action_dim, n_tasks, nvec).to(cfg.device)
+    behavior = Behavior(cfg, model, discrete).to(cfg.device)
+    return model, behavior
+
+
+@dataclass
+class LoopState:
+    """What a resumed loop needs besides modules, optimizers and replay."""
+
+    env_steps: int = 0
+    updates: int = 0
+    updates_due: float = 0.0
+    episodes: int = 0
+    returns: list = field(default_factory=list)  # the last completed training episodes' returns
+
+
+class OnlineLoop:
+    """Acting, replay and updates for a vector env whose sub-env ``i`` runs table task ``task_ids[i]``."""
+
+    def __init__(
+        self,
+        cfg: WM3CConfig,
+        model: WorldModel,
+        behavior: Behavior,
+        replay: EpisodeReplay,
+        vec: gym.vector.VectorEnv,
+        task_ids: list[int],
+        tokens: np.ndarray,
+        seed: int,
+        prefill: int,
+        optimizers: dict[str, torch.optim.Optimizer] | None = None,
+    ):
+        self.cfg, self.model, self.behavior, self.replay, self.vec = cfg, model, behavior, replay, vec
+        self.n = vec.num_envs
+        self.task_ids = np.asarray(task_ids, dtype=np.int64)
+        self.tokens = np.asarray(tokens, dtype=np.int64)
+        self.prefill = int(prefill)
+        self.optimizers = optimizers or {**model.make_optimizers(), **behavior.make_optimizers()}
+        self.rng = np.random.default_rng([seed, 2])
+        self.action_rng = np.random.default_rng([seed, 3])
+        self.state = LoopState()
+        self.policy = PolicyState(model, behavior, self.n)
+        self.builder = EpisodeBuilder(self.n, model.action_dim, list(self.task_ids), self.tokens)
+        self.discrete = behavior.actor.discrete
+        self._obs: Any = None
+        self._returns = np.zeros(self.n)
+        self.per_update = cfg.train_ratio / (cfg.batch_size * cfg.batch_length)
+
+    # ------------------------------------------------------------------ acting
+    def start(self, seed: int) -> None:
+        """Reset every sub-env (seeds ``seed + i``) and start their episodes."""
+        obs, _ = self.vec.reset(seed=[int(seed) + i for i in range(self.n)])
+        self._obs = obs
+        self.policy.reset()
+        self._returns[:] = 0
+        for i in range(self.n):
+            self.builder.first(i, _row(obs, i))
+
+    def _random_actions(self) -> np.ndarray:
+        if self.discrete:
+            return self.action_rng.integers(self.model.action_dim, size=self.n)
+        return self.action_rng.uniform(-1, 1, size=(self.n, self.model.action_dim)).astype(np.float32)
+
+    def env_step(self) -> list[float]:
+        """One step of every sub-env; stores finished episodes. Returns the finished episodes' returns."""
+        if self.state.env_steps < self.prefill:
+            actions = self._random_actions()
+            self.policy.act(self._obs, self.task_ids, self.tokens)  # keeps the posterior in step
+            self.policy.prev_action = self._encode(actions)
+        else:
+            actions = self.policy.act(self._obs, self.task_ids, self.tokens)
+        obs, reward, terminated, truncated, info = self.vec.step(actions)
+        stored = self._encode(actions).cpu().numpy()
+        done_returns = []
+        for i in range(self.n):
+            self._returns[i] += float(reward[i])
+            if terminated[i] or truncated[i]:
+                final = info["final_obs"][i]
+                self.builder.step(i, final, stored[i], float(reward[i]), bool(terminated[i]))
+                self.replay.add(self.builder.finish(i))
+                self.state.episodes += 1
+                done_returns.append(float(self._returns[i]))
+                self._returns[i] = 0
+                self.builder.first(i, _row(obs, i))
+                self.policy.reset(i)
+            else:
+                self.builder.step(i, _row(obs, i), stored[i], float(reward[i]), False)
+        self._obs = obs
+        self.state.env_steps += self.n
+        self.state.returns = (self.state.returns + done_returns)[-2 * self.n :]
+        return done_returns
+
+    def _encode(self, actions: np.ndarray) -> torch.Tensor:
+        a = torch.as_tensor(np.asarray(actions), device=self.model.step.device)
+        return self.behavior.actor.encode(a if self.discrete else a.float())
+
+    # ------------------------------------------------------------------ learning
+    def update(self) -> dict[str, float]:
+        """One world-model update, then one behaviour update on the same batch's posterior states."""
+        cfg = self.cfg
+        batch = self.replay.sample(cfg.batch_size, cfg.batch_length, self.rng, self.model.step.device)
+        extras: dict[str, Any] = {}
+        metrics = self.model.update(batch, self.optimizers, extras_out=extras)
+        metrics.update(self.behavior.update(self.model, extras["post"], batch, self.optimizers))
+        self.state.updates += 1
+        return metrics
+
+    def due_updates(self) -> int:
+        """Updates owed after the last env step (none during the prefill or before an episode is stored)."""
+        if self.state.env_steps < self.prefill or not len(self.replay):
+            return 0
+        self.state.updates_due += self.n * self.per_update
+        due = int(math.floor(self.state.updates_due))
+        self.state.updates_due -= due
+        return due
+
+    # ------------------------------------------------------------------ state
+    def extra_state(self) -> dict[str, Any]:
+        s = self.state
+        return {
+            "env_steps": s.env_steps,
+            "updates": s.updates,
+            "updates_due": s.updates_due,
+            "episodes": s.episodes,
+            "replay_added": self.replay.added,
+            "returns": list(s.returns),
+            "sampler": self.rng.bit_generator.state,
+            "action_rng": self.action_rng.bit_generator.state,
+        }
+
+    def load_extra_state(self, extra: dict[str, Any]) -> None:
+        self.state = LoopState(
+            int(extra["env_steps"]),
+            int(extra["updates"]),
+            float(extra["updates_due"]),
+            int(extra["episodes"]),
+            list(extra["returns"]),
+        )
+        self.rng.bit_generator.state = extra["sampler"]
+        self.action_rng.bit_generator.state = extra["action_rng"]
+
+
+def _row(obs: Any, i: int) -> np.ndarray:
+    return np.asarray(obs[i])
+
+
+# ---------------------------------------------------------------------------------- wm3c train
+def _train_tasks(split: compenv.Split, tasks: list[str] | None) -> list[compenv.TaskSpec]:
+    specs = split.tasks("train")
+    if not tasks:
+        return specs
+    names = [compenv.get_task(t).name for t in tasks]
+    missing = [n for n in names if n not in {s.name for s in specs}]
+    if missing:
+        raise ValueError(
+            f"not train tasks of split {split.name!r}: {missing}; its train tasks: {[s.name for s in specs]}"
+        )
+    return [s for s in specs if s.name in names]
+
+
+def train(
+    cfg: WM3CConfig,
+    out: str | Path,
+    split: str = "wm3c",
+    tasks: list[str] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    vectorization_mode: str = "sync",
+) -> dict[str, Any]:
+    """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.steps`` env steps.
+
+    Writes to ``out``: ``config.yaml``, ``run.json`` (split, tasks, env settings), metrics
+    (JSONL/CSV/TensorBoard), ``checkpoint.pt`` (every ``checkpoint_every`` env steps and at exit),
+    ``replay/`` (one file per episode) and ``evals/`` (a protocol report per evaluation). Returns
+    a summary (env steps, updates, last evaluation).
+    """
+    from agents.wm3c.agent import WM3CAgent
+
+    cfg.device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    sp = compenv.load_split(split)
+    specs = _train_tasks(sp, tasks)
+    env_kwargs = dict(env_kwargs or {})
+    config = config_to_dict(cfg)
+    meta = {"split": sp.name, "split_digest": sp.digest, "tasks": [s.name for s in specs], "env_kwargs": env_kwargs}
+    run = RunDir.create(out, agent=AGENT, config=config, resume=resume, ignore_keys=RESUMABLE_KEYS)
+    _write_meta(run, meta, resume)
+    vec = compenv.make_task_vec(
+        specs, vectorization_mode, vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}, **env_kwargs
+    )
+    try:
+        model, behavior = build_agent_parts(
+            cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
+        )
+        replay = EpisodeReplay(cfg.replay_capacity, run.path / "replay")
+        tokens = np.stack([np.asarray(s.token_ids) for s in specs])
+        loop = OnlineLoop(cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.seed, cfg.prefill)
+        resume_step = None
+        if resume and run.checkpoint_path.exists():
+            payload = load_checkpoint(
+                run.checkpoint_path, agent=AGENT, config=config, ignore_keys=RESUMABLE_KEYS, map_location=cfg.device
+            )
+            model.load_state_dict(payload["modules"]["world_model"])
+            behavior.load_state_dict(payload["modules"]["behavior"])
+            for name, opt in loop.optimizers.items():
+                opt.load_state_dict(payload["optimizers"][name])
+            restore_rng_state(payload["rng"])
+            loop.load_extra_state(payload["extra"])
+            replay.load(int(payload["extra"]["replay_added"]))
+            resume_step = loop.state.env_steps
+        elif replay.folder is not None and replay.folder.exists():
+            for stale in replay.folder.glob("*.npz"):  # a run killed before its first checkpoint
+                stale.unlink()
+        logger = MetricLogger(run, resume_step=resume_step)
+        agent_meta = {"tasks": meta["tasks"], "family": sp.family, "env_kwargs": env_kwargs, "split": sp.name}
+
+        def snapshot() -> WM3CAgent:
+            return WM3CAgent(
+                model,
+                behavior,
+                cfg,
+                meta["tasks"],
+                sp.family,
+                env_kwargs,
+                source=str(run.path),
+                step=loop.state.env_steps,
+            )
+
+        def checkpoint() -> None:
+            extra = loop.extra_state() | {"meta": agent_meta}
+            save_checkpoint(
+                run.checkpoint_path,
+                agent=AGENT,
+                config=config,
+                step=loop.state.env_steps,
+                modules={"world_model": model, "behavior": behavior},
+                optimizers=loop.optimizers,
+                extra=extra,
+            )
+
+        last_eval: dict[str, Any] = {}
+
+        def evaluate(step: int) -> dict[str, float]:
+            row = {}
+            for phase in ("train", "test"):
+                if phase == "test" and not sp.tasks("test"):
+                    continue
+                only = [s.name for s in specs] if phase == "train" else None
+                report = compenv.evaluate(
+                    snapshot(),
+                    sp,
+                    phase=phase,
+                    episodes=cfg.eval_episodes_per_task,
+                    seed=cfg.seed,
+                    tasks=only,
+                    progress=False,
+                    **env_kwargs,
+                )
+                report.to_json(run.path / "evals" / f"step{step:09d}-{phase}.json")
+                per_task = report.per_task()
+                for task, v in per_task.items():
+                    if v.get("success") is not None:  # CompSynth has no success: return only
+                        row[f"eval_task/{task}/success"] = float(v["success"])
+                    row[f"eval_task/{task}/return"] = float(v["mean_return"])
+                for what in ("success", "return"):
+                    values = [row[f"eval_task/{t}/{what}"] for t in per_task if f"eval_task/{t}/{what}" in row]
+                    if values:
+                        row[f"eval/{phase}_{what}"] = float(np.mean(values))
+            last_eval.clear()
+            last_eval.update(row)
+            return row
+
+        loop.start(cfg.seed * 100_003 + loop.state.env_steps)
+        bar = tqdm(
+            total=cfg.steps,
+            initial=min(loop.state.env_steps, cfg.steps),
+            desc="wm3c train",
+            unit="step",
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        t0, u0 = time.perf_counter(), loop.state.updates
+        next_log = _next(loop.state.env_steps, cfg.log_every)
+        next_eval = _next(loop.state.env_steps, cfg.eval_every) if cfg.eval_every else None
+        next_ckpt = _next(loop.state.env_steps, cfg.checkpoint_every)
+        metrics: dict[str, float] = {}
+        try:
+            while loop.state.env_steps < cfg.steps:
+                loop.env_step()
+                for _ in range(loop.due_updates()):
+                    metrics = loop.update()
+                step = loop.state.env_steps
+                bar.update(loop.n)
+                if step >= next_log:
+                    next_log = _next(step, cfg.log_every)
+                    elapsed = time.perf_counter() - t0
+                    row = dict(metrics)
+                    row.update(
+                        {
+                            "train/updates": loop.state.updates,
+                            "train/episodes": loop.state.episodes,
+                            "train/return": float(np.mean(loop.state.returns)) if loop.state.returns else math.nan,
+                            "speed/updates_per_s": (loop.state.updates - u0) / max(elapsed, 1e-9),
+                            "replay/bytes_per_step": replay.bytes_per_step(),
+                            "replay/steps": replay.steps,
+                        }
+                    )
+                    logger.log(step, row)
+                    post = {"upd/s": f"{row['speed/updates_per_s']:.1f}", "ret": f"{row['train/return']:.2f}"}
+                    if last_eval:
+                        post["succ"] = f"{last_eval.get('eval/train_success', math.nan):.2f}"
+                    bar.set_postfix(post)
+                if next_eval is not None and step >= next_eval:
+                    next_eval = _next(step, cfg.eval_every)
+                    logger.log(step, evaluate(step))
+                if step >= next_ckpt:
+                    next_ckpt = _next(step, cfg.checkpoint_every)
+                    checkpoint()
+            checkpoint()
+            if cfg.eval_every and loop.state.env_steps not in _eval_steps(run):
+                logger.log(loop.state.env_steps, evaluate(loop.state.env_steps))
+        finally:
+            bar.close()
+            logger.close()
+    finally:
+        vec.close()
+    return {
+        "env_steps": loop.state.env_steps,
+        "updates": loop.state.updates,
+        "episodes": loop.state.episodes,
+        "replay_bytes_per_step": replay.bytes_per_step(),
+        "eval": last_eval,
+        "metrics": metrics,
+    }
+
+
+def _next(step: int, every: int) -> int:
+    return (step // every + 1) * every
+
+
+def _eval_steps(run: RunDir) -> set[int]:
+    folder = run.path / "evals"
+    return {int(p.stem[4:13]) for p in folder.glob("step*-train.json")} if folder.exists() else set()
+
+
+def _write_meta(run: RunDir, meta: dict[str, Any], resume: bool) -> None:
+    import json
+
+    path = run.path / "train.json"
+    if resume and path.exists():
+        old = json.loads(path.read_text())
+        if old != meta:
+            raise ValueError(
+                f"cannot resume {str(run.path)!r} with another split, tasks or env settings: "
+                f"it has {old}, asked for {meta}"
+            )
+    atomic_write_text(path, json.dumps(meta, indent=2) + "\n")

@@ -1,0 +1,284 @@
+"""WM3C as an agent: behaviour in imagination, replay, online training, resume, acting, adaptation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import compenv
+from agents.wm3c.acting import PolicyState
+from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
+from agents.wm3c.config import load_wm3c_config
+from agents.wm3c.online import build_agent_parts
+from agents.wm3c.replay import Episode, EpisodeReplay
+
+TINY = ["encoder=mlp", "eval_every=0", "log_every=50", "checkpoint_every=100"]
+TWO = "synth-000,synth-111"
+
+
+def _parts(overrides=(), n_tasks=2, task="synth-000", **env_kwargs):
+    cfg = load_wm3c_config("tiny", [*TINY, *overrides])
+    env = compenv.make(task, **env_kwargs)
+    try:
+        return cfg, *build_agent_parts(cfg, env.observation_space, env.action_space, n_tasks, env.unwrapped.task.family)
+    finally:
+        env.close()
+
+
+def _wm3c(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "agents.wm3c.cli", *args], capture_output=True, text=True, timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
+# ---------------------------------------------------------------------------------- returns
+def test_lambda_returns_match_a_hand_computed_example():
+    reward = torch.tensor([9.0, 1.0, 2.0])  # index 0 is never read
+    value = torch.tensor([0.5, 1.0, 3.0])
+    cont = torch.tensor([9.0, 1.0, 0.5])
+    # R1 = r2 + g c2 v2 = 2 + 0.9 * 0.5 * 3 = 3.35;  R0 = r1 + g c1 ((1 - l) v1 + l R1) = 1 + 0.9 (0.2 + 2.68)
+    out = lambda_returns(reward, value, cont, discount=0.9, lam=0.8)
+    assert torch.allclose(out, torch.tensor([3.592, 3.35]))
+
+
+def test_lambda_one_is_the_discounted_sum_and_lambda_zero_is_one_step_td():
+    reward, value, cont = torch.tensor([0.0, 1.0, 1.0, 1.0]), torch.tensor([0.0, 2.0, 4.0, 8.0]), torch.ones(4)
+    mc = lambda_returns(reward, value, cont, discount=0.5, lam=1.0)
+    assert torch.allclose(mc[0], torch.tensor(1 + 0.5 + 0.25 + 0.125 * 8))
+    td = lambda_returns(reward, value, cont, discount=0.5, lam=0.0)
+    assert torch.allclose(td, reward[1:] + 0.5 * value[1:])
+
+
+def test_return_normalizer_tracks_the_5_95_percentile_range_with_a_floor_of_one():
+    norm = ReturnNormalizer(decay=0.5)
+    assert float(norm.update(torch.arange(101.0))) == pytest.approx(90.0)  # q95 - q5 of 0..100
+    assert float(norm.update(torch.arange(101.0) * 0.0)) == pytest.approx(45.0)  # halfway to 0
+    small = ReturnNormalizer()
+    assert float(small.update(torch.linspace(0, 0.1, 50))) == 1.0  # small returns are not blown up
+
+
+# ---------------------------------------------------------------------------------- replay
+def _episode(task: int, ep: int, length: int = 11, frame=(4, 4, 3)) -> Episode:
+    obs = np.zeros((length, *frame), np.uint8)
+    obs[..., 0] = ep
+    obs[:, 0, 0, 1] = np.arange(length)
+    return Episode(obs, np.zeros((length, 2), np.float32), np.zeros(length, np.float32), np.ones(length, np.uint8),
+                   task, np.array([task, 0]))
+
+
+def test_replay_windows_stay_inside_one_episode_and_tasks_are_balanced():
+    replay = EpisodeReplay(10_000)
+    for ep in range(20):
+        replay.add(_episode(0, ep))
+    replay.add(_episode(1, 100))  # one episode of task 1 against twenty of task 0
+    batch = replay.sample(400, 5, np.random.default_rng(0))
+    obs = batch["obs"].numpy()
+    assert (obs[:, :, 0, 0, 0] == obs[:, :1, 0, 0, 0]).all()  # one episode per window
+    assert (np.diff(obs[:, :, 0, 0, 1].astype(int), axis=1) == 1).all()  # consecutive steps
+    assert batch["is_first"][:, 0].eq(1).all() and batch["is_first"][:, 1:].eq(0).all()
+    share = float((batch["task"] == 1).float().mean())
+    assert 0.4 < share < 0.6
+    assert batch["obs"].dtype == torch.uint8
+
+
+def test_replay_stores_each_frame_once_and_drops_the_oldest_episode():
+    replay = EpisodeReplay(30)
+    for ep in range(4):
+        replay.add(_episode(ep % 2, ep, frame=(16, 16, 3)))
+    assert replay.steps == 22 and len(replay) == 2  # 44 steps do not fit in 30: two episodes left
+    frame = 16 * 16 * 3
+    assert frame < replay.bytes_per_step() <= 1.1 * frame + 16  # one uint8 frame plus scalars
+
+
+def test_replay_reloads_what_was_written_and_drops_files_after_the_checkpoint(tmp_path):
+    replay = EpisodeReplay(1000, tmp_path)
+    for ep in range(5):
+        replay.add(_episode(0, ep))
+    again = EpisodeReplay(1000, tmp_path)
+    again.load(3)
+    assert again.added == 3 and len(list(tmp_path.glob("*.npz"))) == 3
+    assert [int(e.obs[0, 0, 0, 0]) for e in again.episodes[0]] == [0, 1, 2]
+
+
+# ---------------------------------------------------------------------------------- shapes
+def test_imagination_and_acting_shapes_discrete_and_continuous():
+    cfg, model, behavior = _parts()
+    n = 6
+    start = model.initial(n)
+    task, tokens = torch.zeros(n, dtype=torch.long), torch.zeros(n, 3, dtype=torch.long)
+    feats, actions, reward, cont = behavior.imagine(model, start, task, tokens)
+    assert feats.shape == (cfg.horizon + 1, n, behavior.feat_dim)
+    assert actions.shape == (cfg.horizon, n) and reward.shape == cont.shape == (cfg.horizon + 1, n)
+    policy = PolicyState(model, behavior, n)
+    act = policy.act(np.zeros((n, 6), np.float32), np.zeros(n, int), np.zeros((n, 3), int))
+    assert act.shape == (n,) and set(act.tolist()) <= {0, 1, 2}
+    cfg, model, behavior = _parts(n_tasks=1, task="button-press", obs_mode="state")
+    policy = PolicyState(model, behavior, n)
+    act = policy.act(np.zeros((n, 39), np.float32), np.zeros(n, int), np.zeros((n, 2), int))
+    assert act.shape == (n, 4) and np.abs(act).max() <= 1.0
+
+
+def test_actor_and_critic_read_only_the_reward_masked_deterministic_units():
+    _, model, behavior = _parts()
+    closed = torch.zeros(model.groups * model.deter_dim, dtype=torch.bool)
+    closed[::2] = True
+    with torch.no_grad():
+        model.masks["reward"].b_gate[closed] = -1e6  # these gates never open
+    state = model.initial(3)
+    state.deter.normal_()
+    task, tokens = torch.zeros(3, dtype=torch.long), torch.zeros(3, 3, dtype=torch.long)
+    base = Behavior.policy_features(model, state, task, tokens)
+    poked = model.initial(3)
+    poked.deter.copy_(state.deter)
+    poked.deter.reshape(3, -1)[:, closed] += 5.0
+    assert torch.equal(base, Behavior.policy_features(model, poked, task, tokens))  # closed units unseen
+    poked.deter.reshape(3, -1)[:, ~closed] += 5.0
+    assert not torch.equal(base, Behavior.policy_features(model, poked, task, tokens))
+
+
+def test_zero_shot_task_embedding_map_mean_and_new_row():
+    _, model, _ = _parts()
+    tokens = torch.tensor([[0, 1, 2]])
+    z = model.task_vector(torch.tensor([-1]), tokens)
+    assert torch.allclose(z, model.task_from_tokens(tokens))
+    model.zero_shot = "mean"
+    assert torch.allclose(model.task_vector(torch.tensor([-1]), tokens), model.task_embedding.weight.mean(0))
+    model.zero_shot = "map"
+    row = model.add_task(tokens[0])
+    assert row == 2 and model.task_embedding.num_embeddings == 3
+    assert torch.allclose(model.task_vector(torch.tensor([row])), z)
+
+
+def test_unfactorized_baselines_with_and_without_token_conditioning():
+    _, plain, _ = _parts(["factorized=false"])
+    _, tokens, _ = _parts(["factorized=false", "baseline_tokens=true"])
+    assert plain.cfg.variant == "dreamerv3" and tokens.cfg.variant == "dreamerv3+tokens"
+    assert not hasattr(plain, "token_embedding") and not hasattr(plain, "task_embedding")
+    assert hasattr(tokens, "token_embedding") and hasattr(tokens, "task_embedding") and not hasattr(tokens, "mine")
+    assert tokens.groups == plain.groups == 1
+
+
+# ---------------------------------------------------------------------------------- runs
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wm3c") / "run"
+    done = _wm3c("train", "--split", "synthetic", "--tasks", TWO, "--preset", "tiny", "--steps", "300",
+                 *sum((["--set", o] for o in [*TINY, "eval_every=150"]), []), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_tiny_run_writes_checkpoint_logs_and_evaluation_reports(tiny_run):
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    losses = [r["loss/total"] for r in rows if "loss/total" in r]
+    assert losses and np.isfinite(losses).all()
+    assert any("behavior/actor_loss" in r for r in rows)
+    evals = sorted((tiny_run / "evals").glob("*-train.json"))
+    assert [p.name for p in evals] == ["step000000150-train.json", "step000000300-train.json"]
+    report = json.loads(evals[-1].read_text())
+    assert {e["task"] for e in report["episodes"]} == set(TWO.split(","))
+    payload = torch.load(tiny_run / "checkpoint.pt", weights_only=False)
+    assert payload["step"] == 300 and payload["extra"]["replay_added"] == len(list((tiny_run / "replay").glob("*.npz")))
+
+
+def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
+    from compenv.cli import main
+
+    out = tmp_path / "report.json"
+    assert main(["eval", "--agent", f"wm3c:{tiny_run}", "--split", "synthetic", "--phase", "test",
+                 "--episodes", "1", "--out", str(out)]) == 0
+    report = compenv.Report.from_json(out)
+    assert len(report.tasks) == 3 and "wm3c(" in report.stamp["agent"]
+    assert "zero_shot=map" in report.stamp["agent"]
+
+
+def test_adaptation_trains_only_the_dynamics_part(tiny_run):
+    from agents.wm3c.agent import load_agent
+
+    agent = load_agent(tiny_run)
+    before = {k: v.clone() for k, v in agent.model.state_dict().items()}
+    env = compenv.make("synth-012")
+    env.reset(seed=0)
+    agent.adapt("synth-012", env, 120)
+    after = agent.model.state_dict()
+    adaptation = agent._adapt
+    # synth-012's tokens: l1=0 and l2=1 appear in synth-000/synth-111, l3=2 in neither -> one novel row
+    assert adaptation.novel_rows == [int(agent.model.token_offsets[2]) + 2]
+    for name in adaptation.frozen:
+        assert torch.equal(before[name], after[name]), name
+    moved = [n for n in adaptation.trained if n in before and not torch.equal(before[n], after[n])]
+    assert any(n.startswith("post_") for n in moved) and any(n.startswith("gru_") for n in moved)
+    assert any(n.startswith("img_") for n in moved)
+    rows = (before["token_embedding.weight"] != after["token_embedding.weight"]).any(1).nonzero().flatten().tolist()
+    assert rows == adaptation.novel_rows
+    assert after["task_embedding.weight"].shape[0] == 3 and agent.tasks[-1] == "synth-012"
+    assert agent.task_id("synth-012") == 2 and agent.adapted_steps == 120
+    assert adaptation.cfg.sparsity_rate == 0.35 and adaptation.cfg.mine_maximize_after == 0
+
+
+def test_full_adaptation_trains_the_encoder_and_decoders_too(tiny_run):
+    from agents.wm3c.agent import load_agent
+
+    agent = load_agent(f"{tiny_run}?full")
+    before = agent.model.encoder.state_dict()
+    env = compenv.make("synth-012")
+    env.reset(seed=0)
+    agent.adapt("synth-012", env, 120)
+    assert agent._adapt.frozen == []
+    assert any(not torch.equal(before[k], v) for k, v in agent.model.encoder.state_dict().items())
+
+
+def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
+    from agents.wm3c.agent import load_agent
+
+    agent = load_agent(tiny_run)
+    agent.reset("synth-000")
+    with pytest.raises(ValueError, match=r"shape \(6,\), got \(39,\)"):
+        agent.act(np.zeros(39, np.float32))
+    with pytest.raises(ValueError, match="family"):
+        agent.reset("button-press")
+    with pytest.raises(ValueError, match="unknown wm3c agent option 'fast'"):
+        load_agent(f"{tiny_run}?fast")
+    cfg = load_wm3c_config("tiny")  # encoder cnn
+    env = compenv.make("synth-000")
+    with pytest.raises(ValueError, match="need encoder 'mlp'"):
+        build_agent_parts(cfg, env.observation_space, env.action_space, 1, "synthetic")
+
+
+def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "--split", "synthetic", "--tasks", TWO, "--preset", "tiny", "--steps", "1200",
+            *sum((["--set", o] for o in TINY), []), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen([sys.executable, "-m", "agents.wm3c.cli", *args], env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "checkpoint.pt"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists() and torch.load(ckpt, weights_only=False)["step"] >= 300:
+            break
+        time.sleep(0.5)
+    assert proc.poll() is None, "training ended before it could be killed"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(ckpt, weights_only=False)["step"]
+    assert 300 <= killed_at < 1200
+    done = _wm3c(*args, "--resume")
+    assert done.returncode == 0, done.stderr
+    payload = torch.load(ckpt, weights_only=False)
+    assert payload["step"] == 1200
+    files = sorted(int(p.stem) for p in (out / "replay").glob("*.npz"))
+    assert files == list(range(payload["extra"]["replay_added"]))  # no gap, no file from after the kill
+    assert payload["extra"]["episodes"] >= 20  # 50-step episodes on two tasks: 24 without the kill
+    steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 1200
