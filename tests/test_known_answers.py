@@ -192,3 +192,33 @@ def test_mask_straight_through_gradient_is_the_sigmoid_slope():
     s = torch.sigmoid(pre)
     # d out / d b_gate = (exp(r_mag) x + b_mag) * sigmoid'(pre), with r_mag = b_mag = 0
     torch.testing.assert_close(mask.b_gate.grad, x[0] * s * (1 - s))
+
+
+def test_mine_estimator_loss_uses_a_moving_average_of_the_marginal_term():
+    """MINE's bias-corrected loss: ``-(mean T_joint - mean exp(T_marg) / ma)``, ``ma`` a running mean."""
+    from agents.wm3c.mine import MINEGroup
+
+    torch.manual_seed(0)
+    mine = MINEGroup(2, 3, 4, 2, 8, ma_rate=0.25)
+    inputs = [(torch.randn(16, 2, 3), torch.randn(16, 2, 4), torch.randn(16, 2), torch.randperm(16)) for _ in range(2)]
+    expected_ma = None
+    for step, args in enumerate(inputs):
+        with torch.no_grad():
+            t_joint, t_marg = mine(*args)
+        mean_exp = torch.exp(t_marg).mean(0)
+        expected_ma = mean_exp if step == 0 else 0.75 * expected_ma + 0.25 * mean_exp
+        loss, bound = mine.estimator_loss(*args)
+        torch.testing.assert_close(mine.ma_exp, expected_ma)
+        want = -(t_joint.mean(0) - mean_exp / expected_ma).sum()
+        assert loss.item() == pytest.approx(want.item(), rel=1e-5)
+        torch.testing.assert_close(bound, MINEGroup.dv_bound(t_joint, t_marg))
+        assert not bound.requires_grad
+    # the frozen bound is the same estimate, with gradients to the inputs and none to the estimator
+    label, x, shared, perm = (a.clone() for a in inputs[0])
+    x.requires_grad_()
+    frozen = mine.frozen_bound(label, x, shared, perm)
+    with torch.no_grad():
+        torch.testing.assert_close(frozen, MINEGroup.dv_bound(*mine(label, x, shared, perm)))
+    frozen.sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    assert all(p.grad is None for p in mine.parameters())
