@@ -1,4 +1,4 @@
-"""MT-SAC under the suite's agent protocol: ``act(obs, info)``, ``reset(task)``, ``adapt(task, env, steps)``.
+"""MT-SAC under the suite's agent protocol: ``act``/``act_batch``, ``reset(task)``, ``adapt(task, env, steps)``.
 
 ``compenv eval --agent mtsac:runs/NAME`` finds :func:`load_agent` through the ``compenv.agents``
 entry point (the suite imports no agent). ``adapt`` is full fine-tuning, as the paper does for
@@ -18,7 +18,7 @@ import torch as th
 
 import compenv
 from agents.common import config_to_dict
-from agents.mtsac.config import MTSACConfig
+from agents.mtsac.config import PIXEL_ONLY_KEYS, STATE_ONLY_KEYS, MTSACConfig
 
 #: config keys left out of :meth:`MTSACAgent.describe`: they do not change the learned policy
 NOT_DESCRIBED = frozenset(
@@ -53,8 +53,15 @@ def _short(value: Any) -> str:
     return "all" if value is None else str(value)
 
 
+def _obs_mode_of(value: np.ndarray, batched: bool) -> str:
+    """``"pixels"`` or ``"state"`` by the shape of a bare observation (``(H, W, 3)`` or ``(39,)``)."""
+    ndim = value.ndim - int(batched)
+    return "pixels" if ndim == 3 else "state" if ndim == 1 else f"an array of shape {value.shape}"
+
+
 class MTSACAgent:
-    """A trained MT-SAC policy acting on pixels and the task's tokens (never a task index)."""
+    """A trained MT-SAC policy acting on pixels or Meta-World's state vector (the run's ``obs_mode``)
+    and the task's tokens (never a task index)."""
 
     def __init__(
         self,
@@ -69,6 +76,7 @@ class MTSACAgent:
         self.log_temperatures = log_temperatures
         self.deterministic = deterministic
         self._tokens: np.ndarray | None = None
+        self._batch_tokens: np.ndarray | None = None  # (n, components): the envs started by start_batch
         self._adapt_model: Any = None
         self._adapt_task: str | None = None
         # the checkpoint's policy, never trained here: every new task's fine-tuning starts from it
@@ -79,9 +87,11 @@ class MTSACAgent:
         """The agent and every config key that shapes its policy (training and fine-tuning), so that
         ``compenv.Report.merge`` (which compares this) merges the seeds of one config and refuses to
         merge ablations; without the run path and the keys that do not change what is learned
-        (:data:`NOT_DESCRIBED`: the seed, the test tasks, logging, evaluation, checkpointing, threads)."""
+        (:data:`NOT_DESCRIBED`: the seed, the test tasks, logging, evaluation, checkpointing, threads)
+        and the keys of the other observation mode (a state run has no image size or conv encoder)."""
         items = _flat(config_to_dict(self.cfg))
-        return "mtsac(" + ", ".join(f"{k}={_short(v)}" for k, v in items.items() if k not in NOT_DESCRIBED) + ")"
+        skip = NOT_DESCRIBED | (PIXEL_ONLY_KEYS if self.cfg.obs_mode == "state" else STATE_ONLY_KEYS)
+        return "mtsac(" + ", ".join(f"{k}={_short(v)}" for k, v in items.items() if k not in skip) + ")"
 
     def clone(self) -> MTSACAgent:
         """A snapshot for another env or another test task, acting as this agent acts now.
@@ -92,42 +102,89 @@ class MTSACAgent:
         fine-tuning from the checkpoint.
         """
         other = copy.copy(self)
-        other._tokens, other._adapt_model, other._adapt_task = None, None, None
+        other._tokens, other._batch_tokens, other._adapt_model, other._adapt_task = None, None, None, None
         return other
 
     def reset(self, task: compenv.TaskSpec) -> None:
         self._tokens = np.asarray(task.token_ids, dtype=np.int64)
 
     # ------------------------------------------------------------------ acting
-    def _pixels_tokens(self, obs: Any, info: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+    def _mode_error(self, got: str, where: str = "") -> ValueError:
+        mode = self.cfg.obs_mode
+        hint = f"--env obs_mode={mode}" + (f" --env size={self.cfg.size}" if mode == "pixels" else "")
+        return ValueError(
+            f"{where}this MT-SAC checkpoint was trained with obs_mode={mode!r}, the env gives obs_mode={got!r}; "
+            f"evaluate with obs_mode={mode!r} ({hint})"
+        )
+
+    def _observation(self, obs: Any, batched: bool, where: str = "") -> tuple[np.ndarray, Any]:
+        """The run's observation entry (pixels or state) of ``obs`` and the tokens it carries, if any;
+        an observation of another mode is an error naming both."""
+        key = self.cfg.obs_mode
         if isinstance(obs, dict):
-            if "pixels" not in obs:
+            if key not in obs:
+                raise self._mode_error("+".join(k for k in ("pixels", "state") if k in obs) or str(sorted(obs)), where)
+            return np.asarray(obs[key]), obs.get("tokens")
+        value = np.asarray(obs)
+        got = _obs_mode_of(value, batched)
+        if got != key:
+            raise self._mode_error(got, where)
+        return value, None
+
+    def _check_shape(self, value: np.ndarray, n: int | None, where: str = "") -> None:
+        if self.cfg.obs_mode == "pixels":
+            want = (self.cfg.size, self.cfg.size, 3)
+            if value.shape != (want if n is None else (n, *want)):
+                envs = "" if n is None else f"{n} envs of "
                 raise ValueError(
-                    f"MT-SAC acts on pixels; the observation has only {sorted(obs)} (use obs_mode='pixels')"
+                    f"{where}this MT-SAC checkpoint was trained on {envs}{want} pixels, got {value.shape}; evaluate "
+                    f"with size={self.cfg.size}, action_repeat={self.cfg.action_repeat} (compenv eval --env "
+                    f"size={self.cfg.size})"
                 )
-            pixels = np.asarray(obs["pixels"])
-            tokens = obs.get("tokens")
-        else:
-            pixels, tokens = np.asarray(obs), None
+            return
+        want_state = tuple(self.policy.observation_space["state"].shape)
+        if value.shape != (want_state if n is None else (n, *want_state)):
+            envs = "" if n is None else f"{n} envs of "
+            raise ValueError(f"{where}this MT-SAC checkpoint acts on {envs}{want_state} states, got {value.shape}")
+
+    def _layout(self, value: np.ndarray) -> np.ndarray:
+        """An observation (or a batch) in the policy's layout: channel-first pixels, float32 states."""
+        if self.cfg.obs_mode == "pixels":
+            return np.moveaxis(value, -1, -3)
+        return value.astype(np.float32)
+
+    def _observation_tokens(self, obs: Any, info: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+        """The observation (pixels or state, the run's mode) and the tokens of one env's step."""
+        value, tokens = self._observation(obs, batched=False)
         if tokens is None and info is not None and "token_ids" in info:
             tokens = info["token_ids"]
         if tokens is None:
             tokens = self._tokens
         if tokens is None:
             raise ValueError("MT-SAC needs the task's tokens: call reset(task) or pass info with 'token_ids'")
-        want = (self.cfg.size, self.cfg.size, 3)
-        if pixels.shape != want:
-            raise ValueError(
-                f"this MT-SAC checkpoint was trained on {want} pixels, got {pixels.shape}; evaluate with size="
-                f"{self.cfg.size}, action_repeat={self.cfg.action_repeat} (compenv eval --env size={self.cfg.size})"
-            )
-        return pixels, np.asarray(tokens, dtype=np.int64)
+        self._check_shape(value, None)
+        return value, np.asarray(tokens, dtype=np.int64)
 
     def act(self, obs: Any, info: dict[str, Any] | None = None) -> np.ndarray:
-        pixels, tokens = self._pixels_tokens(obs, info)
-        batch = {"pixels": np.moveaxis(pixels, -1, 0)[None], "tokens": tokens[None]}
+        value, tokens = self._observation_tokens(obs, info)
+        batch = {self.cfg.obs_mode: self._layout(value)[None], "tokens": tokens[None]}
         action, _ = self.policy.predict(batch, deterministic=self.deterministic)
         return np.asarray(action[0], dtype=np.float32)
+
+    def start_batch(self, tasks: list[compenv.TaskSpec | str]) -> None:
+        """Start an episode in each of ``len(tasks)`` envs, acted on together by :meth:`act_batch`."""
+        self._batch_tokens = np.stack([np.asarray(compenv.get_task(t).token_ids, dtype=np.int64) for t in tasks])
+
+    def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
+        """The actions ``(n, 4)`` for the stacked observations of the envs started by :meth:`start_batch`,
+        in one forward pass."""
+        if self._batch_tokens is None:
+            raise RuntimeError("call start_batch(tasks) before act_batch()")
+        value, _ = self._observation(obs, batched=True, where="act_batch: ")
+        self._check_shape(value, len(self._batch_tokens), where="act_batch: ")
+        batch = {self.cfg.obs_mode: self._layout(value), "tokens": self._batch_tokens}
+        action, _ = self.policy.predict(batch, deterministic=self.deterministic)
+        return np.asarray(action, dtype=np.float32)
 
     # ------------------------------------------------------------------ adaptation
     def adapt(self, task: compenv.TaskSpec | str, env: gym.Env, steps: int) -> None:
@@ -151,17 +208,21 @@ class MTSACAgent:
             raise ValueError(f"steps must be >= 0, got {steps}")
         if steps == 0:
             return
-        wrapped = TokenObservation(env, task.token_ids, compenv.get_family(task.family).nvec)
-        pixels_shape = wrapped.observation_space["pixels"].shape
-        if pixels_shape != (self.cfg.size, self.cfg.size, 3):
-            raise ValueError(
-                f"adapt: this MT-SAC checkpoint needs {self.cfg.size}x{self.cfg.size} pixels, the env gives "
-                f"{pixels_shape}; make the env with size={self.cfg.size}"
-            )
+        try:
+            wrapped = TokenObservation(env, task.token_ids, compenv.get_family(task.family).nvec, self.cfg.obs_mode)
+        except ValueError as err:
+            raise ValueError(f"adapt: {err}") from None
+        if self.cfg.obs_mode == "pixels":
+            pixels_shape = wrapped.observation_space["pixels"].shape
+            if pixels_shape != (self.cfg.size, self.cfg.size, 3):
+                raise ValueError(
+                    f"adapt: this MT-SAC checkpoint needs {self.cfg.size}x{self.cfg.size} pixels, the env gives "
+                    f"{pixels_shape}; make the env with size={self.cfg.size}"
+                )
         # drawn before SB3 resets the env (with no seed: it goes on from the protocol's reset seed)
         seed = int(env.unwrapped.np_random.integers(2**31 - 1))
         vec = gym.vector.SyncVectorEnv([lambda: wrapped], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-        venv = SuiteVecEnv(vec, [task.name])
+        venv = SuiteVecEnv(vec, [task.name], self.cfg.obs_mode)
         if self._adapt_model is None or self._adapt_task != task.name:
             cfg = self.cfg
             model = build_model(

@@ -27,7 +27,7 @@ from agents.common import (
 )
 from agents.mtsac.config import MTSACConfig
 from agents.mtsac.envs import SuiteVecEnv
-from agents.mtsac.networks import MTSACPolicy, PixelTokenExtractor
+from agents.mtsac.networks import MTSACPolicy, PixelTokenExtractor, StateTokenExtractor
 from agents.mtsac.replay import FrameReplayBuffer
 from agents.mtsac.sac import MultiTaskSAC
 from compenv.io import atomic_path
@@ -37,8 +37,14 @@ RESUMABLE_KEYS = ("steps",)  # a resumed run may ask for a longer budget
 
 
 def policy_kwargs(cfg: MTSACConfig) -> dict[str, Any]:
-    """The SB3 policy keyword arguments of a config."""
+    """The SB3 policy keyword arguments of a config (the extractor of its ``obs_mode``)."""
     enc = cfg.encoder
+    if cfg.obs_mode == "state":
+        return {
+            "net_arch": list(cfg.hidden),
+            "features_extractor_class": StateTokenExtractor,
+            "features_extractor_kwargs": {"state_layers": list(enc.state_layers), "token_dim": enc.token_dim},
+        }
     return {
         "net_arch": list(cfg.hidden),
         "features_extractor_class": PixelTokenExtractor,
@@ -153,7 +159,10 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
 
 
 def read_checkpoint(source: str | os.PathLike) -> tuple[dict[str, Any], MTSACConfig, RunDir | None]:
-    """A checkpoint of MT-SAC from a run folder or a checkpoint file (clear errors otherwise)."""
+    """A checkpoint of MT-SAC from a run folder or a checkpoint file (clear errors otherwise).
+
+    Checkpoints written before ``obs_mode`` existed are of pixel runs: their config reads as
+    ``obs_mode="pixels"`` (the default)."""
     path = Path(source)
     run = None
     if path.is_dir():

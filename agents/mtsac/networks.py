@@ -1,5 +1,6 @@
-"""MT-SAC's networks: a pixel + token features extractor, random-shift augmentation, and an SB3 SAC
-policy whose shared encoder is trained by the critic loss only (as in SAC-AE and DrQ).
+"""MT-SAC's networks: a pixel + token and a state + token features extractor, random-shift
+augmentation, and an SB3 SAC policy whose shared encoder is trained by the critic loss only (as in
+SAC-AE and DrQ).
 
 Why the critic: SB3's ``share_features_extractor=True`` trains the shared extractor through the
 actor loss only, and with separate extractors each network learns its own encoder (twice the
@@ -54,6 +55,39 @@ class PixelTokenExtractor(BaseFeaturesExtractor):
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         pixels = self.trunk(self.convs(observations["pixels"] - 0.5))
         return th.cat([pixels, self.token_embedding(observations["tokens"])], dim=1)
+
+
+class StateTokenExtractor(BaseFeaturesExtractor):
+    """Features of ``{"state": (39,), "tokens": MultiDiscrete}``: an MLP on Meta-World's state vector
+    concatenated with the token embedding.
+
+    ``state_layers`` are the MLP's widths (ReLU after each); with none the state passes as it is,
+    so that the actor's and critic's own MLPs see it directly, as SB3's SAC does on vector
+    observations. The tokens, as for pixels, go through a learned linear embedding: the task is
+    known to the policy only by its verb and object, never by an index.
+    """
+
+    def __init__(
+        self, observation_space: spaces.Dict, state_layers: list[int] | tuple[int, ...] = (), token_dim: int = 16
+    ):
+        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != {"state", "tokens"}:
+            raise ValueError(
+                f"StateTokenExtractor needs a Dict space with 'state' and 'tokens', got {observation_space}"
+            )
+        (state_dim,) = observation_space["state"].shape
+        layers: list[nn.Module] = []
+        width = state_dim
+        for hidden in state_layers:
+            layers += [nn.Linear(width, hidden), nn.ReLU()]
+            width = hidden
+        super().__init__(observation_space, width + token_dim)
+        self.state_mlp = nn.Sequential(*layers)  # identity without layers
+        n_tokens = int(np.sum(observation_space["tokens"].nvec))
+        self.token_embedding = nn.Linear(n_tokens, token_dim)
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        state = self.state_mlp(observations["state"].float())
+        return th.cat([state, self.token_embedding(observations["tokens"])], dim=1)
 
 
 def random_shift(pixels: th.Tensor, pad: int) -> th.Tensor:

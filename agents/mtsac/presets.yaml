@@ -59,3 +59,36 @@ tiny:
   checkpoint_every: 200
   adapt_learning_starts: 20
   adapt_buffer_size: 1000
+
+# Meta-World from the 39-float state vector on this CPU (beside WM3C's `state` preset: 40k env
+# steps over the tasks, evaluation every 4k with 5 episodes per task). SB3 SAC's defaults for
+# vector observations (2 x 256 MLPs on the state, lr 3e-4, tau 0.005, initial temperature 1,
+# batch 256, one gradient step per env step), the state passed as it is beside the token
+# embedding, one temperature per task; nothing is rendered.
+state:
+  base: paper
+  obs_mode: state
+  train_tasks: [button-press, door-close]
+  steps: 40000
+  buffer_size: 100000   # more than the run's steps: nothing is evicted (as with SB3's 1M)
+  batch_size: 256
+  learning_starts: 2000
+  train_freq: 1
+  gradient_steps: -1   # one per env step: one per task at each vector step
+  lr: 3.0e-4
+  alpha_lr: 3.0e-4
+  init_temperature: 1.0
+  tau: 0.005
+  gamma: 0.99
+  hidden: [256, 256]
+  encoder: {state_layers: [], token_dim: 16}
+  aug_pad: 0
+  torch_threads: 1
+  log_every: 1000
+  eval_every: 4000
+  eval_episodes: 5
+  final_eval_episodes: 10
+  checkpoint_every: 4000
+  save_replay: true
+  adapt_learning_starts: 1000
+  adapt_buffer_size: 250000

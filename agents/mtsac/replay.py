@@ -1,4 +1,4 @@
-"""A task-balanced replay buffer that stores each frame once.
+"""A task-balanced replay buffer that stores each frame (or state vector) once.
 
 SB3's ``DictReplayBuffer`` keeps ``obs`` and ``next_obs`` as two full copies, so every image is
 stored twice. Here sub-env ``e`` (one task) writes its steps to column ``e`` of a ring, and the
@@ -10,7 +10,8 @@ reset that cuts an episode, :meth:`FrameReplayBuffer.truncate_last` ends it ther
 Sampling is task-balanced: each batch takes ``batch_size / n_tasks`` transitions of every task
 (the remainder spread at random), so a task whose episodes are cheap never crowds out the others.
 Samples carry the task (sub-env) index for the per-task entropy temperature; the policy never
-sees it.
+sees it. The observation beside the tokens is ``pixels`` (uint8) or Meta-World's ``state``
+(float32), whichever the observation space holds.
 """
 
 from __future__ import annotations
@@ -36,7 +37,9 @@ class TaskReplaySamples(NamedTuple):
 
 
 class FrameReplayBuffer(BaseBuffer):
-    """SB3 replay buffer for ``{"pixels", "tokens"}`` observations storing each frame once.
+    """SB3 replay buffer for ``{"pixels", "tokens"}`` or ``{"state", "tokens"}`` observations storing
+    each observation once (``observations``, ``final_observations`` and ``pending_observations``
+    hold the pixels or states).
 
     ``buffer_size`` counts transitions over all sub-envs (as SB3's buffers do).
     """
@@ -53,13 +56,16 @@ class FrameReplayBuffer(BaseBuffer):
         min_episode_length: int = 50,
     ):
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
-        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != {"pixels", "tokens"}:
+        keys = set(observation_space.spaces) if isinstance(observation_space, spaces.Dict) else set()
+        if keys not in ({"pixels", "tokens"}, {"state", "tokens"}):
             raise ValueError(
-                f"FrameReplayBuffer needs a Dict space with 'pixels' and 'tokens', got {observation_space}"
+                f"FrameReplayBuffer needs a Dict space with 'pixels' or 'state', and 'tokens', got {observation_space}"
             )
+        self.key = "pixels" if "pixels" in keys else "state"
         self.buffer_size = max(buffer_size // n_envs, 2)
-        pixel_space, token_space = observation_space["pixels"], observation_space["tokens"]
-        self.pixels = np.zeros((self.buffer_size, n_envs, *pixel_space.shape), dtype=np.uint8)
+        obs_space, token_space = observation_space[self.key], observation_space["tokens"]
+        dtype = np.uint8 if self.key == "pixels" else np.float32
+        self.observations = np.zeros((self.buffer_size, n_envs, *obs_space.shape), dtype=dtype)
         self.tokens = np.zeros((self.buffer_size, n_envs, len(token_space.nvec)), dtype=np.int16)
         self.actions = np.zeros((self.buffer_size, n_envs, self.action_dim), dtype=np.float32)
         self.rewards = np.zeros((self.buffer_size, n_envs), dtype=np.float32)
@@ -72,21 +78,30 @@ class FrameReplayBuffer(BaseBuffer):
         # than min_episode_length); never sampled
         self.orphaned = np.zeros((self.buffer_size, n_envs), dtype=bool)
         self.n_final = max(self.buffer_size // min_episode_length + 2, 4)
-        self.final_pixels = np.zeros((self.n_final, n_envs, *pixel_space.shape), dtype=np.uint8)
+        self.final_observations = np.zeros((self.n_final, n_envs, *obs_space.shape), dtype=dtype)
         self.final_tokens = np.zeros((self.n_final, n_envs, len(token_space.nvec)), dtype=np.int16)
         self.final_owner = np.full((self.n_final, n_envs), -1, dtype=np.int64)  # the slot using each entry
         self._final_next = np.zeros(n_envs, dtype=np.int64)
         # the successor of the newest transition (slot pos - 1), until the next add writes it
-        self.pending_pixels = np.zeros((n_envs, *pixel_space.shape), dtype=np.uint8)
+        self.pending_observations = np.zeros((n_envs, *obs_space.shape), dtype=dtype)
         self.pending_tokens = np.zeros((n_envs, len(token_space.nvec)), dtype=np.int16)
 
     # ------------------------------------------------------------------ size
     @property
     def nbytes(self) -> int:
         """Bytes held by the buffer's arrays."""
-        arrays = (self.pixels, self.tokens, self.actions, self.rewards, self.dones, self.timeouts, self.final_index)
+        arrays = (
+            self.observations,
+            self.tokens,
+            self.actions,
+            self.rewards,
+            self.dones,
+            self.timeouts,
+            self.final_index,
+        )
         arrays += (self.orphaned,)
-        side = (self.final_pixels, self.final_tokens, self.final_owner, self.pending_pixels, self.pending_tokens)
+        side = (self.final_observations, self.final_tokens, self.final_owner, self.pending_observations)
+        side += (self.pending_tokens,)
         return int(sum(a.nbytes for a in arrays + side))
 
     @property
@@ -105,7 +120,7 @@ class FrameReplayBuffer(BaseBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         pos = self.pos
-        self.pixels[pos] = obs["pixels"]
+        self.observations[pos] = obs[self.key]
         self.tokens[pos] = obs["tokens"]
         self.actions[pos] = np.asarray(action).reshape(self.n_envs, self.action_dim)
         self.rewards[pos] = reward
@@ -116,23 +131,23 @@ class FrameReplayBuffer(BaseBuffer):
         self.final_index[pos] = -1
         self.orphaned[pos] = False
         for env in np.flatnonzero(np.asarray(done, dtype=bool)):
-            self._store_final(pos, int(env), next_obs["pixels"][env], next_obs["tokens"][env])
-        self.pending_pixels[:] = next_obs["pixels"]
+            self._store_final(pos, int(env), next_obs[self.key][env], next_obs["tokens"][env])
+        self.pending_observations[:] = next_obs[self.key]
         self.pending_tokens[:] = next_obs["tokens"]
         self.pos += 1
         if self.pos == self.buffer_size:
             self.full = True
             self.pos = 0
 
-    def _store_final(self, slot: int, env: int, pixels: np.ndarray, tokens: np.ndarray) -> None:
-        """Keep the final frame of the episode ending at ``slot`` of ``env`` in the side store."""
+    def _store_final(self, slot: int, env: int, observation: np.ndarray, tokens: np.ndarray) -> None:
+        """Keep the final observation of the episode ending at ``slot`` of ``env`` in the side store."""
         k = int(self._final_next[env])
         self._final_next[env] = (k + 1) % self.n_final
         owner = self.final_owner[k, env]
         if owner >= 0 and self.final_index[owner, env] == k:
             self.final_index[owner, env] = -1  # cannot happen for episodes >= min_episode_length
             self.orphaned[owner, env] = True
-        self.final_pixels[k, env] = pixels
+        self.final_observations[k, env] = observation
         self.final_tokens[k, env] = tokens
         self.final_owner[k, env] = slot
         self.final_index[slot, env] = k
@@ -153,7 +168,7 @@ class FrameReplayBuffer(BaseBuffer):
         for env in range(self.n_envs):
             if self.dones[slot, env] and self.final_index[slot, env] >= 0:
                 continue  # the episode ended there already, its final frame is stored
-            self._store_final(slot, env, self.pending_pixels[env], self.pending_tokens[env])
+            self._store_final(slot, env, self.pending_observations[env], self.pending_tokens[env])
             self.dones[slot, env] = 1.0
             self.timeouts[slot, env] = 1.0
 
@@ -180,24 +195,24 @@ class FrameReplayBuffer(BaseBuffer):
         return self._get_samples(batch_inds, env_indices)
 
     def _get_samples(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> TaskReplaySamples:  # type: ignore[override]
-        obs_pixels = self.pixels[batch_inds, env_indices]
+        obs_values = self.observations[batch_inds, env_indices]
         obs_tokens = self.tokens[batch_inds, env_indices]
         next_slot = (batch_inds + 1) % self.buffer_size
-        next_pixels = self.pixels[next_slot, env_indices]
+        next_values = self.observations[next_slot, env_indices]
         next_tokens = self.tokens[next_slot, env_indices]
         newest = batch_inds == (self.pos - 1) % self.buffer_size
-        next_pixels[newest] = self.pending_pixels[env_indices[newest]]
+        next_values[newest] = self.pending_observations[env_indices[newest]]
         next_tokens[newest] = self.pending_tokens[env_indices[newest]]
         final = self.final_index[batch_inds, env_indices]
         ended = final >= 0
-        next_pixels[ended] = self.final_pixels[final[ended], env_indices[ended]]
+        next_values[ended] = self.final_observations[final[ended], env_indices[ended]]
         next_tokens[ended] = self.final_tokens[final[ended], env_indices[ended]]
         dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
         return TaskReplaySamples(
-            observations={"pixels": self.to_torch(obs_pixels), "tokens": self.to_torch(obs_tokens.astype(np.int64))},
+            observations={self.key: self.to_torch(obs_values), "tokens": self.to_torch(obs_tokens.astype(np.int64))},
             actions=self.to_torch(self.actions[batch_inds, env_indices]),
             next_observations={
-                "pixels": self.to_torch(next_pixels),
+                self.key: self.to_torch(next_values),
                 "tokens": self.to_torch(next_tokens.astype(np.int64)),
             },
             dones=self.to_torch(dones).reshape(-1, 1),
@@ -207,7 +222,7 @@ class FrameReplayBuffer(BaseBuffer):
 
     # ------------------------------------------------------------------ saving
     _ARRAYS = (
-        "pixels",
+        "observations",
         "tokens",
         "actions",
         "rewards",
@@ -215,11 +230,11 @@ class FrameReplayBuffer(BaseBuffer):
         "timeouts",
         "final_index",
         "orphaned",
-        "final_pixels",
+        "final_observations",
         "final_tokens",
         "final_owner",
         "_final_next",
-        "pending_pixels",
+        "pending_observations",
         "pending_tokens",
     )
 
@@ -230,10 +245,12 @@ class FrameReplayBuffer(BaseBuffer):
         return out
 
     def load_state(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state` returned (shapes must match)."""
+        """Restore what :meth:`state` returned (shapes must match); also the states saved before the
+        observation arrays were renamed from ``pixels`` (``pixels``, ``final_pixels``, ``pending_pixels``)."""
         for name in self._ARRAYS:
             current = getattr(self, name)
-            value = np.asarray(state[name])
+            legacy = name.replace("observations", "pixels")
+            value = np.asarray(state[name] if name in state else state[legacy])
             if value.shape != current.shape:
                 raise ValueError(f"replay state {name!r} has shape {value.shape}, this buffer {current.shape}")
             current[...] = value

@@ -3,7 +3,7 @@ an encoder trained by the critic (see :mod:`agents.mtsac.networks`).
 
 The update is SB3's ``SAC.train`` with three changes: (1) ``log_ent_coef`` is a vector with one
 entry per task (sub-env), indexed by each sample's task, as in MT-SAC (Yu et al., Meta-World);
-(2) the sampled images are randomly shifted (DrQ) before every use; (3) the encoder runs once
+(2) the sampled images (pixel mode) are randomly shifted (DrQ) before every use; (3) the encoder runs once
 per batch for the critic (with gradient) and its detached features feed the actor, instead of
 SB3's five encoder passes.
 """
@@ -56,6 +56,8 @@ class MultiTaskSAC(SAC):
         return th.exp(self.log_ent_coef.detach()).cpu().numpy()
 
     def _augment(self, obs: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+        if "pixels" not in obs:  # the state vector is not augmented
+            return obs
         return {"pixels": random_shift(obs["pixels"], self.aug_pad), "tokens": obs["tokens"]}
 
     def _actor_from_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

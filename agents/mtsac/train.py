@@ -37,7 +37,10 @@ def resolve_tasks(cfg: MTSACConfig, phase: str) -> list[str]:
     """The config's train or test tasks, checked against the split."""
     split = compenv.load_split(cfg.split)
     if split.family != "metaworld":
-        raise ValueError(f"MT-SAC acts on pixels: split {cfg.split!r} is of family {split.family!r}, not 'metaworld'")
+        raise ValueError(
+            f"MT-SAC acts on Meta-World pixels or states: split {cfg.split!r} is of family {split.family!r}, "
+            "not 'metaworld'"
+        )
     allowed = list(split.train if phase == "train" else split.test)
     chosen = cfg.train_tasks if phase == "train" else cfg.test_tasks
     if chosen is None:
@@ -52,7 +55,9 @@ def resolve_tasks(cfg: MTSACConfig, phase: str) -> list[str]:
 
 
 def env_settings(cfg: MTSACConfig) -> dict[str, Any]:
-    """The environment settings every evaluation of this agent must use."""
+    """The environment settings every evaluation of this agent must use (``size`` only for pixels)."""
+    if cfg.obs_mode == "state":
+        return {"obs_mode": "state", "action_repeat": cfg.action_repeat}
     return {"size": cfg.size, "action_repeat": cfg.action_repeat}
 
 
@@ -88,6 +93,7 @@ class _RunCallback(BaseCallback):
             self.log_row()
         if self._due("eval", self.cfg.eval_every):
             report = evaluate_policy_model(model, self.cfg, self.tasks, "train", self.cfg.eval_episodes)
+            report.to_json(self.run.path / "evals" / f"step{step:09d}-train.json")
             row = {"eval/train_success": _mean_success(report)}
             row["eval/train_return"] = float(np.mean([r.episode_return for r in report.episodes]))
             for task, stats in report.per_task().items():
@@ -141,8 +147,9 @@ def evaluate_policy_model(
 def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> RunDir:
     """Train MT-SAC on the config's train tasks into run folder ``out`` (``resume`` continues it).
 
-    Ends with a checkpoint, the final evaluation reports on the train and test tasks
-    (``eval/train.json|md``, ``eval/test.json|md``) and learning curves (``plots/``).
+    Each periodic evaluation's report goes to ``evals/stepNNNNNNNNN-train.json``; the run ends with a
+    checkpoint, the final evaluation reports on the train and test tasks (``eval/train.json|md``,
+    ``eval/test.json|md``) and learning curves (``plots/``).
     """
     if cfg.torch_threads > 0:
         th.set_num_threads(cfg.torch_threads)
@@ -155,7 +162,7 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
         payload = load_checkpoint(run.checkpoint_path, agent=AGENT, config=cfg_dict, ignore_keys=RESUMABLE_KEYS)
         if payload["step"] >= cfg.steps:
             raise ValueError(f"{str(run.path)!r} is already at step {payload['step']} >= --steps {cfg.steps}")
-    env = make_train_env(tasks, cfg.size, cfg.action_repeat, cfg.vectorization_mode)
+    env = make_train_env(tasks, cfg.size, cfg.action_repeat, cfg.vectorization_mode, cfg.obs_mode)
     model = build_model(cfg, env, n_temperatures=len(tasks) if cfg.per_task_temperature else 1)
     if payload is not None:
         restore(model, payload, run)
