@@ -138,6 +138,8 @@ def test_wilson_interval_known_values():
     assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
     assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
     assert wilson_interval(1, 4) == pytest.approx((0.0456, 0.6994), abs=1e-4)
+    assert wilson_interval(1, 1) == pytest.approx((0.2065, 1.0), abs=1e-4)  # one episode still has an interval
+    assert wilson_interval(0, 1) == pytest.approx((0.0, 0.7935), abs=1e-4)
     lo, hi = wilson_interval(0, 0)
     assert np.isnan(lo) and np.isnan(hi)
 
@@ -256,6 +258,13 @@ def test_area_under_the_adaptation_curve_by_hand():
     # trapezoids: 100 * 0.25 + 200 * 0.75 = 175, over the range 300
     assert AdaptationReport.area_under_curve(rows) == pytest.approx(175 / 300)
     assert AdaptationReport.area_under_curve([{"budget": 0, "success": 0.4}]) == pytest.approx(0.4)
+    # budgets need not start at 0: the area is over their range
+    late = [{"budget": 100, "success": 0.2}, {"budget": 200, "success": 0.4}, {"budget": 300, "success": 1.0}]
+    assert AdaptationReport.area_under_curve(late) == pytest.approx((100 * 0.3 + 100 * 0.7) / 200)
+    # a range of zero width: the mean score
+    same = [{"budget": 50, "success": 0.2}, {"budget": 50, "success": 0.6}]
+    assert AdaptationReport.area_under_curve(same) == pytest.approx(0.4)
+    assert AdaptationReport.area_under_curve([{"budget": 0, "score": 3.0}, {"budget": 10, "score": 5.0}]) == 4.0
 
 
 def test_a_task_never_solved_has_no_steps_to_success():
