@@ -10,20 +10,42 @@ Each update is one world-model step (and one MINE step when MI is on) on a rando
 preset's ``batch_size x batch_length``; MI and sparsity terms are active (the step counter is set
 past their switches). Target: factorized at most 1.3x the time per update of unfactorized.
 
+Full-agent rows (``--agent``): one update is what ``wm3c train`` runs per update,
+``OnlineLoop.update()`` (a replay sample, a world-model update, then a behaviour update in
+imagination on that batch's posterior states), on Meta-World's shapes (the ``wm3c`` split's
+family: 2 language components, 18 train tasks, 4-dim actions; ``state`` is the 39-dim vector with
+the MLP encoder, ``pixels`` 64x64x3 uint8 frames with the CNN) and a replay of random episodes of
+251 steps. Variants:
+  wm3c       the agent as trained (factorized, masks, MINE)
+  wm3c-nomi  the same without the MI estimators (for attribution)
+  dreamerv3  factorized=false, masks=false, mutual_information=false: one latent of the same
+             total size, no tokens or task embedding, the full state to the actor and critic
+The variants' updates are interleaved (wm3c, wm3c-nomi, dreamerv3, wm3c, ...) so that a change in
+the machine's load hits all alike; min and median seconds per update are reported. Target: wm3c
+at most 1.2x dreamerv3's time per update.
+
     python benchmarks/train_throughput.py [--seconds 10] [--presets tiny small] [--threads 1] [--json out.json]
+    python benchmarks/train_throughput.py --agent [--agent-preset small] [--obs state pixels] [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import statistics
 import time
+from types import SimpleNamespace
 
+import gymnasium as gym
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from agents.wm3c import WorldModel, load_wm3c_config
+from agents.wm3c.online import OnlineLoop, build_agent_parts
+from agents.wm3c.replay import Episode, EpisodeReplay
 
 VARIANTS = {
     "factorized": {},
@@ -70,6 +92,107 @@ def rate(preset: str, overrides: dict, seconds: float, device: str) -> tuple[flo
     return n / (time.perf_counter() - start), sum(p.numel() for p in model.parameters())
 
 
+AGENT_VARIANTS = {
+    "wm3c": {},
+    "wm3c-nomi": {"mutual_information": False},
+    "dreamerv3": {"factorized": False, "masks": False, "mutual_information": False},
+}
+#: Meta-World through CompMW: the wm3c split's 18 train tasks, language components of 20 and 22 tokens
+MW_TASKS, MW_NVEC, MW_ACTION_DIM, MW_STATE_DIM, MW_EPISODE = 18, [20, 22], 4, 39, 251
+
+
+def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict | None = None):
+    """An :class:`OnlineLoop` over a replay of random Meta-World-shaped episodes (no env: only ``update``)."""
+    encoder = {"encoder": "mlp"} if obs == "state" else {"encoder": "cnn", "image_size": 64}
+    cfg = load_wm3c_config(preset, {**encoder, **(extra or {}), **overrides, "device": device})
+    if obs == "state":
+        space = gym.spaces.Box(-np.inf, np.inf, (MW_STATE_DIM,), np.float64)
+    else:
+        space = gym.spaces.Box(0, 255, (cfg.image_size, cfg.image_size, 3), np.uint8)
+    action_space = gym.spaces.Box(-1.0, 1.0, (MW_ACTION_DIM,), np.float32)
+    torch.manual_seed(0)
+    model, behavior = build_agent_parts(cfg, space, action_space, MW_TASKS, "metaworld")
+    rng = np.random.default_rng(0)
+    replay = EpisodeReplay(10**9)
+    for task in range(MW_TASKS):  # two episodes per task
+        for _ in range(2):
+            if obs == "state":
+                o = rng.standard_normal((MW_EPISODE, MW_STATE_DIM)).astype(np.float32)
+            else:
+                o = rng.integers(0, 256, (MW_EPISODE, *space.shape), dtype=np.uint8)
+            act = rng.uniform(-1, 1, (MW_EPISODE, MW_ACTION_DIM)).astype(np.float32)
+            act[0] = 0
+            cont = np.ones(MW_EPISODE, np.uint8)
+            tokens = np.array([task % MW_NVEC[0], task % MW_NVEC[1]], np.int64)
+            replay.add(Episode(o, act, rng.random(MW_EPISODE).astype(np.float32), cont, task, tokens), write=False)
+    loop = OnlineLoop(cfg, model, behavior, replay, SimpleNamespace(num_envs=1), [0], np.zeros((1, 2), np.int64), 0, 0)
+    # every loss term active: past the MI and mask switches
+    model.step.fill_(max(cfg.mine_maximize_after, cfg.mine_minimize_after, cfg.sparsity_warmup // 2) + 1)
+    params = sum(p.numel() for p in model.parameters()) + sum(p.numel() for p in behavior.parameters())
+    return loop, params
+
+
+def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[int, int] | None) -> list[dict]:
+    """Seconds per ``OnlineLoop.update()`` of each variant, the variants interleaved ``repeats`` times.
+
+    Both wall-clock and CPU seconds (``time.process_time``, all threads of this process) are kept:
+    on a machine shared with other jobs the CPU time is what the update itself costs, the wall time
+    mostly what the scheduler gave it (on CUDA only the wall time means anything).
+    """
+    extra = {"batch_size": batch[0], "batch_length": batch[1]} if batch else {}
+    loops = {name: agent_loop(preset, obs, ov, device, extra) for name, ov in AGENT_VARIANTS.items()}
+
+    def one(loop) -> tuple[float, float]:
+        if device != "cpu":
+            torch.cuda.synchronize()
+        wall, cpu = time.perf_counter(), time.process_time()
+        loop.update()
+        if device != "cpu":
+            torch.cuda.synchronize()
+        return time.perf_counter() - wall, time.process_time() - cpu
+
+    for loop, _ in loops.values():  # warm-up
+        one(loop)
+    times: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": []} for name in loops}
+    for _ in range(repeats):
+        for name, (loop, _) in loops.items():
+            wall, cpu = one(loop)
+            times[name]["wall"].append(wall)
+            times[name]["cpu"].append(cpu)
+    cfg = loops["wm3c"][0].cfg
+    base = {k: (min(v), statistics.median(v)) for k, v in times["dreamerv3"].items()}
+    rows = []
+    for name, (_, params) in loops.items():
+        row = {"preset": preset, "obs": obs, "batch": f"{cfg.batch_size}x{cfg.batch_length}", "variant": name}
+        for kind, values in times[name].items():
+            low, med = min(values), statistics.median(values)
+            row[f"{kind}_s_min"], row[f"{kind}_s_median"] = low, med
+            row[f"{kind}_ratio_min"], row[f"{kind}_ratio_median"] = low / base[kind][0], med / base[kind][1]
+            row[f"{kind}_s"] = values
+        row["params"] = params
+        rows.append(row)
+    return rows
+
+
+def main_agent(args: argparse.Namespace, results: dict) -> None:
+    batch = tuple(int(x) for x in args.agent_batch.split("x")) if args.agent_batch else None
+    print(
+        "| preset | obs | batch | variant | CPU s/update min / median | wall s/update min / median | params "
+        "| CPU time vs dreamerv3 (min / median) | wall time vs dreamerv3 (min / median) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for obs in args.obs:
+        for r in agent_rows(args.agent_preset, obs, args.repeats, args.device, batch):
+            print(
+                f"| {r['preset']} | {r['obs']} | {r['batch']} | {r['variant']} "
+                f"| {r['cpu_s_min']:.3f} / {r['cpu_s_median']:.3f} | {r['wall_s_min']:.3f} / {r['wall_s_median']:.3f} "
+                f"| {r['params']:,} | {r['cpu_ratio_min']:.2f}x / {r['cpu_ratio_median']:.2f}x "
+                f"| {r['wall_ratio_min']:.2f}x / {r['wall_ratio_median']:.2f}x |",
+                flush=True,
+            )
+            results["rows"].append(r)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0)
@@ -77,14 +200,31 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--agent", action="store_true", help="full-agent rows (OnlineLoop.update) instead")
+    parser.add_argument("--agent-preset", default="small", help="preset of the full-agent rows (default small)")
+    parser.add_argument("--agent-batch", default=None, help="BxT batch override of the full-agent rows, e.g. 16x32")
+    parser.add_argument("--obs", nargs="+", default=["state", "pixels"], choices=("state", "pixels"))
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved updates per variant (full agent)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     results = {
         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}",
         "threads": args.threads,
         "device": args.device,
+        "load_average_start": os.getloadavg(),
         "rows": [],
     }
+    if args.agent:
+        main_agent(args, results)
+        results["load_average_end"] = os.getloadavg()
+        print(
+            f"load average (1 min) at start {results['load_average_start'][0]:.1f}, at end "
+            f"{results['load_average_end'][0]:.1f}"
+        )
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(results, f, indent=2)
+        return
     print("| preset | variant | updates/s | s/update | params | time vs unfactorized |")
     print("|---|---|---|---|---|---|")
     for preset in args.presets:

@@ -1,0 +1,131 @@
+#!/usr/bin/env bash
+# The day a GPU is lent: is `paper` fast enough on one GPU? (issue 15, "Speed")
+#
+# Target: 5M env steps in at most 2 days on one H100, i.e. >= 29 env steps/s of `wm3c train
+# --preset paper` (64x64 pixels, batch 50 x 50, train ratio 500: 0.2 updates per env step) on the
+# wm3c split's 18 train tasks. Steps, a few minutes in all:
+#   1. setup: GL loaders from .gl/ (if carried), the wheels of .whl/ into /tmp/site
+#      (benchmarks/gpu_wheels.sh makes both), MUJOCO_GL=egl
+#   2. checks: the GPU (nvidia-smi, torch), the packages, one rendered CompMW env (steps/s)
+#   3. the full-agent update, side by side (benchmarks/train_throughput.py --agent): wm3c vs
+#      dreamerv3 at `paper` on pixels, seconds per update and their ratio (target <= 1.2x)
+#   4. `wm3c train --preset paper --device cuda` on the 18 train tasks with prefill 0, stopped at a
+#      time limit (benchmarks/online_throughput.py): env steps/s once updates run, from metrics.jsonl
+#   5. the verdict: train env steps/s >= 29 or not, and the days 5M env steps would take
+#
+# On the GPU machine (device tool; carry [".whl", ".gl"]), results also under $OUT:
+#   bash benchmarks/gpu_check.sh [--steps N] [--time-limit S] [--mode sync|async] [--tasks all|a,b]
+# Here, on the CPU (checks the wheels install for Python 3.12 and runs steps 2-5 at `tiny`):
+#   bash benchmarks/gpu_check.sh --dry-run
+set -uo pipefail
+cd "$(dirname "$0")/.."
+
+DRY=0 STEPS=7200 LIMIT=300 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --dry-run) DRY=1 ;;
+        --steps) STEPS=$2; shift ;;
+        --time-limit) LIMIT=$2; shift ;;
+        --mode) MODE=$2; shift ;;
+        --tasks) TASKS=$2; shift ;;
+        --repeats) REPEATS=$2; shift ;;
+        *) echo "unknown argument $1" >&2; exit 2 ;;
+    esac
+    shift
+done
+OUTDIR=${OUT:-/tmp/gpu_check_out}
+mkdir -p "$OUTDIR"
+export PYTHONUNBUFFERED=1
+echo "== gpu_check $(date -u +%FT%TZ) on $(hostname), $(nproc) CPUs; dry run: $DRY"
+
+# ---------------------------------------------------------------- 1. setup
+if [ "$DRY" = 1 ]; then
+    PY=${PYTHON:-.venv/bin/python}
+    [ -x "$PY" ] || PY=python3
+    PRESET=tiny DEVICE=cpu OBS_AGENT=state TASKS=button-press,door-close STEPS=560 LIMIT=3000 REPEATS=2 LOG=20 SIZE=16
+    if ls .whl/*.whl >/dev/null 2>&1; then   # the install step, for the GPU's Python 3.12
+        rm -rf /tmp/site-dry
+        "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site-dry \
+            --python-version 3.12 --implementation cp --only-binary=:all: \
+            --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+            .whl/*.whl && echo "wheels install for cp312: $(ls /tmp/site-dry | grep -c dist-info) distributions" \
+            || { echo "FAIL: the wheels of .whl/ do not install for Python 3.12"; exit 1; }
+    else
+        echo "no .whl/ here (bash benchmarks/gpu_wheels.sh makes it): install step not checked"
+    fi
+    export MUJOCO_GL=${MUJOCO_GL:-egl}   # no backend probe (a probe can time out on a loaded machine)
+else
+    PY=python3
+    PRESET=paper DEVICE=cuda OBS_AGENT=pixels
+    if ls .gl/*.deb >/dev/null 2>&1; then
+        for f in .gl/*.deb; do dpkg -x "$f" /; done
+        ldconfig
+    fi
+    if ls .whl/*.whl >/dev/null 2>&1; then
+        "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
+            .whl/*.whl || { echo "FAIL: pip install of .whl/"; exit 1; }
+        export PYTHONPATH=/tmp/site
+    else
+        echo "no .whl/ carried: gymnasium, metaworld and mujoco must already be installed"
+    fi
+    export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
+    vendor=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+    [ -f "$vendor" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$vendor
+fi
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
+
+# ---------------------------------------------------------------- 2. checks
+if [ "$DRY" = 0 ]; then
+    nvidia-smi -L || { echo "FAIL: nvidia-smi"; exit 1; }
+fi
+"$PY" - "$DEVICE" "$SIZE" <<'EOF' || { echo "FAIL: environment check"; exit 1; }
+import sys, time
+import torch
+device = sys.argv[1]
+print(f"python {sys.version.split()[0]}, torch {torch.__version__}, cuda available {torch.cuda.is_available()}")
+if device == "cuda":
+    assert torch.cuda.is_available(), "torch sees no GPU"
+    print("gpu:", torch.cuda.get_device_name(0))
+import gymnasium, metaworld, mujoco
+import compenv
+print(f"gymnasium {gymnasium.__version__}, mujoco {mujoco.__version__}, metaworld {getattr(metaworld, '__version__', '?')}")
+size = int(sys.argv[2])
+env = gymnasium.make(compenv.get_task("button-press").env_id, size=size)
+obs, _ = env.reset(seed=0)
+assert obs.shape == (size, size, 3) and obs.dtype.name == "uint8", (obs.shape, obs.dtype)
+start, n = time.perf_counter(), 200
+for _ in range(n):
+    obs, *_ = env.step(env.action_space.sample())
+print(f"one CompMW env, {size}x{size} pixels: {n / (time.perf_counter() - start):.1f} agent steps/s; frame mean {obs.mean():.1f}")
+env.close()
+EOF
+
+# ---------------------------------------------------------------- 3. full-agent update, side by side
+echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE): wm3c vs dreamerv3"
+"$PY" benchmarks/train_throughput.py --agent --agent-preset "$PRESET" --obs "$OBS_AGENT" --repeats "$REPEATS" \
+    --device "$DEVICE" --json "$OUTDIR/agent_update.json" || echo "FAIL: the full-agent update benchmark"
+
+# ---------------------------------------------------------------- 4. wm3c train at the train ratio
+echo "== wm3c train --preset $PRESET --device $DEVICE, ${SIZE}x$SIZE pixels, tasks $TASKS, $STEPS env steps or $LIMIT s, prefill 0"
+"$PY" benchmarks/online_throughput.py --preset "$PRESET" --obs pixels --size "$SIZE" --tasks "$TASKS" --steps "$STEPS" \
+    --device "$DEVICE" --mode "$MODE" --time-limit "$LIMIT" --log-every "$LOG" --set prefill=0 \
+    --out "$OUTDIR/runs" --json "$OUTDIR/online.json" || { echo "FAIL: wm3c train"; exit 1; }
+rm -rf "$OUTDIR/runs"/*/replay "$OUTDIR/runs"/*/checkpoint.pt   # keep logs and metrics only
+
+# ---------------------------------------------------------------- 5. verdict
+"$PY" - "$OUTDIR/online.json" "$PRESET" <<'EOF'
+import json, sys
+row = json.load(open(sys.argv[1]))["rows"][0]
+speed = row.get("train_env_steps_per_s")
+print(f"env steps {row['env_steps']}, updates {row['updates']}, updates per env step "
+      f"{row.get('updates_per_env_step', float('nan')):.3f}, stopped at the time limit: {row['stopped_at_time_limit']}")
+if speed is None:
+    print("no speed once updates ran: run longer (--steps, --time-limit); the first update comes after the first "
+          "episodes end (250 agent steps of every task)")
+    sys.exit(1)
+days = 5e6 / speed / 86400
+verdict = "MET" if speed >= 29 else "MISSED"
+what = "" if sys.argv[2] == "paper" else f" (preset {sys.argv[2]}: a dry run, not the target's configuration)"
+print(f"train env steps/s {speed:.2f}, updates/s {row['train_updates_per_s']:.3f}: 5M env steps in {days:.2f} days; "
+      f"target >= 29 env steps/s (5M in 2 days): {verdict}{what}")
+EOF
