@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from collections.abc import Sequence
@@ -122,16 +123,45 @@ def _cmd_report(args: argparse.Namespace) -> int:
             reports.append(r)
         return Report.merge(reports)
 
+    # the files of one agent merge into its report; those of a second agent are compared with it
+    by_agent: dict[str, list[str]] = {}
+    for path in args.files:
+        by_agent.setdefault(str(Report.from_json(path).stamp.get("agent")), []).append(path)
+    if len(by_agent) > 2:
+        print(
+            f"report files of {len(by_agent)} agents ({', '.join(by_agent)}): give one agent's, or two", file=sys.stderr
+        )
+        return 2
+    groups = list(by_agent.values())
     if bool(args.random) != bool(args.planner):
         print(
             "give both --random and --planner (the two references of the normalized score), or neither", file=sys.stderr
         )
         return 2
-    merged = read(args.files)
+    merged = read(groups[0])
+    other = read(groups[1]) if len(groups) == 2 else None
     if args.random:
-        merged = merged.normalized(read(args.random), read(args.planner))
+        random, planner = read(args.random), read(args.planner)
+        merged = merged.normalized(random, planner)
+        other = other.normalized(random, planner) if other is not None else None
     files = write_report(merged, args.out)
     print(merged.table())
+    if other is not None:
+        from pathlib import Path
+
+        from compenv.eval.compare import compare, comparison_markdown, profile_plot
+        from compenv.io import atomic_write_text
+
+        result = compare(merged, other)
+        out = Path(args.out)
+        files["comparison"] = atomic_write_text(out / "comparison.md", comparison_markdown(result))
+        files["comparison_json"] = atomic_write_text(out / "comparison.json", json.dumps(result, indent=1))
+        files["profiles"] = profile_plot(result, out / "profiles.png")
+        lo, hi = result["probability_of_improvement_ci"]
+        print(
+            f"\nX = {result['x']}, Y = {result['y']} ({result['units']}): "
+            f"P(X > Y) = {result['probability_of_improvement']:.3f} [{lo:.3f}, {hi:.3f}]"
+        )
     print("\n" + halfwidth_lines(merged, args.target_halfwidth))
     print("\nwrote " + ", ".join(str(p) for p in files.values()))
     return 0
@@ -223,8 +253,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE.json", help="write the report here (atomically)")
     p.set_defaults(func=_cmd_eval)
 
-    p = sub.add_parser("report", help="merge report JSON files into markdown and plots")
-    p.add_argument("files", nargs="+", help="report JSON files (seeds and phases of one agent and split)")
+    p = sub.add_parser(
+        "report", help="merge report JSON files into markdown and plots; with a second agent's, compare the two"
+    )
+    p.add_argument(
+        "files",
+        nargs="+",
+        help="report JSON files (seeds, runs and phases of one agent and split; files of a second agent are "
+        "compared with the first: probability of improvement, paired differences, performance profiles)",
+    )
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument(
         "--random",

@@ -84,6 +84,7 @@ def record_video(
     import imageio.v2 as imageio
 
     from compenv.eval.adapters import as_agent, start_episode
+    from compenv.eval.evaluation import family_env_kwargs, is_privileged
     from compenv.io import atomic_path
 
     path = Path(path)
@@ -91,6 +92,10 @@ def record_video(
         raise ValueError(f"video file must end in .mp4 or .gif, got {path.name!r}")
     spec = get_task(task)
     policy = as_agent(agent, seed=seed)
+    # the true state in info only for an agent that reads it (the expert), as in the evaluation protocol
+    env_kwargs = family_env_kwargs(
+        spec.family, env_kwargs, is_privileged(policy) or env_kwargs.get("privileged", False)
+    )
     env = make(spec.name, obs_mode="state", render_mode="rgb_array", render_size=size or 256, **env_kwargs)
     try:
         start_episode(policy, spec)

@@ -54,7 +54,8 @@ class RandomAgent:
 class ExpertAgent:
     """Meta-World's scripted policy for the task, driven by the true state in ``info["state"]``.
 
-    It works in every observation mode, since CompMW puts the 39-float state into ``info``.
+    It works in every observation mode, since a CompMW env made with ``privileged=True`` puts the
+    39-float state into ``info`` (``compenv.evaluate`` makes them so for privileged agents).
     """
 
     name = "expert"
@@ -76,7 +77,10 @@ class ExpertAgent:
         if self._policy is None:
             raise RuntimeError("call reset(task) before act()")
         if "state" not in info:
-            raise KeyError("the expert needs the true state in info['state'] (a CompMW environment provides it)")
+            raise KeyError(
+                "the expert needs the true state in info['state']: make the CompMW env with privileged=True "
+                "(compenv.evaluate does so for the expert)"
+            )
         with warnings.catch_warnings():
             # the scripted policies warn whenever their P-control output leaves [-1, 1];
             # the expert clips to the action space, so the warning says nothing here
@@ -205,7 +209,8 @@ def _observation(obs: Any) -> Any:
 
 def run_episode(env: gym.Env, agent: Any, seed: int | None = None) -> dict[str, Any]:
     """One episode of ``agent`` on a CompMW ``env``: success (at any step), return, length and
-    the first step at which success occurred (``None`` if never)."""
+    the first step at which success occurred (``None`` if never). The expert needs an env made with
+    ``privileged=True``."""
     task = get_task(env.unwrapped.task.name)
     if hasattr(agent, "reset"):
         agent.reset(task)

@@ -146,3 +146,47 @@ def test_report_cli_prints_halfwidths_and_the_episodes_to_reach_a_target(tmp_pat
     assert "CI half-widths (target 0.1):" in text and "door-open (widest task)" in text
     assert f"about {half['needed']['episodes_per_run']} episodes per task and run" in text
     assert half["needed"]["episodes_per_run"] == math.ceil(10 * (half["halfwidth"] / 0.1) ** 2) > 50
+
+
+def test_probability_of_improvement_and_profiles_known_answers():
+    from compenv.eval.compare import compare, performance_profile
+
+    kinds = {"door-open": "train", "door-close": "recombination"}
+    x = _report({"door-open": {None: [1, 1, 0, 0]}, "door-close": {None: [1, 1, 1, 1]}}, kinds, agent="x")
+    y = _report({"door-open": {None: [0, 1, 0, 1]}, "door-close": {None: [0, 0, 0, 0]}}, kinds, agent="y")
+    result = compare(x, y)
+    assert result["units"] == "paired episodes"
+    # door-open, episode by episode: 1>0, 1=1, 0=0, 0<1 -> (1 + .5 + .5 + 0) / 4; door-close: always better
+    assert result["per_task"]["door-open"]["probability_of_improvement"] == 0.5
+    assert result["per_task"]["door-close"]["probability_of_improvement"] == 1.0
+    assert result["probability_of_improvement"] == 0.75
+    lo, hi = result["probability_of_improvement_ci"]
+    assert lo < 0.75 < hi <= 1.0
+    assert result["per_task"]["door-close"]["difference"] == 1.0
+    # runs: rliable's Mann-Whitney over runs (0.2 < 0.5, 0.8 > 0.5)
+    xr = _report({"door-open": {"a": [1, 0, 0, 0, 0], "b": [1, 1, 1, 1, 0]}}, {"door-open": "train"}, agent="x")
+    yr = _report({"door-open": {"c": [1, 0, 1, 0]}}, {"door-open": "train"}, agent="y")
+    assert compare(xr, yr)["per_task"]["door-open"]["probability_of_improvement"] == 0.5
+    assert compare(xr, yr)["units"] == "runs"
+    # profile: the fraction of run x task scores above tau, each task weighing the same
+    prof = performance_profile(xr, np.array([0.1, 0.5, 0.9]))
+    assert prof["fraction_above"] == [1.0, 0.5, 0.0]
+    assert all(lo <= v <= hi for v, lo, hi in zip(prof["fraction_above"], prof["ci_low"], prof["ci_high"], strict=True))
+
+
+def test_report_cli_compares_two_agents(tmp_path, capsys):
+    from compenv.cli import main
+
+    def run(agent):
+        report = compenv.evaluate(
+            agent, "synthetic", "all", tasks=["synth-012", "synth-111"], episodes=3, progress=False
+        )
+        return str(report.to_json(tmp_path / f"{agent}.json"))
+
+    planner, random = run("planner"), run("random")
+    assert main(["report", planner, random, "--out", str(tmp_path / "cmp")]) == 0
+    text = capsys.readouterr().out
+    assert "X = planner(horizon=4), Y = random (paired episodes): P(X > Y) = " in text
+    md = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "probability of improvement" in md and "| synth-012 | recombination |" in md
+    assert (tmp_path / "cmp" / "profiles.png").read_bytes()[:4] == b"\x89PNG"

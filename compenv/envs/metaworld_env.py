@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
@@ -14,6 +15,12 @@ from compenv.envs.rendering import QUALITIES, Renderer
 from compenv.tasks.catalog import TaskSpec, get_family, get_task
 
 OBS_MODES = ("pixels", "state", "pixels+state")
+#: ``"continuous"``: a fresh goal/object variation drawn at every reset (from the env's seeded
+#: generator); ``"metaworld"``: one of the 50 variations Meta-World's MT benchmarks pre-sample
+#: per task (``metaworld.MT1(task, seed=METAWORLD_VARIATION_SEED).train_tasks``).
+VARIATIONS = ("continuous", "metaworld")
+METAWORLD_VARIATIONS = 50
+METAWORLD_VARIATION_SEED = 0
 CAMERAS = ("corner4", "corner", "corner2", "corner3", "topview", "behindGripper", "gripperPOV")
 STATE_DIM = 39
 POSITION_BOUND = 10.0  # metres; see CompMWEnv._make_observation_space
@@ -49,6 +56,19 @@ def _build_metaworld(metaworld_name: str):
     return raw
 
 
+@lru_cache(maxsize=64)
+def metaworld_variations(metaworld_name: str) -> np.ndarray:
+    """Meta-World's 50 pre-sampled variations (``rand_vec``: goal and object positions) of a task, ``(50, d)``."""
+    import pickle
+
+    import metaworld
+
+    tasks = metaworld.MT1(metaworld_name, seed=METAWORLD_VARIATION_SEED).train_tasks
+    vecs = np.stack([pickle.loads(t.data)["rand_vec"] for t in tasks])
+    vecs.setflags(write=False)
+    return vecs
+
+
 class CompMWEnv(gym.Env, gym.utils.EzPickle):
     """A Meta-World v3 task annotated with its language tokens.
 
@@ -63,6 +83,15 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         action_repeat: simulator steps per agent step; rewards are summed and success OR-ed over
             them. An episode is Meta-World's 500 simulator steps, ``500 // action_repeat`` agent steps.
         include_tokens: add a ``tokens`` entry (MultiDiscrete, one id per language component).
+        privileged: put the true 39-float state (goal included) in ``info["state"]``, whatever
+            ``obs_mode`` (the scripted expert needs it). ``compenv.evaluate`` makes its envs with
+            ``privileged=False`` for every agent that is not privileged, so that an agent learning
+            from pixels cannot read it there. Still on by default here, until the last direct user
+            of the expert (``agents/wm3c/pixels.py``) asks for it.
+        variations: ``"continuous"`` (default: every reset draws a fresh goal/object variation) or
+            ``"metaworld"`` (every reset takes one of Meta-World's own 50 pre-sampled variations of
+            the task, as its MT benchmarks evaluate: ``reset(options={"variation": k})`` picks
+            the k-th, else the seed picks one).
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns a ``render_size`` frame).
         render_size: size of ``render()`` frames, an int or ``(height, width)``.
     """
@@ -80,10 +109,23 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         include_tokens: bool = False,
         render_mode: str | None = None,
         render_size: int | Sequence[int] = 256,
+        privileged: bool = True,
+        variations: str = "continuous",
     ):
         # pickling rebuilds the env from these arguments (no simulator or GL state travels)
         gym.utils.EzPickle.__init__(
-            self, task, obs_mode, size, camera, render_quality, action_repeat, include_tokens, render_mode, render_size
+            self,
+            task,
+            obs_mode,
+            size,
+            camera,
+            render_quality,
+            action_repeat,
+            include_tokens,
+            render_mode,
+            render_size,
+            privileged,
+            variations,
         )
         spec = get_task(task)
         if spec.family != "metaworld":
@@ -111,6 +153,13 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         self.obs_mode, self.camera, self.render_quality = obs_mode, camera, render_quality
         self.action_repeat = int(action_repeat)
         self.include_tokens = bool(include_tokens)
+        if not isinstance(privileged, (bool, np.bool_)):
+            raise ValueError(f"privileged must be True or False, got {privileged!r}")
+        self.privileged = bool(privileged)
+        if variations not in VARIATIONS:
+            raise ValueError(f"unknown variations {variations!r}; allowed: {', '.join(VARIATIONS)}")
+        self.variations = variations
+        self.variation: int | None = None  # the index of the current Meta-World variation
         self.render_mode = render_mode
         self.max_episode_steps = limit // self.action_repeat
         dt = float(self._raw.model.opt.timestep) * self._raw.frame_skip * self.action_repeat
@@ -124,6 +173,22 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         self._steps: int | None = None
         self._raw_seeded = False
         self._closed = False
+
+    @property
+    def spec(self) -> gym.envs.registration.EnvSpec | None:
+        return getattr(self, "_spec", None)
+
+    @spec.setter
+    def spec(self, value: gym.envs.registration.EnvSpec | None) -> None:
+        """``gymnasium.make`` sets the spec it made the env from: refuse an id of another task
+        (``gym.make("CompMW/door-open-v0", task="push")`` would otherwise build push)."""
+        if value is not None and value.id.startswith("CompMW/") and value.id != self.task.env_id:
+            self.close()
+            raise ValueError(
+                f"{value.id} is a registered task of its own; task={self.task.name!r} was given too: make "
+                f"{self.task.env_id} (or compenv.make({self.task.name!r})) instead"
+            )
+        self._spec = value
 
     # ----------------------------------------------------------------------------- spaces
     def _make_observation_space(self) -> spaces.Space:
@@ -181,23 +246,40 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         return next(iter(parts.values())) if len(parts) == 1 else parts
 
     def _info(self, success: bool) -> dict[str, Any]:
-        return {
+        info = {
             "success": success,
             "task": self.task.name,
             "verb": self.task.verb,
             "object": self.task.object,
             "token_ids": self._token_ids.copy(),
-            "state": self._state.copy(),
         }
+        if self.privileged:
+            info["state"] = self._state.copy()
+            if self.variation is not None:
+                info["variation"] = self.variation
+        return info
 
     # ----------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` fixes the goal/object variation and so the whole episode."""
         super().reset(seed=seed)
+        options = dict(options or {})
+        wanted = options.pop("variation", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; allowed: variation")
         if seed is not None or not self._raw_seeded:
             # the raw env ignores reset's seed: its own generator draws the variation
             self._raw.seed(int(self.np_random.integers(2**31 - 1)))
             self._raw_seeded = True
+        if self.variations == "metaworld":
+            vecs = metaworld_variations(self.task.metaworld_name)
+            k = int(self.np_random.integers(len(vecs))) if wanted is None else wanted
+            if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 0 <= k < len(vecs):
+                raise ValueError(f"variation must be an int in [0, {len(vecs)}), got {wanted!r}")
+            self.variation = int(k)
+            self._raw._freeze_rand_vec, self._raw._last_rand_vec = True, vecs[self.variation].copy()
+        elif wanted is not None:
+            raise ValueError('reset(options={"variation": k}) needs an env made with variations="metaworld"')
         self._raw.reset()
         # Meta-World's reset moves some bodies (drawer, faucet, dial, lever, window) by editing the
         # model without recomputing positions, so its first observation (and frame) shows them where
@@ -237,7 +319,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
 
     @property
     def state(self) -> np.ndarray:
-        """The current 39-float Meta-World state (also in ``info["state"]``), whatever ``obs_mode``."""
+        """The current 39-float Meta-World state (in ``info["state"]`` too when ``privileged``), any ``obs_mode``."""
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() first")
         return self._state.copy()

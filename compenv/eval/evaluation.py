@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from compenv._checks import int_at_least
 from compenv.envs.vector import make_task_vec
 from compenv.eval.adapters import as_agent, describe, per_env_copies, start_episode
 from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, curve_point
@@ -49,7 +50,23 @@ def env_class(family: str) -> type:
     return getattr(importlib.import_module(module), name)
 
 
-_NOT_SETTINGS = ("self", "task", "render_mode", "render_size")
+_NOT_SETTINGS = ("self", "task", "render_mode", "render_size", "privileged")
+#: What each family's info holds that a learning agent must not read: only privileged agents get it
+#: (CompMW envs leave it out unless made with ``privileged=True``; the loop drops the rest).
+PRIVILEGED_INFO = {"metaworld": ("state",), "synthetic": ("latent",)}
+
+
+def is_privileged(agent: Any) -> bool:
+    """Whether ``agent`` reads the true state (``agent.privileged``: the scripted expert, the planner)."""
+    return bool(getattr(agent, "privileged", False))
+
+
+def family_env_kwargs(family: str, env_kwargs: dict[str, Any], privileged: bool) -> dict[str, Any]:
+    """``env_kwargs`` for the envs of ``family``, with the true state in their info only if ``privileged``."""
+    out = {k: v for k, v in env_kwargs.items() if k != "privileged"}
+    if family == "metaworld":
+        out["privileged"] = privileged
+    return out
 
 
 def scored_by(family: str) -> str:
@@ -65,11 +82,11 @@ def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -
     """Every environment setting that affects results: the given ones over the env's defaults."""
     params = inspect.signature(env_class(family).__init__).parameters
     settings = {k: p for k, p in params.items() if k not in _NOT_SETTINGS and p.kind is p.POSITIONAL_OR_KEYWORD}
-    unknown = sorted(set(env_kwargs) - set(settings) - {"render_mode", "render_size"})
+    unknown = sorted(set(env_kwargs) - set(settings) - {"render_mode", "render_size", "privileged"})
     if unknown:
         raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(sorted(settings))}")
     out = {k: p.default for k, p in settings.items() if p.default is not inspect.Parameter.empty}
-    out.update(env_kwargs)
+    out.update({k: v for k, v in env_kwargs.items() if k != "privileged"})  # stamped on its own
     return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
@@ -83,7 +100,9 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: Any) -> dict[str, Any]:
+def make_stamp(
+    split: Split, env_kwargs: dict[str, Any], agent: Any, privileged: bool | None = None, **extra: Any
+) -> dict[str, Any]:
     """What affects results: split, environment settings, versions, renderer, agent, date."""
     backend = None
     if split.family == "metaworld" and env_kwargs.get("obs_mode", "pixels") != "state":
@@ -97,7 +116,7 @@ def make_stamp(split: Split, env_kwargs: dict[str, Any], agent: Any, **extra: An
         "versions": _versions(),
         "render": {"backend": backend, "quality": env_kwargs.get("render_quality")},
         "agent": describe(agent),
-        "privileged": bool(getattr(agent, "privileged", False)),
+        "privileged": is_privileged(agent) if privileged is None else bool(privileged),
         "scored_by": scored_by(split.family),
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
     }
@@ -111,8 +130,8 @@ def _slot(value: Any, i: int) -> Any:
     return value[i]
 
 
-def _slot_info(info: dict[str, Any], i: int) -> dict[str, Any]:
-    return {k: _slot(v, i) for k, v in info.items() if not k.startswith("_")}
+def _slot_info(info: dict[str, Any], i: int, hide: Sequence[str] = ()) -> dict[str, Any]:
+    return {k: _slot(v, i) for k, v in info.items() if not k.startswith("_") and k not in hide}
 
 
 def _checked_action(action: Any, space: gym.Space, task: str, step: int, episode: int) -> np.ndarray:
@@ -145,25 +164,29 @@ def run_episodes(
     progress: bool | tqdm = True,
     batched: bool = True,
     run: str | None = None,
+    privileged: bool = False,
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
 
     With ``batched`` (the default) an agent with ``start_batch`` and ``act_batch`` acts for all the
     tasks side by side in one call per step (:func:`acts_batched`); otherwise each task's own copy
-    of the agent is asked with ``act``.
+    of the agent is asked with ``act``. The agent reads the true state (``PRIVILEGED_INFO``) only
+    if ``privileged``.
     """
     specs = [get_task(t) for t in tasks]
-    num_envs = len(specs) if num_envs is None else num_envs
-    if num_envs < 1:
-        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if len({s.family for s in specs}) > 1:
+        raise ValueError(f"tasks of one family at a time, got {sorted({s.family for s in specs})}")
+    num_envs = len(specs) if num_envs is None else int_at_least("num_envs", num_envs, 1)
     own_bar = not isinstance(progress, tqdm)
     bar = tqdm(total=len(specs) * episodes, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
     records: list[EpisodeRecord] = []
     try:
         for start in range(0, len(specs), num_envs):
             chunk = specs[start : start + num_envs]
-            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, batched, env_kwargs)
+            kwargs = family_env_kwargs(chunk[0].family, env_kwargs, privileged)
+            hide = () if privileged else PRIVILEGED_INFO.get(chunk[0].family, ())
+            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, batched, hide, kwargs)
     finally:
         if own_bar:
             bar.close()
@@ -180,10 +203,10 @@ def acts_batched(agent: Any) -> bool:
     return callable(getattr(agent, "start_batch", None)) and callable(getattr(agent, "act_batch", None))
 
 
-def _batch_actions(agent, obs, info, n: int, done: np.ndarray, space, specs, lengths, ep) -> np.ndarray:
+def _batch_actions(agent, obs, info, n: int, done: np.ndarray, space, specs, lengths, ep, hide=()) -> np.ndarray:
     """One ``act_batch`` call for all ``n`` envs; the actions of envs whose episode ended are dropped."""
     where = f"tasks {[s.name for s in specs]}, episode {ep}, step {int(lengths.max()) + 1}"
-    raw = np.asarray(agent.act_batch(obs, [_slot_info(info, j) for j in range(n)]))
+    raw = np.asarray(agent.act_batch(obs, [_slot_info(info, j, hide) for j in range(n)]))
     if raw.shape[:1] != (n,):
         raise AgentActionError(f"{where}: act_batch returned actions of shape {raw.shape}; expected ({n}, ...)")
     actions = np.zeros((n, *space.shape), dtype=space.dtype)
@@ -192,7 +215,7 @@ def _batch_actions(agent, obs, info, n: int, done: np.ndarray, space, specs, len
     return actions
 
 
-def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, env_kwargs) -> list[EpisodeRecord]:
+def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, hide, env_kwargs) -> list[EpisodeRecord]:
     n = len(specs)
     with_success = [scored_by(s.family) == "success" for s in specs]
     batched = batched and acts_batched(agent)
@@ -212,18 +235,20 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, env_kwa
             else:
                 for a, spec in zip(agents, specs, strict=True):
                     start_episode(a, spec)
-            obs, info = vec.reset(seed=seeds)
+            # Meta-World's 50 pre-sampled variations: episode i meets variation i % 50, on every task
+            options = {"variation": ep % 50} if env_kwargs.get("variations") == "metaworld" else None
+            obs, info = vec.reset(seed=seeds, options=options)
             done = np.zeros(n, dtype=bool)
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
             while not done.all():
                 if batched:
-                    actions = _batch_actions(agents[0], obs, info, n, done, space, specs, lengths, ep)
+                    actions = _batch_actions(agents[0], obs, info, n, done, space, specs, lengths, ep, hide)
                 else:
                     actions = np.zeros((n, *space.shape), dtype=space.dtype)
                     for j in range(n):
                         if not done[j]:
-                            raw = agents[j].act(_slot(obs, j), _slot_info(info, j))
+                            raw = agents[j].act(_slot(obs, j), _slot_info(info, j, hide))
                             actions[j] = _checked_action(raw, space, specs[j].name, int(lengths[j]) + 1, ep)
                 obs, reward, terminated, truncated, info = vec.step(actions)
                 for j in np.flatnonzero(~done):
@@ -249,6 +274,12 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, env_kwa
     finally:
         vec.close()
     return records
+
+
+def check_env_kwargs(spec: TaskSpec, env_kwargs: dict[str, Any]) -> None:
+    """Build one env of ``spec`` with ``env_kwargs`` (nothing rendered), so that a bad setting fails here,
+    before any worker process or progress bar starts."""
+    make(spec.name, **env_kwargs).close()
 
 
 def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) -> list[TaskSpec]:
@@ -306,19 +337,28 @@ def evaluate(
     has one), apart from ``seed``, which fixes the episodes: every run of every agent meets the
     same episodes by default, and reports of several runs merge into one, paired per episode,
     with run-level confidence intervals.
+
+    Only a privileged agent (``agent.privileged``: the scripted expert, the CompSynth planner), or
+    any agent with ``privileged=True``, gets the true state in its info (``PRIVILEGED_INFO``); the
+    stamp says which, and privileged results never merge with unprivileged ones.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    episodes = int_at_least("episodes", episodes, 1)
+    seed = int_at_least("seed", seed, 0)
+    if num_envs is not None:
+        int_at_least("num_envs", num_envs, 1)
     sp = load_split(split)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
+    privileged = is_privileged(agent) or bool(env_kwargs.pop("privileged", False))
+    check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
     run = run if run is not None else getattr(agent, "run_id", None)
     run = None if run is None else str(run)
     stamp = make_stamp(
         sp,
         resolved,
         agent,
+        privileged,
         phases=["train", "test"] if phase == "all" else [phase],
         seeds=[seed],
         episodes_per_task=episodes,
@@ -328,7 +368,18 @@ def evaluate(
         runs=[] if run is None else [run],
     )
     records = run_episodes(
-        agent, specs, episodes, seed, sp.digest, vectorization_mode, num_envs, progress, batched, run, **env_kwargs
+        agent,
+        specs,
+        episodes,
+        seed,
+        sp.digest,
+        vectorization_mode,
+        num_envs,
+        progress,
+        batched,
+        run,
+        privileged,
+        **env_kwargs,
     )
     return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
 
@@ -358,10 +409,15 @@ def evaluate_adaptation(
         raise ValueError(f"budgets must be increasing non-negative step counts, got {list(budgets)}")
     if not budgets or budgets[0] != 0:
         budgets = [0, *budgets]
+    episodes = int_at_least("episodes", episodes, 1)
+    seed = int_at_least("seed", seed, 0)
     sp = load_split(split)
     specs = _phase_tasks(sp, "test", tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     base = as_agent(agent, seed=seed, env_kwargs=resolved)
+    privileged = is_privileged(base) or bool(env_kwargs.pop("privileged", False))
+    adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
+    check_env_kwargs(specs[0], adapt_env_kwargs)
     adapted = hasattr(base, "adapt")
     plan = budgets if adapted else [0]
     bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
@@ -372,7 +428,7 @@ def evaluate_adaptation(
             done_steps, rows = 0, []
             for budget in plan:
                 if budget > done_steps:
-                    env = make(spec.name, **env_kwargs)
+                    env = make(spec.name, **adapt_env_kwargs)
                     # seeded, and apart from every evaluation episode's seed: reproducible curves
                     env.reset(seed=episode_seed(sp.digest, f"adapt|{spec.name}", budget, seed))
                     try:
@@ -380,10 +436,12 @@ def evaluate_adaptation(
                     finally:
                         env.close()
                     done_steps = budget
-                records = run_episodes(learner, [spec], episodes, seed, sp.digest, progress=bar, **env_kwargs)
+                records = run_episodes(
+                    learner, [spec], episodes, seed, sp.digest, progress=bar, privileged=privileged, **env_kwargs
+                )
                 rows.append(curve_point(budget, records))
             curves[spec.name] = rows
     finally:
         bar.close()
-    stamp = make_stamp(sp, resolved, base, phases=["test"], seeds=[seed], episodes_per_task=episodes)
+    stamp = make_stamp(sp, resolved, base, privileged, phases=["test"], seeds=[seed], episodes_per_task=episodes)
     return AdaptationReport(_split_info(sp, specs), budgets, curves, adapted, stamp)

@@ -108,12 +108,16 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     return (lo, hi)
 
 
-def _ci(samples: np.ndarray) -> tuple[float, float]:
+def percentile_ci(samples: np.ndarray) -> tuple[float, float]:
+    """The 95% percentile interval of bootstrap ``samples`` (non-finite ones left out; NaNs if none is left)."""
     samples = samples[np.isfinite(samples)]
     if samples.size == 0:
         return (math.nan, math.nan)
     lo, hi = np.percentile(samples, [2.5, 97.5])
     return (float(lo), float(hi))
+
+
+_ci = percentile_ci
 
 
 def _bootstrap_task_rates(scores: dict[str, np.ndarray], salt: int) -> dict[str, np.ndarray]:
@@ -221,7 +225,15 @@ class Report:
     def _raw(self, e: EpisodeRecord) -> float:
         return float(e.success) if self.raw_metric == "success" else float(e.episode_return)
 
-    def _cells(self) -> dict[str, dict[str, np.ndarray]]:
+    def episode_score(self, e: EpisodeRecord) -> float:
+        """One episode's score under :attr:`metric`: its success (0/1), return, or normalized return."""
+        value = self._raw(e)
+        if self.references:
+            low, high = self.references["random"]["per_task"][e.task], self.references["planner"]["per_task"][e.task]
+            value = (value - low) / (high - low)
+        return value
+
+    def cells(self) -> dict[str, dict[str, np.ndarray]]:
         """``{task: {run: episode scores}}``, runs in sorted order, episodes in (seed, episode) order."""
         out: dict[str, dict[str, list[float]]] = {}
         for e in sorted(self.episodes, key=lambda e: (e.run or "", e.seed, e.episode)):
@@ -234,18 +246,18 @@ class Report:
 
     def _scores(self) -> dict[str, np.ndarray]:
         """Each task's score: the mean over runs of each run's mean (``{task: scalar array}``)."""
-        return {t: np.asarray(np.mean([v.mean() for v in runs.values()])) for t, runs in self._cells().items()}
+        return {t: np.asarray(np.mean([v.mean() for v in runs.values()])) for t, runs in self.cells().items()}
 
     def score_matrix(self, tasks: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """Each run's mean score on each task, ``{task: (runs,)}`` (rliable's runs x tasks matrix, by task)."""
-        cells = self._cells()
+        cells = self.cells()
         return {t: np.array([v.mean() for v in cells[t].values()]) for t in (tasks or self.tasks)}
 
     # ------------------------------------------------------------------------ summaries
     def per_task(self) -> dict[str, dict[str, Any]]:
         """For each task: kind, ``score`` (the :attr:`metric`'s value) with its 95% CI ``ci``, success
         rate (``None`` where not applicable), mean return, episodes and mean steps to success."""
-        cells = self._cells()
+        cells = self.cells()
         boot = stratified_bootstrap(cells, salt=0)
         with_success = self.raw_metric == "success"
         out = {}
@@ -314,7 +326,7 @@ class Report:
         mean / train's; not given for returns, whose sign is arbitrary), each with its CI; resamples
         whose train mean is <= 0 have no ratio (``ratio_undefined_fraction``).
         """
-        boot = stratified_bootstrap(self._cells(), salt=1)
+        boot = stratified_bootstrap(self.cells(), salt=1)
         matrix = self.score_matrix()
         out: dict[str, Any] = {}
         means_boot: dict[str, np.ndarray] = {}
@@ -591,7 +603,16 @@ class Report:
             "IQM: rliable's, the 25% trimmed mean of the runs x tasks scores; gap: a test kind's mean minus (and "
             "over) train's",
             f"privileged: {'yes, the agent read the true state' if self.stamp.get('privileged') else 'no'}",
+            *self._variation_note(),
         ]
+
+    def _variation_note(self) -> list[str]:
+        variations = (self.stamp.get("env_kwargs") or {}).get("variations")
+        if self.split.get("family", "metaworld") != "metaworld" or variations is None:
+            return []
+        if variations == "metaworld":
+            return ["goal variations: Meta-World's 50 pre-sampled ones per task (episode i: variation i % 50)"]
+        return ["goal variations: continuous, a fresh one drawn from each episode's seed"]
 
 
 def curve_point(budget: int, records: Sequence[EpisodeRecord]) -> dict[str, Any]:

@@ -215,6 +215,11 @@ def parse_split(data: Any, source: str = "<split>") -> Split:
         else:
             if not novel:
                 problems.append(f"task {task!r}: a novel task must name its novel token, e.g. novel: {{verb: ...}}")
+            elif len(novel) > 1:
+                problems.append(
+                    f"task {task!r}: a novel task holds one novel token, this one names {len(novel)} ({novel}): "
+                    "test one unseen token at a time"
+                )
             for c, tok in novel.items():
                 if c not in tokens:
                     problems.append(f"task {task!r}: novel component {c!r} is not one of {', '.join(tokens)}")
