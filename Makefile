@@ -8,8 +8,15 @@ PYTEST_WORKERS ?= 2
 setup:
 	@bash scripts/setup.sh
 
+# the agent part of the demo: WM3C learns CompSynth's control task (24 tasks at once, a few CPU minutes)
+DEMO_ENV := --env process_seed=2 --env "process_config={action_strength: 2.0}"
+
 demo: setup
 	$(VENV)/bin/compenv demo --out results/demo
+	rm -rf results/demo/wm3c
+	$(VENV)/bin/wm3c train --split synthetic --preset control --steps 6000 --set eval_every=2000 $(DEMO_ENV) \
+		--out results/demo/wm3c
+	$(VENV)/bin/wm3c plot results/demo/wm3c --out results/demo/wm3c/curves.png
 
 test: setup
 	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q

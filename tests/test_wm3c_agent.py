@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,7 +35,10 @@ def _parts(overrides=(), n_tasks=2, task="synth-000", **env_kwargs):
 
 def _wm3c(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "agents.wm3c.cli", *args], capture_output=True, text=True, timeout=600,
+        [sys.executable, "-m", "agents.wm3c.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
         env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
 
@@ -72,8 +74,14 @@ def _episode(task: int, ep: int, length: int = 11, frame=(4, 4, 3)) -> Episode:
     obs = np.zeros((length, *frame), np.uint8)
     obs[..., 0] = ep
     obs[:, 0, 0, 1] = np.arange(length)
-    return Episode(obs, np.zeros((length, 2), np.float32), np.zeros(length, np.float32), np.ones(length, np.uint8),
-                   task, np.array([task, 0]))
+    return Episode(
+        obs,
+        np.zeros((length, 2), np.float32),
+        np.zeros(length, np.float32),
+        np.ones(length, np.uint8),
+        task,
+        np.array([task, 0]),
+    )
 
 
 def test_replay_windows_stay_inside_one_episode_and_tasks_are_balanced():
@@ -172,8 +180,21 @@ def test_unfactorized_baselines_with_and_without_token_conditioning():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("wm3c") / "run"
-    done = _wm3c("train", "--split", "synthetic", "--tasks", TWO, "--preset", "tiny", "--steps", "300",
-                 *sum((["--set", o] for o in [*TINY, "eval_every=150"]), []), "--out", str(out), "--no-progress")
+    done = _wm3c(
+        "train",
+        "--split",
+        "synthetic",
+        "--tasks",
+        TWO,
+        "--preset",
+        "tiny",
+        "--steps",
+        "300",
+        *sum((["--set", o] for o in [*TINY, "eval_every=150"]), []),
+        "--out",
+        str(out),
+        "--no-progress",
+    )
     assert done.returncode == 0, done.stderr
     return out
 
@@ -195,8 +216,24 @@ def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     from compenv.cli import main
 
     out = tmp_path / "report.json"
-    assert main(["eval", "--agent", f"wm3c:{tiny_run}", "--split", "synthetic", "--phase", "test",
-                 "--episodes", "1", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--agent",
+                f"wm3c:{tiny_run}",
+                "--split",
+                "synthetic",
+                "--phase",
+                "test",
+                "--episodes",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = compenv.Report.from_json(out)
     assert len(report.tasks) == 3 and "wm3c(" in report.stamp["agent"]
     assert "zero_shot=map" in report.stamp["agent"]
@@ -257,10 +294,27 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
 
 def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
-    args = ["train", "--split", "synthetic", "--tasks", TWO, "--preset", "tiny", "--steps", "1200",
-            *sum((["--set", o] for o in TINY), []), "--out", str(out), "--no-progress"]
-    proc = subprocess.Popen([sys.executable, "-m", "agents.wm3c.cli", *args], env={**os.environ, "OMP_NUM_THREADS": "1"},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = [
+        "train",
+        "--split",
+        "synthetic",
+        "--tasks",
+        TWO,
+        "--preset",
+        "tiny",
+        "--steps",
+        "1200",
+        *sum((["--set", o] for o in TINY), []),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agents.wm3c.cli", *args],
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ckpt = out / "checkpoint.pt"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
@@ -282,3 +336,36 @@ def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     assert payload["extra"]["episodes"] >= 20  # 50-step episodes on two tasks: 24 without the kill
     steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 1200
+
+
+def test_intervene_on_a_trained_pixel_run(tmp_path):
+    out = tmp_path / "pix"
+    done = _wm3c(
+        "train",
+        "--split",
+        "wm3c",
+        "--tasks",
+        "button-press,door-close",
+        "--preset",
+        "tiny",
+        "--steps",
+        "120",
+        "--env",
+        "size=16",
+        "--set",
+        "eval_every=0",
+        "--set",
+        "prefill=40",
+        "--out",
+        str(out),
+        "--no-progress",
+    )
+    assert done.returncode == 0, done.stderr
+    payload = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert payload["extra"]["meta"]["env_kwargs"] == {"size": 16}
+    from agents.wm3c.pixels import intervene
+
+    result = intervene(str(out), "button-press", "door-close", str(tmp_path / "grid.png"))
+    change = result["mean_abs_pixel_change"]
+    assert change["original"] == 0.0 and change["object swapped"] > 0 and change["verb swapped"] > 0
+    assert (tmp_path / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

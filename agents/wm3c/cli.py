@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="wm3c", help="Meta-World split whose train tasks are collected (default wm3c)")
     p.add_argument("--episodes", type=int, default=None, help="episodes to collect (same as --set episodes=N)")
     p = sub.add_parser("intervene", help="swap the verb / object latents of two tasks and decode (image grid)")
-    p.add_argument("run", help="a `wm3c pretrain` run folder")
+    p.add_argument("run", help="a `wm3c train` (pixels) or `wm3c pretrain` run folder")
     p.add_argument("task_a")
     p.add_argument("task_b")
     p.add_argument("--out", default=None, help="PNG path (default: in the run folder)")

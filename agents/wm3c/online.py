@@ -253,15 +253,16 @@ def train(
     env_kwargs = dict(env_kwargs or {})
     config = config_to_dict(cfg)
     meta = {"split": sp.name, "split_digest": sp.digest, "tasks": [s.name for s in specs], "env_kwargs": env_kwargs}
-    run = RunDir.create(out, agent=AGENT, config=config, resume=resume, ignore_keys=RESUMABLE_KEYS)
-    _write_meta(run, meta, resume)
     vec = compenv.make_task_vec(
         specs, vectorization_mode, vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}, **env_kwargs
     )
     try:
+        # the env settings and the config must fit each other before a run folder is made
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
+        run = RunDir.create(out, agent=AGENT, config=config, resume=resume, ignore_keys=RESUMABLE_KEYS)
+        _write_meta(run, meta, resume)
         replay = EpisodeReplay(cfg.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])
         loop = OnlineLoop(cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.seed, cfg.prefill)

@@ -30,9 +30,17 @@ from agents.wm3c.train import AGENT, RESUMABLE_KEYS, Sequences, fit, load_model
 from agents.wm3c.world_model import State, WorldModel
 from compenv.io import atomic_write_bytes, atomic_write_text
 
-ACTION_DIM = 4
-
 __all__ = ["collect", "intervene", "pretrain"]
+
+
+def env_facts(task: str, **env_kwargs: Any) -> dict[str, int]:
+    """What the model and the run record need to know of the suite's env, read from the env itself:
+    the action size and the simulator steps per agent step (``action_repeat``)."""
+    env = compenv.make(task, obs_mode="state", **env_kwargs)
+    try:
+        return {"action_dim": int(env.action_space.shape[0]), "action_repeat": int(env.unwrapped.action_repeat)}
+    finally:
+        env.close()
 
 
 def collect(
@@ -60,7 +68,7 @@ def collect(
                     break
             while len(frames) < length:  # an episode shorter than `length` (not the case at <= 250): repeat
                 frames.append(frames[-1])
-                actions.append(np.zeros(ACTION_DIM, np.float32))
+                actions.append(np.zeros(env.action_space.shape, np.float32))
                 rewards.append(0.0)
             obs_all.append(np.stack(frames))
             act_all.append(np.stack(actions))
@@ -80,7 +88,7 @@ def collect(
 def to_sequences(data: dict[str, np.ndarray], task_index: dict[str, int]) -> Sequences:
     """Collected episodes in the model's convention (``prev_action`` zero at the first step)."""
     e, t = data["obs"].shape[:2]
-    prev_action = torch.zeros(e, t, ACTION_DIM)
+    prev_action = torch.zeros(e, t, data["actions"].shape[-1])
     prev_action[:, 1:] = torch.as_tensor(data["actions"])
     reward = torch.zeros(e, t)
     reward[:, 1:] = torch.as_tensor(data["rewards"])
@@ -100,7 +108,8 @@ def _model_for(cfg: WM3CConfig, split: compenv.Split) -> tuple[WorldModel, dict[
     tasks = [t.name for t in split.tasks("train")] + [t.name for t in split.tasks("test")]
     index = {name: i for i, name in enumerate(tasks)}  # test tasks get rows too (trained at adaptation)
     shape = (cfg.image_size, cfg.image_size, 3)
-    return WorldModel(cfg, shape, ACTION_DIM, len(tasks), family.nvec.tolist()).to(cfg.device), index
+    action_dim = env_facts(tasks[0])["action_dim"]
+    return WorldModel(cfg, shape, action_dim, len(tasks), family.nvec.tolist()).to(cfg.device), index
 
 
 def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = False, progress: bool = True):
@@ -121,7 +130,9 @@ def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = Fals
         np.savez_compressed(buffer, **data)
         atomic_write_bytes(data_file, buffer.getvalue())
     model, index = _model_for(cfg, sp)
-    atomic_write_text(run.path / "split.json", json.dumps({"split": sp.name, "task_index": index}) + "\n")
+    # the env the episodes came from: collect makes it with the suite's default action_repeat
+    meta = {"split": sp.name, "task_index": index, "action_repeat": env_facts(sp.train[0])["action_repeat"]}
+    atomic_write_text(run.path / "split.json", json.dumps(meta) + "\n")
     metrics = fit(model, to_sequences(data, index), cfg, run, resume=resume, progress=progress)
     keys = ("loss/total", "loss/rep", "loss/obs", "loss/reward", "loss/trans", "loss/mi", "loss/spar")
     plot_curves(run.metrics(), run.plots_dir / "losses.png", keys=keys)
@@ -140,20 +151,31 @@ def intervene(run_dir: str, task_a: str, task_b: str, out: str | None = None, co
     cfg = config_from_dict(WM3CConfig, run.config())
     if not cfg.factorized:
         raise ValueError("intervene swaps components: the run must be factorized (factorized=true)")
-    info = json.loads((run.path / "split.json").read_text())
-    sp = compenv.load_split(info["split"])
-    model, index = _model_for(cfg, sp)
-    load_model(run.checkpoint_path, model, cfg)
+    if (run.path / "train.json").exists():  # a `wm3c train` run (the agent, trained online)
+        from agents.wm3c.agent import load_agent
+
+        agent = load_agent(run.path)
+        model, sp = agent.model, compenv.load_split(agent.train_meta["split"])
+        index = {name: i for i, name in enumerate(agent.tasks)}
+        env_kwargs = dict(agent.train_meta["env_kwargs"])
+    else:  # a `wm3c pretrain` run (offline)
+        info = json.loads((run.path / "split.json").read_text())
+        sp = compenv.load_split(info["split"])
+        model, index = _model_for(cfg, sp)
+        load_model(run.checkpoint_path, model, cfg)
+        env_kwargs = {"size": cfg.image_size}
+    if cfg.encoder != "cnn":
+        raise ValueError(f"intervene decodes images: the run must observe pixels (encoder cnn), not {cfg.encoder!r}")
     model.eval()
     specs = [compenv.get_task(t) for t in (task_a, task_b)]
     for spec in specs:
         if spec.name not in index:
             raise ValueError(f"task {spec.name!r} is not in split {sp.name!r}; known: {', '.join(index)}")
     rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1, 1, (context, ACTION_DIM)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (context, model.action_dim)).astype(np.float32)
     frames = []
     for spec in specs:
-        env = compenv.make(spec.name, size=cfg.image_size)
+        env = compenv.make(spec.name, **env_kwargs)
         obs, _ = env.reset(seed=seed)
         seq = [obs]
         for a in actions[:-1]:
@@ -162,7 +184,7 @@ def intervene(run_dir: str, task_a: str, task_b: str, out: str | None = None, co
         env.close()
         frames.append(np.stack(seq))
     obs = torch.as_tensor(np.stack(frames))
-    prev_action = torch.zeros(2, context, ACTION_DIM)
+    prev_action = torch.zeros(2, context, model.action_dim)
     prev_action[:, 1:] = torch.as_tensor(actions[:-1])
     is_first = torch.zeros(2, context)
     is_first[:, 0] = 1

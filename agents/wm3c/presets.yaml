@@ -188,3 +188,38 @@ control:
   eval_episodes_per_task: 5
   checkpoint_every: 12000
   log_every: 1200
+
+# `state`: Meta-World from the 39-float state vector on this CPU (wm3c train --env obs_mode=state),
+# a few train tasks at once: MLP encoder, a small latent and actor-critic.
+state:
+  base: paper
+  encoder: mlp
+  deter: 64
+  stoch: 8
+  classes: 8
+  hidden: 128
+  units: 128
+  layers: 2
+  task_dim: 16
+  token_dim: 16
+  mine_hidden: 64
+  actor_layers: 2
+  actor_units: 128
+  batch_size: 16
+  batch_length: 32
+  lr: 3.0e-4
+  actor_lr: 1.0e-4
+  critic_lr: 1.0e-4
+  train_ratio: 64
+  imag_starts: 256
+  prefill: 2000
+  steps: 40000
+  sparsity_warmup: 2000
+  mine_maximize_after: 1000
+  mine_minimize_after: 1000
+  mi_anneal_steps: 1000
+  replay_capacity: 500000
+  eval_every: 4000
+  eval_episodes_per_task: 5
+  checkpoint_every: 4000
+  log_every: 1000
