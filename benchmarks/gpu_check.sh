@@ -86,9 +86,11 @@ print(f"python {sys.version.split()[0]}, torch {torch.__version__}, cuda availab
 if device == "cuda":
     assert torch.cuda.is_available(), "torch sees no GPU"
     print("gpu:", torch.cuda.get_device_name(0))
+import importlib.metadata
 import gymnasium, metaworld, mujoco
 import compenv
-print(f"gymnasium {gymnasium.__version__}, mujoco {mujoco.__version__}, metaworld {getattr(metaworld, '__version__', '?')}")
+versions = {name: importlib.metadata.version(name) for name in ("gymnasium", "metaworld", "mujoco")}
+print(", ".join(f"{k} {v}" for k, v in versions.items()), f"MUJOCO_GL={__import__('os').environ.get('MUJOCO_GL')}")
 size = int(sys.argv[2])
 env = gymnasium.make(compenv.get_task("button-press").env_id, size=size)
 obs, _ = env.reset(seed=0)
