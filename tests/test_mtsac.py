@@ -216,7 +216,7 @@ def test_adapt_follows_the_env_seed_not_the_config_seed(run_dir):
         finally:
             env.close()
         replay = learner._adapt_model.replay_buffer
-        runs.append((replay.pixels[:4, 0].copy(), replay.actions[:4, 0].copy()))
+        runs.append((replay.observations[:4, 0].copy(), replay.actions[:4, 0].copy()))
     (frames1, actions1), (frames1b, actions1b), (frames2, actions2) = runs
     assert np.array_equal(frames1, frames1b) and np.array_equal(actions1, actions1b)
     assert not np.array_equal(frames1[0], frames2[0]), "the env was reset with another seed than the protocol's"
