@@ -222,3 +222,23 @@ def test_mine_estimator_loss_uses_a_moving_average_of_the_marginal_term():
     frozen.sum().backward()
     assert x.grad is not None and x.grad.abs().sum() > 0
     assert all(p.grad is None for p in mine.parameters())
+
+
+def test_cosine_schedule_between_any_two_values():
+    from agents.wm3c.masks import cosine_schedule
+
+    assert cosine_schedule(0, 1, 0.2, 1.0) == pytest.approx(0.2)  # a one-step schedule still starts at start
+    assert cosine_schedule(1, 1, 0.2, 1.0) == pytest.approx(1.0)
+    assert cosine_schedule(50, 100, 0.2, 1.0) == pytest.approx(0.6)  # rising, half way: the midpoint
+    # falling from 2 to 0.5, a quarter of the way: 0.5 + 0.75 (1 + cos(pi / 4))
+    assert cosine_schedule(25, 100, 2.0, 0.5) == pytest.approx(0.5 + 0.75 * (1 + math.cos(math.pi / 4)))
+    assert cosine_schedule(10, 100, 0.3, 0.3) == pytest.approx(0.3)
+
+
+def test_a_gate_exactly_at_zero_is_closed_and_counted_as_closed():
+    from agents.wm3c.masks import GatedMask
+
+    mask = GatedMask(2, gate_init=-1.0)
+    out, l1, ratio = mask(torch.tensor([[1.0, 3.0]]))  # pre-gate: exactly 0, and 2
+    torch.testing.assert_close(out, torch.tensor([[0.0, 3.0]]))
+    assert ratio.item() == pytest.approx(0.5) and l1.item() == pytest.approx(1.0)
