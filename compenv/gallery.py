@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import math
 import os
 from collections.abc import Sequence
@@ -44,13 +43,9 @@ def render_grid(
 
     ``kinds`` (task -> "train"/"recombination"/"novel") colours the labels when given.
     """
-    import matplotlib
+    from compenv.io import pyplot, write_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from compenv.io import atomic_write_bytes
-
+    plt = pyplot()
     specs = [get_task(t) for t in tasks]
     frames = first_frames(specs, size=size, seed=seed, progress=progress, **env_kwargs)
     columns = max(1, min(columns, len(specs)))
@@ -66,10 +61,7 @@ def render_grid(
         label = f"{spec.name}\n({tokens})" + (f"\n{kind}" if kind else "")
         ax.set_title(label, fontsize=7, color=colours.get(kind, "black"))
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return write_png(fig, path, dpi=100)
 
 
 def record_video(

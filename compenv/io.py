@@ -1,16 +1,19 @@
 """Atomic file writes: a result file is either the old one or the whole new one, never half.
 
 The one home of the file utilities that the suite and the agents share (``from compenv.io import
-atomic_write_text``); they are not among the suite's top-level names.
+atomic_write_text``), figures written as PNG included (:func:`pyplot`, :func:`write_png`); they
+are not among the suite's top-level names.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 def _read_umask() -> int:
@@ -66,3 +69,24 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the file backend (Agg): figures are written, never shown.
+
+    The one place that picks the backend; import pyplot through it before making a figure.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)  # force=False: never fails, whatever backend was chosen before
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_png(fig: Any, path: str | os.PathLike, dpi: int = 110, **savefig_kwargs: Any) -> Path:
+    """Save ``fig`` as a PNG file at ``path`` atomically (see :func:`atomic_write_bytes`) and close it."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, **savefig_kwargs)
+    pyplot().close(fig)
+    return atomic_write_bytes(path, buffer.getvalue())

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from compenv.io import atomic_write_bytes
+from compenv.io import pyplot, write_png
 
 __all__ = ["plot_curves"]
 
@@ -25,11 +24,9 @@ def plot_curves(
     Keys that no row holds are left out (a run logs only the terms its switches turn on).
     ``smooth`` > 1 overlays a moving average of that many points over the raw curve.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    plt = pyplot()
 
     if keys is None:
         keys = sorted({k for r in rows for k in r} - {"step"})
@@ -56,7 +53,4 @@ def plot_curves(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buffer.getvalue())
+    return write_png(fig, path, dpi=110)

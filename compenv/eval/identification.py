@@ -19,7 +19,6 @@ knows about any agent: it takes arrays.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -30,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from compenv._checks import int_at_least
-from compenv.io import atomic_write_bytes, atomic_write_text
+from compenv.eval.tables import markdown_table
+from compenv.io import atomic_write_text, pyplot, write_png
 
 DEFAULT_FIT_SIZE = 2000
 DEFAULT_EVAL_SIZE = 1000
@@ -157,43 +157,39 @@ def _r2(y: np.ndarray, pred: np.ndarray) -> float:
 
 # ------------------------------------------------------------------------------------ results
 def _format_table(corner: str, rows: Sequence[str], columns: Sequence[str], values: np.ndarray) -> str:
-    cells = [[corner, *columns]] + [[r, *(f"{v:.3f}" for v in row)] for r, row in zip(rows, values, strict=True)]
-    widths = [max(len(c[i]) for c in cells) for i in range(len(cells[0]))]
-    lines = [
-        "| "
-        + " | ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(line, widths, strict=True)))
-        + " |"
-        for line in cells
-    ]
-    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return "\n".join(lines)
+    body = [[r, *(f"{v:.3f}" for v in row)] for r, row in zip(rows, values, strict=True)]
+    return markdown_table([corner, *columns], body, aligned=True)
 
 
 def _save_png(fig: Any, path: str | os.PathLike) -> Path:
-    import matplotlib.pyplot as plt
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return atomic_write_bytes(path, buffer.getvalue())
+    return write_png(fig, path, dpi=120, bbox_inches="tight")
 
 
 def _figure(width: float, height: float):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)  # no display needed; keeps a backend already chosen
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(figsize=(width, height))
+    return pyplot().subplots(figsize=(width, height))
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
 class _Result:
+    """What both results hold: the R^2 matrix and its blocks, and the regressor's search and fit settings."""
+
     KIND = ""
+
+    matrix: np.ndarray
+    estimated: tuple[str, ...]
+    true: tuple[str, ...]
+    fit_size: int
+    cv: int
+    alphas: tuple[float, ...]
+    gamma_scales: tuple[float, ...]
+    seed: int
+    best_params: dict[str, dict[str, float]] = field(default_factory=dict)
+    label: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """The result as JSON-serializable values."""
         out = {"kind": self.KIND}
-        for f in self.__dataclass_fields__:  # type: ignore[attr-defined]
+        for f in self.__dataclass_fields__:
             value = getattr(self, f)
             out[f] = value.tolist() if isinstance(value, np.ndarray) else value
         return json.loads(json.dumps(out))  # tuples -> lists, and a check that it serializes
@@ -207,7 +203,7 @@ class _Result:
         """The result back from :meth:`to_dict`'s output."""
         if data.get("kind") != cls.KIND:
             raise ValueError(f"not a {cls.KIND} result: kind is {data.get('kind')!r}")
-        fields = cls.__dataclass_fields__  # type: ignore[attr-defined]
+        fields = cls.__dataclass_fields__
         unknown = sorted(set(data) - set(fields) - {"kind"})
         if unknown:
             raise ValueError(f"unknown keys {unknown} in a {cls.KIND} result; allowed: {', '.join(fields)}")
@@ -227,7 +223,7 @@ class _Result:
     @property
     def _label_suffix(self) -> str:
         """`` (label)`` for titles, or nothing without a label."""
-        return f" ({self.label})" if self.label else ""  # type: ignore[attr-defined]
+        return f" ({self.label})" if self.label else ""
 
     def __str__(self) -> str:
         return self.table()
@@ -236,7 +232,7 @@ class _Result:
         raise NotImplementedError
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class BlockR2(_Result):
     """The result of :func:`block_r2`.
 
@@ -247,18 +243,8 @@ class BlockR2(_Result):
 
     KIND = "block_r2"
 
-    matrix: np.ndarray
-    estimated: tuple[str, ...]
-    true: tuple[str, ...]
     n_samples: int
-    fit_size: int
     eval_size: int
-    cv: int
-    alphas: tuple[float, ...]
-    gamma_scales: tuple[float, ...]
-    seed: int
-    best_params: dict[str, dict[str, float]] = field(default_factory=dict)
-    label: str = ""
     #: whether fit/eval sets and CV folds kept groups (episodes) whole
     grouped: bool = False
 
@@ -325,25 +311,15 @@ class BlockR2(_Result):
         return _save_png(fig, path) if path is not None else fig
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class ImaginationR2(_Result):
     """The result of :func:`imagination_r2`: ``matrix[i, h]`` is the R^2 of pair ``i`` at horizon step ``h``."""
 
     KIND = "imagination_r2"
 
-    matrix: np.ndarray
-    estimated: tuple[str, ...]
-    true: tuple[str, ...]
     horizon: int
     episodes: int
     n_fit_samples: int
-    fit_size: int
-    cv: int
-    alphas: tuple[float, ...]
-    gamma_scales: tuple[float, ...]
-    seed: int
-    best_params: dict[str, dict[str, float]] = field(default_factory=dict)
-    label: str = ""
 
     @property
     def mean(self) -> np.ndarray:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import math
 import os
 from pathlib import Path
@@ -11,27 +10,12 @@ from typing import Any
 import numpy as np
 
 from compenv.eval.report import GROUPS, Report
-from compenv.io import atomic_write_bytes, atomic_write_text
+from compenv.eval.tables import markdown_table
+from compenv.io import atomic_write_text, pyplot, write_png
 from compenv.tasks.catalog import get_family
 
 KIND_COLOURS = {"train": "tab:gray", "recombination": "tab:blue", "novel": "tab:red"}
 KIND_MARKS = {"train": "T", "recombination": "R", "novel": "N"}
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _axis_label(report: Report) -> str:
@@ -41,7 +25,7 @@ def _axis_label(report: Report) -> str:
 def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
     """Verb x object grid of the score (success, return or normalized score); each evaluated cell marked
     T (train), R (recombination) or N (novel); hatched cells are combinations that the split does not evaluate."""
-    plt = _pyplot()
+    plt = pyplot()
     family = get_family(report.split.get("family", "metaworld"))
     comps = list(family.components)
     if len(comps) != 2:
@@ -92,12 +76,12 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
         fontsize=8,
     )
     fig.colorbar(image, ax=ax, fraction=0.03, label=_axis_label(report))
-    return _save(fig, Path(path))
+    return write_png(fig, path, dpi=110, bbox_inches="tight")
 
 
 def task_bars(report: Report, path: str | os.PathLike) -> Path:
     """The score (success rate, mean return or normalized score) per task with its 95% CI, coloured by kind."""
-    plt = _pyplot()
+    plt = pyplot()
     per_task = report.per_task()
     order = sorted(per_task, key=lambda t: (GROUPS.index(per_task[t]["kind"]), t))
     values = np.array([per_task[t]["score"] for t in order])
@@ -119,12 +103,12 @@ def task_bars(report: Report, path: str | os.PathLike) -> Path:
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for k, c in KIND_COLOURS.items()]
     ax.legend(handles, list(KIND_COLOURS), fontsize=7, loc="upper right")
     ax.set_title(f"{report.stamp.get('agent', 'agent')} on {report.split['name']}", fontsize=9)
-    return _save(fig, Path(path))
+    return write_png(fig, path, dpi=110, bbox_inches="tight")
 
 
 def token_bars(report: Report, path: str | os.PathLike) -> Path:
     """The score of the train tasks vs the test tasks containing each token, one panel per component."""
-    plt = _pyplot()
+    plt = pyplot()
     per_token = report.per_token()
     label = report.metric_label
     fig, axes = plt.subplots(len(per_token), 1, figsize=(9, 2.8 * len(per_token)), squeeze=False)
@@ -146,11 +130,15 @@ def token_bars(report: Report, path: str | os.PathLike) -> Path:
         ax.set_ylabel(f"{label} ({comp})")
         ax.legend(fontsize=7)
     fig.suptitle(f"train vs test {label} of the tasks containing each token ('-': no such task)", fontsize=9)
-    return _save(fig, Path(path))
+    return write_png(fig, path, dpi=110, bbox_inches="tight")
 
 
 def _fmt(x: Any) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
+
+
+def _ci(interval: Any) -> str:
+    return f"[{_fmt(interval[0])}, {_fmt(interval[1])}]"
 
 
 def markdown(report: Report, images: dict[str, str]) -> str:
@@ -173,53 +161,37 @@ def markdown(report: Report, images: dict[str, str]) -> str:
     if report.references:
         for role, ref in report.references.items():
             lines.append(f"- {role} reference: {ref['agent']} (seeds {ref['seeds']}; {ref.get('source') or 'no file'})")
+    groups = [
+        [g, a["tasks"], _fmt(a["mean"]), _ci(a["mean_ci"]), _fmt(a["iqm"]), _ci(a["iqm_ci"])]
+        for g, a in ((g, agg[g]) for g in (*GROUPS, "test") if g in agg)
+    ]
     lines += [
         "",
         f"## Aggregates ({_axis_label(report)} over tasks, 95% bootstrap CI)",
         "",
-        "| group | tasks | mean | mean CI | IQM | IQM CI |",
-        "|---|---|---|---|---|---|",
+        markdown_table(["group", "tasks", "mean", "mean CI", "IQM", "IQM CI"], groups),
     ]
-    for g in (*GROUPS, "test"):
-        if g in agg:
-            a = agg[g]
-            lines.append(
-                f"| {g} | {a['tasks']} | {_fmt(a['mean'])} | [{_fmt(a['mean_ci'][0])}, {_fmt(a['mean_ci'][1])}] "
-                f"| {_fmt(a['iqm'])} | [{_fmt(a['iqm_ci'][0])}, {_fmt(a['iqm_ci'][1])}] |"
-            )
     if "gap" in agg:
-        lines += ["", f"Compositional gap per test kind ({label}):", ""]
-        lines += [
-            "| kind | difference (kind - train) | 95% CI | ratio (kind / train) | 95% CI |",
-            "|---|---|---|---|---|",
+        gaps = [
+            [kind, _fmt(gap["difference"]), _ci(gap["difference_ci"]), _fmt(gap["ratio"]), _ci(gap["ratio_ci"])]
+            for kind, gap in agg["gap"].items()
         ]
-        for kind, gap in agg["gap"].items():
-            lines.append(
-                f"| {kind} | {_fmt(gap['difference'])} | [{_fmt(gap['difference_ci'][0])}, "
-                f"{_fmt(gap['difference_ci'][1])}] | {_fmt(gap['ratio'])} | [{_fmt(gap['ratio_ci'][0])}, "
-                f"{_fmt(gap['ratio_ci'][1])}] |"
-            )
-    lines += [
-        "",
-        "## Per task",
-        "",
-        f"| task | kind | {label} | 95% CI | mean return | episodes |",
-        "|---|---|---|---|---|---|",
+        header = ["kind", "difference (kind - train)", "95% CI", "ratio (kind / train)", "95% CI"]
+        lines += ["", f"Compositional gap per test kind ({label}):", "", markdown_table(header, gaps)]
+    tasks = [
+        [task, row["kind"], _fmt(row["score"]), _ci(row["ci"]), f"{row['mean_return']:.1f}", row["episodes"]]
+        for task, row in report.per_task().items()
     ]
-    for task, row in report.per_task().items():
-        lines.append(
-            f"| {task} | {row['kind']} | {_fmt(row['score'])} | [{_fmt(row['ci'][0])}, {_fmt(row['ci'][1])}] "
-            f"| {row['mean_return']:.1f} | {row['episodes']} |"
-        )
+    header = ["task", "kind", label, "95% CI", "mean return", "episodes"]
+    lines += ["", "## Per task", "", markdown_table(header, tasks)]
     lines += ["", f"## Per token ({label} of the train / test tasks containing it)", ""]
     for comp, toks in report.per_token().items():
-        lines += [f"| {comp} | train {label} | train tasks | test {label} | test tasks |", "|---|---|---|---|---|"]
-        for tok, c in toks.items():
-            lines.append(
-                f"| {tok} | {_fmt(c[f'train_{label}'])} | {c['train_tasks']} | {_fmt(c[f'test_{label}'])} "
-                f"| {c['test_tasks']} |"
-            )
-        lines.append("")
+        header = [comp, f"train {label}", "train tasks", f"test {label}", "test tasks"]
+        body = [
+            [tok, _fmt(c[f"train_{label}"]), c["train_tasks"], _fmt(c[f"test_{label}"]), c["test_tasks"]]
+            for tok, c in toks.items()
+        ]
+        lines += [markdown_table(header, body), ""]
     lines += ["## Plots", ""] + [f"![{name}]({file})" for name, file in images.items()]
     return "\n".join(lines) + "\n"
 
