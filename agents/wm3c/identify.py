@@ -179,17 +179,22 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     family = compenv.get_family(split.family)
     train_tasks = [t.name for t in split.tasks("train")]
     task_index = {name: i for i, name in enumerate(train_tasks)}
-    n_actions = synthetic.N_ACTIONS
+    # what the model's shapes need, read from the env: its action count, observation shape, latent components
+    probe = compenv.make(train_tasks[0])
+    try:
+        n_actions, obs_shape = int(probe.action_space.n), tuple(probe.observation_space.shape)
+        names = tuple(probe.unwrapped.component_slices)
+    finally:
+        probe.close()
     train_ro = synthetic.rollouts(SPLIT, "train", cfg.episodes, cfg.episode_length, seed=cfg.seed)
     eval_ro = synthetic.rollouts(SPLIT, "train", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 10_000)
     test_ro = synthetic.rollouts(SPLIT, "test", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 20_000)
     normalizer = observation_normalizer(train_ro.observations, cfg.obs_normalize)
     save_observation_normalizer(run.path / NORMALIZER_FILE, cfg.obs_normalize, normalizer)
     data = rollouts_to_sequences(train_ro, task_index, n_actions, normalizer)
-    model = WorldModel(cfg, (synthetic.OBS_DIM,), n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
+    model = WorldModel(cfg, obs_shape, n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
     fit(model, data, cfg, run, resume=resume, progress=progress)
 
-    names = synthetic.COMPONENTS
     eval_data = rollouts_to_sequences(eval_ro, task_index, n_actions, normalizer)
     test_data = rollouts_to_sequences(test_ro, task_index, n_actions, normalizer)
     true = eval_ro.blocks()
