@@ -215,7 +215,7 @@ def parse_split(data: Any, source: str = "<split>") -> Split:
         else:
             if not novel:
                 problems.append(f"task {task!r}: a novel task must name its novel token, e.g. novel: {{verb: ...}}")
-            elif len(novel) > 1:
+            elif len([c for c in novel if c in tokens]) > 1:
                 problems.append(
                     f"task {task!r}: a novel task holds one novel token, this one names {len(novel)} ({novel}): "
                     "test one unseen token at a time"
