@@ -137,9 +137,9 @@ class Behavior(nn.Module):
         }
 
     @staticmethod
-    def policy_features(model: WorldModel, state: State, task: torch.Tensor, token_ids: torch.Tensor):
+    def policy_features(model: WorldModel, state: State, task: torch.Tensor, token_ids: torch.Tensor, z=None):
         """What actor and critic read: the reward head's input (``m_r * h``, stochastic part, ``z``)."""
-        feats, _ = model.features(state, task, token_ids, heads=("reward",))
+        feats, _ = model.features(state, task, token_ids, heads=("reward",), z=z, penalties=False)
         return feats["reward"]
 
     @torch.no_grad()
@@ -147,9 +147,10 @@ class Behavior(nn.Module):
         """``horizon`` imagined steps from ``start`` (flat batch): features ``(H+1, N, F)``, actions ``(H, N, ...)``,
         and the predicted rewards and continuation probabilities ``(H+1, N)`` (index 0 unused)."""
         ctx = model.context(token_ids, start.deter.shape[0])
+        z = model.task_vector(task, token_ids) if self.cfg.use_task_embedding else None  # fixed along the rollout
         state, feats, conts, actions = start, [], [], []
         for t in range(self.cfg.horizon + 1):
-            heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"))
+            heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"), z=z, penalties=False)
             feats.append(heads["reward"])
             conts.append(heads["cont"])
             if t == self.cfg.horizon:

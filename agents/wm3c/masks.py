@@ -62,6 +62,11 @@ class GatedMask(nn.Module):
         """``m_gate(x) = |x| + b_gate``."""
         return x.abs() + self.b_gate
 
+    def apply(self, x: torch.Tensor) -> torch.Tensor:
+        """The masked ``x`` alone (acting and imagination: no penalty terms to compute)."""
+        gate = _StraightThroughGate.apply(self.pre_gate(x))
+        return gate * (torch.exp(self.r_mag) * x + self.b_mag)
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The masked ``x``, its L1 term (a scalar) and its sparsity ratio (a scalar, no gradient)."""
         pre = self.pre_gate(x)

@@ -342,21 +342,27 @@ class WorldModel(nn.Module):
         task: torch.Tensor | None,
         token_ids: torch.Tensor | None = None,
         heads: tuple[str, ...] = ("obs", "reward", "cont"),
+        z: torch.Tensor | None = None,
+        penalties: bool = True,
     ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         """Decoder inputs per head (``obs``, ``reward``, ``cont``) and the masks' L1 terms and ratios.
 
         The ``reward`` features (reward-masked deterministic part, stochastic part, ``z``) are also
-        what the actor and critic read.
+        what the actor and critic read. ``z``: the task embeddings ``(B, task_dim)`` when already
+        known (imagination computes them once per rollout); ``penalties=False`` skips the masks'
+        L1 terms and ratios (nothing to train on).
         """
         lead = state.deter.shape[:-2]
         deter = state.deter.reshape(*lead, -1)
         rest = [state.stoch.reshape(*lead, -1)]
         if self.cfg.use_task_embedding:
-            z = self.task_vector(task, token_ids)
+            z = self.task_vector(task, token_ids) if z is None else z
             rest.append(z.reshape(z.shape[0], *([1] * (len(lead) - 1)), -1).expand(*lead, -1))
         feats, mask_info = {}, {}
         for name in heads:
-            if self.cfg.masks:
+            if self.cfg.masks and not penalties:
+                masked = self.masks[name].apply(deter)
+            elif self.cfg.masks:
                 masked, l1, ratio = self.masks[name](deter)
                 mask_info[name] = (l1, ratio)
             else:
