@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 
 from agents.wm3c import WorldModel, load_wm3c_config
-from agents.wm3c.online import OnlineLoop, build_agent_parts
+from agents.wm3c.loop import OnlineLoop, build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
 
 VARIANTS = {

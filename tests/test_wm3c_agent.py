@@ -17,7 +17,7 @@ import compenv
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
 from agents.wm3c.config import load_wm3c_config
-from agents.wm3c.online import build_agent_parts
+from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
 
 TINY = ["encoder=mlp", "eval_every=0", "log_every=50", "checkpoint_every=100"]

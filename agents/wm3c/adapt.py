@@ -11,20 +11,39 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from typing import TYPE_CHECKING
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 import compenv
-from agents.wm3c.online import OnlineLoop
+from agents.wm3c.loop import OnlineLoop
 from agents.wm3c.replay import EpisodeReplay
+from agents.wm3c.world_model import WorldModel
 
-if TYPE_CHECKING:
-    from agents.wm3c.agent import WM3CAgent
+__all__ = ["ADAPTED_PREFIXES", "Adaptation", "novel_token_rows", "trainable_split"]
 
-__all__ = ["Adaptation", "novel_token_rows"]
+#: world-model parameters that dynamics-only adaptation trains: representation, transition, masks, task encoder
+ADAPTED_PREFIXES = (
+    "post_",
+    "img_",
+    "gru_",
+    "prior_",
+    "masks.",
+    "task_embedding.",
+    "task_map.",
+    "token_embedding.",
+)
+
+
+def trainable_split(model: WorldModel, full: bool) -> tuple[list[str], list[str]]:
+    """Names of the world model's parameters that adaptation trains and those it freezes."""
+    names = [n for n, _ in model.named_parameters() if not n.startswith("mine.")]
+    if full:
+        return names, []
+    trained = [n for n in names if n.startswith(ADAPTED_PREFIXES)]
+    return trained, [n for n in names if n not in trained]
 
 
 def novel_token_rows(model, trained: list[str], task: compenv.TaskSpec) -> list[int]:
@@ -40,9 +59,8 @@ def novel_token_rows(model, trained: list[str], task: compenv.TaskSpec) -> list[
 class Adaptation:
     """The running adaptation of one agent's base model to ``task``."""
 
-    def __init__(self, agent: WM3CAgent, task: compenv.TaskSpec, full: bool = False):
-        from agents.wm3c.agent import trainable_split
-
+    def __init__(self, agent: Any, task: compenv.TaskSpec, full: bool = False):
+        """``agent``: the :class:`agents.wm3c.agent.WM3CAgent` whose base model is adapted."""
         base_model, base_behavior, base_tasks = agent._base
         self.task, self.full = task, full
         cfg = dataclasses.replace(

@@ -28,11 +28,13 @@ import torch
 import compenv
 from agents.common import config_from_dict, config_to_dict, load_checkpoint
 from agents.wm3c.acting import PolicyState
+from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
 from agents.wm3c.config import WM3CConfig
+from agents.wm3c.loop import AGENT, build_agent_parts
 from agents.wm3c.world_model import WorldModel
 
-__all__ = ["ADAPTED_PREFIXES", "NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run", "trainable_split"]
+__all__ = ["NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run"]
 
 #: config keys left out of :meth:`WM3CAgent.describe`: they do not change what is learned
 NOT_DESCRIBED = frozenset(
@@ -52,26 +54,6 @@ NOT_DESCRIBED = frozenset(
         "imagine_horizon",
     }
 )
-#: world-model parameters that dynamics-only adaptation trains: representation, transition, masks, task encoder
-ADAPTED_PREFIXES = (
-    "post_",
-    "img_",
-    "gru_",
-    "prior_",
-    "masks.",
-    "task_embedding.",
-    "task_map.",
-    "token_embedding.",
-)
-
-
-def trainable_split(model: WorldModel, full: bool) -> tuple[list[str], list[str]]:
-    """Names of the world model's parameters that adaptation trains and those it freezes."""
-    names = [n for n, _ in model.named_parameters() if not n.startswith("mine.")]
-    if full:
-        return names, []
-    trained = [n for n in names if n.startswith(ADAPTED_PREFIXES)]
-    return trained, [n for n in names if n not in trained]
 
 
 class WM3CAgent:
@@ -177,8 +159,6 @@ class WM3CAgent:
         ``compenv.evaluate_adaptation``'s budgets are cumulative; another task starts afresh from the
         model as it was before any adaptation.
         """
-        from agents.wm3c.adapt import Adaptation
-
         spec = compenv.get_task(task)
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
@@ -193,8 +173,6 @@ class WM3CAgent:
 
 def load_run(arg: str | os.PathLike, device: str = "cpu") -> tuple[dict[str, Any], WM3CConfig]:
     """The checkpoint payload and config of a ``wm3c train`` run folder (or its checkpoint file)."""
-    from agents.wm3c.online import AGENT
-
     path = Path(arg)
     ckpt = path / "checkpoint.pt" if path.is_dir() else path
     payload = load_checkpoint(ckpt, agent=AGENT, map_location=device)
@@ -220,8 +198,6 @@ def load_agent(
     (a task without a row acts with the mean train ``z``), ``stochastic`` (sample actions), e.g.
     ``compenv eval --agent "wm3c:runs/NAME?mean"``.
     """
-    from agents.wm3c.online import build_agent_parts
-
     text, _, query = str(arg).partition("?")
     for option in filter(None, query.split("&")):
         if option == "full":

@@ -169,16 +169,23 @@ def main(argv: list[str] | None = None) -> int:
                 f"wrote {args.out}"
             )
         elif args.command == "train":
-            from agents.wm3c.online import train
-            from compenv.cli import parse_env_kwargs
+            import yaml
 
+            from agents.wm3c.online import train
+
+            env_kwargs = {}
+            for pair in args.env:  # --env KEY=VALUE, the value read as YAML (64, true, state, {a: 1})
+                key, sep, value = pair.partition("=")
+                if not sep or not key:
+                    raise ValueError(f"--env expects KEY=VALUE, got {pair!r}")
+                env_kwargs[key] = yaml.safe_load(value)
             tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
             result = train(
                 cfg,
                 args.out,
                 split=args.split,
                 tasks=tasks,
-                env_kwargs=parse_env_kwargs(args.env),
+                env_kwargs=env_kwargs,
                 resume=args.resume,
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
