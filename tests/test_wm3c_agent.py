@@ -212,6 +212,19 @@ def test_tiny_run_writes_checkpoint_logs_and_evaluation_reports(tiny_run):
     assert payload["step"] == 300 and payload["extra"]["replay_added"] == len(list((tiny_run / "replay").glob("*.npz")))
 
 
+def test_plot_draws_the_evaluated_returns_of_runs_grouped_by_label(tiny_run, tmp_path):
+    from agents.wm3c.curves import load_curves, plot_runs
+
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    evals = {r["step"]: r["eval/train_return"] for r in rows if "eval/train_return" in r}
+    curves = load_curves([f"a={tiny_run}", f"a={tiny_run}"], "return")
+    assert {s: v for s, v in curves["a"]["train"].items()} == {s: [v, v] for s, v in evals.items()}
+    assert set(curves["a"]) >= {"train", "test", "task/synth-000"}
+    written = plot_runs([str(tiny_run)], tmp_path / "c.png")  # auto: return on CompSynth
+    assert [p.name for p in written] == ["c.png", "c-tasks.png"]
+    assert all(p.read_bytes()[:4] == b"\x89PNG" for p in written)
+
+
 def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     from compenv.cli import main
 

@@ -8,7 +8,6 @@ its spread and several agents overlay.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from collections import defaultdict
@@ -19,7 +18,7 @@ import numpy as np
 import compenv
 from agents.common import RunDir, config_from_dict
 from agents.wm3c.config import WM3CConfig
-from compenv.io import atomic_write_bytes
+from compenv.io import pyplot, write_png
 
 __all__ = ["load_curves", "plot_runs"]
 
@@ -66,11 +65,7 @@ def _metric(specs: list[str], metric: str) -> str:
 
 def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") -> list[Path]:
     """Draw the mean train/test curve (``out``) and the per-task curves (``out`` with ``-tasks``)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     metric = _metric(specs, metric)
     curves = load_curves(specs, metric)
     out = Path(out)
@@ -96,7 +91,8 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    written.append(_save(fig, out))
+    fig.tight_layout()
+    written.append(write_png(fig, out))
     tasks = sorted({k[5:] for keys in curves.values() for k in keys if k.startswith("task/")})
     if tasks:
         cols = min(4, len(tasks))
@@ -112,15 +108,6 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
         for ax in list(axes.flat)[len(tasks) :]:
             ax.set_visible(False)
         axes.flat[0].legend(fontsize=7)
-        written.append(_save(fig, out.with_name(out.stem + "-tasks" + out.suffix)))
+        fig.tight_layout()
+        written.append(write_png(fig, out.with_name(out.stem + "-tasks" + out.suffix)))
     return written
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buffer.getvalue())
