@@ -43,6 +43,13 @@ def _wm3c(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+def _tiny_args(out, steps: int, *overrides: str) -> list[str]:
+    """``wm3c train`` arguments of a tiny CompSynth run on two tasks."""
+    sets = sum((["--set", o] for o in [*TINY, *overrides]), [])
+    return ["train", "--split", "synthetic", "--tasks", TWO, "--preset", "tiny", "--steps", str(steps), *sets,
+            "--out", str(out), "--no-progress"]  # fmt: skip
+
+
 # ---------------------------------------------------------------------------------- returns
 def test_lambda_returns_match_a_hand_computed_example():
     reward = torch.tensor([9.0, 1.0, 2.0])  # index 0 is never read
@@ -180,21 +187,7 @@ def test_unfactorized_baselines_with_and_without_token_conditioning():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("wm3c") / "run"
-    done = _wm3c(
-        "train",
-        "--split",
-        "synthetic",
-        "--tasks",
-        TWO,
-        "--preset",
-        "tiny",
-        "--steps",
-        "300",
-        *sum((["--set", o] for o in [*TINY, "eval_every=150"]), []),
-        "--out",
-        str(out),
-        "--no-progress",
-    )
+    done = _wm3c(*_tiny_args(out, 300, "eval_every=150"))
     assert done.returncode == 0, done.stderr
     return out
 
@@ -307,21 +300,7 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
 
 def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
-    args = [
-        "train",
-        "--split",
-        "synthetic",
-        "--tasks",
-        TWO,
-        "--preset",
-        "tiny",
-        "--steps",
-        "1200",
-        *sum((["--set", o] for o in TINY), []),
-        "--out",
-        str(out),
-        "--no-progress",
-    ]
+    args = _tiny_args(out, 1200)
     proc = subprocess.Popen(
         [sys.executable, "-m", "agents.wm3c.cli", *args],
         env={**os.environ, "OMP_NUM_THREADS": "1"},
