@@ -23,7 +23,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 import compenv
 from agents.common import config_from_dict, config_to_dict, load_checkpoint
@@ -67,7 +66,6 @@ class WM3CAgent:
         tasks: list[str],
         family: str,
         env_kwargs: dict[str, Any] | None = None,
-        obs_shape: tuple[int, ...] | None = None,
         source: str = "",
         step: int | None = None,
         deterministic: bool = True,
@@ -76,7 +74,7 @@ class WM3CAgent:
         self.model, self.behavior, self.cfg = model, behavior, cfg
         self.tasks = list(tasks)  # row i of the task table is task tasks[i]
         self.family, self.env_kwargs = family, dict(env_kwargs or {})
-        self.obs_shape = tuple(obs_shape or model.obs_shape)
+        self.obs_shape = tuple(model.obs_shape)
         self.source, self.step, self.deterministic, self.full = source, step, deterministic, full
         self.adapted_steps = 0
         self._task: compenv.TaskSpec | None = None
@@ -218,14 +216,11 @@ def load_agent(
         model, behavior = build_agent_parts(cfg, env.observation_space, env.action_space, len(specs), meta["family"])
     finally:
         env.close()
-    n_rows = payload["modules"]["world_model"].get("task_embedding.weight")
-    while n_rows is not None and model.n_tasks < n_rows.shape[0]:  # an adapted checkpoint has more rows
-        model.add_task(torch.zeros(model.m, dtype=torch.long))
     model.load_state_dict(payload["modules"]["world_model"])
     behavior.load_state_dict(payload["modules"]["behavior"])
     model.eval()
     model.zero_shot = zero_shot
-    tasks = list(meta.get("table", meta["tasks"]))
+    tasks = list(meta["tasks"])
     agent = WM3CAgent(
         model,
         behavior,
