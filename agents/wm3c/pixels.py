@@ -53,7 +53,7 @@ def collect(
     try:
         for e in tqdm(range(episodes), desc="collect", disable=not progress, dynamic_ncols=True):
             spec = tasks[e % len(tasks)]
-            env = envs.get(spec.name) or envs.setdefault(spec.name, compenv.make(spec.name, size=size))
+            env = envs.get(spec.name) or envs.setdefault(spec.name, compenv.make(spec.name, size=size, privileged=True))
             agent = expert if (e // len(tasks)) % 2 == 0 else random_agent
             agent.reset(spec)
             obs, info = env.reset(seed=seed + e)
