@@ -4,6 +4,13 @@
 # neither disturb a run nor get mutated). Writes the score and every surviving mutant (with its
 # diff) to build/mutate/survivors.txt and prints the summary; docs/mutation.md records the result.
 # MUTATE_CHILDREN (default 1) parallel mutants; MUTATE_REF (default HEAD) the commit to snapshot.
+#
+# Results are kept between runs: a run stopped part-way (or starved of CPU) continues with the
+# mutants that have no result yet, and after a new commit mutmut re-runs only the mutants of the
+# functions whose code changed (and the survivors of functions that changed tests now reach).
+# MUTATE_RERUN=1 re-runs every selected mutant; MUTATE_FRESH=1 deletes the results first.
+# Priority: nice 19 here; on a shared machine with autogroups, start it in its own session with
+# its autogroup at 19 too (docs/mutation.md, "The command").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -50,13 +57,19 @@ if [ ! -x "$VENV/bin/mutmut" ]; then
     echo "mutate: mutmut is missing from .venv (make setup installs the test extras)" >&2
     exit 2
 fi
-rm -rf "$WORK"
-mkdir -p "$WORK"
-git archive "$REF" compenv agents task_splits tests pyproject.toml setup.cfg | tar -x -C "$WORK"
-cat scripts/mutmut.toml >> "$WORK/pyproject.toml"
+if [ "${MUTATE_FRESH:-0}" = 1 ]; then
+    rm -rf "$WORK"
+fi
+STAGE=$ROOT/build/mutate-stage
+rm -rf "$STAGE"
+mkdir -p "$STAGE" "$WORK"
+git archive "$REF" compenv agents task_splits tests pyproject.toml setup.cfg | tar -x -C "$STAGE"
+cat scripts/mutmut.toml >> "$STAGE/pyproject.toml"
+"$VENV/bin/python" scripts/mutate_run.py sync "$STAGE" "$WORK" scripts/mutmut.toml
+rm -rf "$STAGE"
 cd "$WORK"
 echo "mutate: snapshot of $(git -C "$ROOT" rev-parse --short "$REF") in $WORK; $CHILDREN child process(es)"
 start=$(date +%s)
-nice -n 15 "$VENV/bin/mutmut" run --max-children "$CHILDREN" "${PATTERNS[@]}" > run.log 2>&1 || true
+nice -n 19 "$VENV/bin/python" "$ROOT/scripts/mutate_run.py" run "$CHILDREN" "${PATTERNS[@]}" > run.log 2>&1 || true
 end=$(date +%s)
 "$VENV/bin/python" "$ROOT/scripts/mutation_summary.py" "$WORK" "$ROOT/scripts/mutmut.toml" "$((end - start))" "${PATTERNS[@]}"

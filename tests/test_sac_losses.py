@@ -29,13 +29,28 @@ N = 8
 
 
 @pytest.fixture(scope="module")
-def sac():
+def train_env():
+    """The config and the (slow to build) Meta-World vector env, shared by the module's tests."""
     cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", ["size=16", "aug_pad=0", "gamma=0.9", "tau=0.3"])
     env = make_train_env(TASKS, cfg.size, cfg.action_repeat)
+    yield cfg, env
+    env.close()
+
+
+@pytest.fixture
+def sac(train_env):
+    """A fresh model for each test, so that no test depends on which tests ran before it.
+
+    (A model shared by the module fails ``test_one_update_matches_sacs_equations`` whenever another
+    test updated it first: its actor's action distribution then holds tensors of the last update's
+    graph, which ``copy.deepcopy`` refuses. mutmut runs a mutant's tests in any order, so every SAC
+    mutant was "killed" by that error, or its clean run failed.)
+    """
+    cfg, env = train_env
+    th.manual_seed(0)
     model = build_model(cfg, env, n_temperatures=len(TASKS), learning_starts=10**6)
     model.set_logger(configure(None, []))  # train() records to SB3's logger; learn() would set one
-    yield model
-    env.close()
+    return model
 
 
 def _batch(model, seed=0):
@@ -148,16 +163,10 @@ def test_actor_reads_features_that_carry_no_gradient(sac, monkeypatch):
 
 
 def test_shared_temperature_indexes_every_sample_to_it(sac):
-    model = sac
+    model = sac  # a fresh model: switching it to one shared temperature affects this test only
     model.n_temperatures = 1
-    saved = model.log_ent_coef
-    try:
-        model.log_ent_coef = th.full((1,), float(np.log(0.2))).requires_grad_()
-        model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef], lr=model.alpha_lr)
-        _update_once(model, _batch(model, seed=2), seed=7)
-        assert np.isfinite(model.last_losses["train/critic"])
-        assert model.log_ent_coef.shape == (1,) and float(model.log_ent_coef.detach()[0]) != pytest.approx(np.log(0.2))
-    finally:
-        model.n_temperatures = len(TASKS)
-        model.log_ent_coef = saved
-        model.ent_coef_optimizer = th.optim.Adam([saved], lr=model.alpha_lr)
+    model.log_ent_coef = th.full((1,), float(np.log(0.2))).requires_grad_()
+    model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef], lr=model.alpha_lr)
+    _update_once(model, _batch(model, seed=2), seed=7)
+    assert np.isfinite(model.last_losses["train/critic"])
+    assert model.log_ent_coef.shape == (1,) and float(model.log_ent_coef.detach()[0]) != pytest.approx(np.log(0.2))
