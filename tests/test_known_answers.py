@@ -25,7 +25,7 @@ def test_success_on_an_inner_sub_step_only_is_reported(make_env):
     from it. Meta-World's own per-sub-step successes (recorded, not faked) are True on the first
     sub-steps and False on the last, and the step must report success.
     """
-    env = make_env("reach", obs_mode="state", action_repeat=10)
+    env = make_env("reach", obs_mode="state", action_repeat=10, privileged=True)  # the expert reads info["state"]
     raw = env.unwrapped._raw
     raw_step, sub_successes = raw.step, []
 
