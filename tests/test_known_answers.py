@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
@@ -71,6 +72,58 @@ def test_rewards_are_summed_over_the_sub_steps(make_env):
     _, reward, _, _, _ = env.step(np.array([0.5, -0.5, 0.2, 0.0], dtype=np.float32))
     assert len(sub_rewards) == 3 and len(set(sub_rewards)) > 1
     assert reward == pytest.approx(sum(sub_rewards))
+
+
+def test_actions_reach_the_simulator_clipped_to_the_unit_box(make_env):
+    """Each coordinate beyond [-1, 1] is cut to the bound, on every sub-step; the others pass as they are."""
+    env = make_env("reach", obs_mode="state", action_repeat=2)
+    raw = env.unwrapped._raw
+    raw_step, sent = raw.step, []
+
+    def recording_step(action):
+        sent.append(np.array(action, copy=True))
+        return raw_step(action)
+
+    raw.step = recording_step
+    env.reset(seed=0)
+    env.step([5.0, -3.0, 0.5, -0.25])
+    assert len(sent) == 2
+    for action in sent:
+        np.testing.assert_array_equal(action, [1.0, -1.0, 0.5, -0.25])
+
+
+def test_an_episode_is_truncated_exactly_at_its_step_limit_and_never_terminated(make_env):
+    """Meta-World's 500 simulator steps make ``500 // action_repeat`` agent steps (100 here): truncated
+    on the last one only, then the env refuses to step until a reset."""
+    env = make_env("reach", obs_mode="state", action_repeat=5).unwrapped  # the class's own flags, no wrapper
+    assert env.max_episode_steps == 100
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(4))[2:4] for _ in range(100)]
+    assert flags == [(False, False)] * 99 + [(False, True)]
+    assert all(type(t) is bool and type(u) is bool for t, u in flags)
+    with pytest.raises(gym.error.ResetNeeded) as err:
+        env.step(np.zeros(4))
+    assert str(err.value) == "the episode ended after 100 steps (truncated); call reset()"
+    env.reset(seed=1)  # a reset starts the count again
+    assert [env.step(np.zeros(4))[3] for _ in range(100)] == [False] * 99 + [True]
+
+
+@pytest.mark.parametrize(
+    "action, error, message",
+    [
+        (None, gym.error.ResetNeeded, "call reset() before step()"),
+        ("left", ValueError, "action must be 4 floats, got 'left'"),
+        ([0.0, 0.0, 0.0], ValueError, "action must have shape (4,), got shape (3,)"),
+        ([0.0, float("nan"), 0.0, 1.0], ValueError, "action must be finite, got [0.0, nan, 0.0, 1.0]"),
+    ],
+)
+def test_step_errors_say_what_is_wrong(make_env, action, error, message):
+    env = make_env("reach", obs_mode="state").unwrapped
+    if action is not None:
+        env.reset(seed=0)
+    with pytest.raises(error) as err:
+        env.step(np.zeros(4) if action is None else action)
+    assert str(err.value) == message
 
 
 # ----------------------------------------------------------------------------- rendering orientation
