@@ -170,3 +170,89 @@ def test_shared_temperature_indexes_every_sample_to_it(sac):
     _update_once(model, _batch(model, seed=2), seed=7)
     assert np.isfinite(model.last_losses["train/critic"])
     assert model.log_ent_coef.shape == (1,) and float(model.log_ent_coef.detach()[0]) != pytest.approx(np.log(0.2))
+
+
+def test_actor_clamps_log_std_to_sb3s_bounds(sac):
+    """``_actor_from_features`` by hand: log std clamped to [-20, 2], a tanh-squashed Gaussian sample
+    and its log-probability with the squash correction (SB3's epsilon 1e-6).
+
+    The actor's log-std layer is set to give 5, -30, 0.5 and -1: the first two lie beyond the bounds,
+    so a bound dropped or changed gives another std, hence other actions and log-probabilities.
+    """
+    model = sac
+    actor = model.actor
+    with th.no_grad():
+        actor.log_std.weight.zero_()
+        actor.log_std.bias.copy_(th.tensor([5.0, -30.0, 0.5, -1.0]))
+    features = th.randn(N, actor.latent_pi[0].in_features, generator=th.Generator().manual_seed(3))
+    th.manual_seed(11)
+    actions, log_prob = model._actor_from_features(features)
+
+    with th.no_grad():
+        mean = actor.mu(actor.latent_pi(features))
+    std = th.exp(th.tensor([2.0, -20.0, 0.5, -1.0])).expand(N, 4)
+    th.manual_seed(11)
+    gaussian = th.distributions.Normal(mean, std).rsample()
+    expected = th.tanh(gaussian)
+    expected_log_prob = th.distributions.Normal(mean, std).log_prob(gaussian).sum(1) - th.log(
+        1 - expected**2 + 1e-6
+    ).sum(1)
+    assert actions.shape == (N, 4) and log_prob.shape == (N, 1)
+    th.testing.assert_close(actions.detach(), expected, rtol=1e-5, atol=1e-6)
+    th.testing.assert_close(log_prob.detach(), expected_log_prob.reshape(-1, 1), rtol=1e-5, atol=1e-4)
+
+
+def _fill_replay(model, transitions):
+    """Add transitions (drawn from the spaces, one per task per env step) to the model's replay."""
+    n, space = model.n_envs, model.observation_space
+    space.seed(0)
+    model.action_space.seed(0)
+    for _ in range(transitions):
+        obs, next_obs = ({k: np.stack([space[k].sample() for _ in range(n)]) for k in space} for _ in range(2))
+        actions = np.stack([model.action_space.sample() for _ in range(n)])
+        model.replay_buffer.add(obs, next_obs, actions, np.zeros(n), np.zeros(n), [{} for _ in range(n)])
+
+
+def test_no_update_until_the_replay_holds_replay_warmup_transitions_over_all_tasks(sac):
+    """``replay_warmup`` counts transitions summed over the tasks: 3 env steps of 2 tasks hold 6."""
+    model = sac
+    _fill_replay(model, 3)
+    assert model.replay_buffer.size() == 3 and model.n_envs == 2
+    critic0 = copy.deepcopy(model.critic.state_dict())
+    model.replay_warmup = 7
+    _update_once(model, _batch(model), seed=1)
+    assert model.last_losses == {} and model._n_updates == 0  # 6 < 7: still refilling
+    for name, value in model.critic.state_dict().items():
+        th.testing.assert_close(value, critic0[name], msg=name)
+    model.replay_warmup = 6
+    _update_once(model, _batch(model), seed=1)
+    assert model._n_updates == 1 and set(model.last_losses) == {
+        "train/actor",
+        "train/critic",
+        "train/alpha_loss",
+        "train/q",
+        "train/entropy",
+    }
+
+
+def test_target_critic_follows_after_every_update_and_updates_are_counted(sac):
+    """With ``target_update_interval`` 1 the Polyak step follows every update, the second included;
+    with 2, every other one. ``_n_updates`` counts the updates and is logged as train/n_updates."""
+    model = sac
+    _update_once(model, _batch(model, seed=0), seed=1)
+    target1 = copy.deepcopy(model.critic_target)
+    _update_once(model, _batch(model, seed=3), seed=2)
+    assert model._n_updates == 2
+    assert model.logger.name_to_value["train/n_updates"] == 2
+    assert model.logger.name_to_excluded["train/n_updates"] == ("tensorboard",)
+    pairs = zip(model.critic_target.parameters(), target1.parameters(), model.critic.parameters(), strict=True)
+    for p_t, p_1, p in pairs:
+        th.testing.assert_close(p_t, 0.3 * p.detach() + 0.7 * p_1.detach(), rtol=1e-5, atol=1e-6)
+
+    model.target_update_interval = 2  # update 2 moves the target, update 3 leaves it
+    _update_once(model, _batch(model, seed=4), seed=3)
+    target3 = copy.deepcopy(model.critic_target)
+    _update_once(model, _batch(model, seed=5), seed=4)
+    assert model._n_updates == 4
+    for p_t, p_3 in zip(model.critic_target.parameters(), target3.parameters(), strict=True):
+        th.testing.assert_close(p_t, p_3, rtol=0, atol=0)
