@@ -28,7 +28,7 @@ PATTERNS=(
     "compenv.envs.rendering.xǁRendererǁrender__mutmut_*"
     "compenv.tasks.splits.x_parse_split__mutmut_*"
     "compenv.eval.report.x_interquartile_mean__mutmut_*"
-    "compenv.eval.report.x__ci__mutmut_*"
+    "compenv.eval.report.x_percentile_ci__mutmut_*"
     "compenv.eval.report.x__bootstrap_task_rates__mutmut_*"
     "compenv.eval.report.x_stratified_bootstrap__mutmut_*"
     "compenv.eval.report.x_wilson_interval__mutmut_*"
