@@ -86,9 +86,17 @@ def _min_q(critic, features, actions):
 
 
 def _update_once(model, data, seed):
-    model.replay_buffer.sample = lambda batch_size, env=None: data
+    """One ``train`` step on ``data``; returns the batch sizes the update asked the replay for."""
+    asked = []
+
+    def sample(batch_size, env=None):
+        asked.append(batch_size)
+        return data
+
+    model.replay_buffer.sample = sample
     th.manual_seed(seed)
     model.train(gradient_steps=1, batch_size=N)
+    return asked
 
 
 def test_one_update_matches_sacs_equations(sac):
@@ -99,7 +107,7 @@ def test_one_update_matches_sacs_equations(sac):
     critic0, target0, actor0 = (copy.deepcopy(m) for m in (model.critic, model.critic_target, model.actor))
     log_alpha0 = model.log_ent_coef.detach().clone()
     enc0 = {n: p.detach().clone() for n, p in model.critic.features_extractor.named_parameters()}
-    _update_once(model, data, seed=123)
+    assert _update_once(model, data, seed=123) == [N]
 
     th.manual_seed(123)
     alpha = th.exp(log_alpha0[data.task_indices]).reshape(-1, 1)
