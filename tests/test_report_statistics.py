@@ -287,3 +287,81 @@ def test_return_scored_tasks_have_no_success_rate():
     row = report.per_task()["a"]
     assert report.metric == "return"
     assert row["success"] is None and row["score"] == pytest.approx(3.0) and row["mean_return"] == pytest.approx(3.0)
+
+
+# ----------------------------------------------------------------------------- edge cases
+def test_interquartile_mean_of_one_value_and_along_an_axis():
+    assert interquartile_mean([0.7]) == 0.7
+    assert type(interquartile_mean([0.7, 0.1, 0.4, 0.2])) is float  # a plain float for the JSON report
+    m = np.array([[8, 1, 7, 2, 6, 3, 5, 4], [0, 0, 0, 10, 0, 0, 0, 0]], dtype=float)
+    np.testing.assert_allclose(interquartile_mean(m, axis=1), [4.5, 0.0])  # each row's middle four
+    np.testing.assert_allclose(interquartile_mean(m.T, axis=0), [4.5, 0.0])
+
+
+def test_ci_of_a_single_finite_resample_is_that_value():
+    assert _ci(np.array([0.3])) == (0.3, 0.3)
+    assert _ci(np.array([np.nan, 0.3, -np.inf])) == (0.3, 0.3)
+
+
+def test_stratified_bootstrap_resamples_every_episode_of_each_drawn_run():
+    """Two identical runs, 5 of 10 episodes solved (the first five): each drawn run's mean is a
+    resample of all 10 episodes, so the task mean has mean 0.5 and standard deviation
+    sqrt(0.25 / 10 / 2) = 0.079 (a resample that skipped the first episode would centre on 4/9)."""
+    s = _successes(5, 10)
+    boot = stratified_bootstrap({"a": {"r1": s, "r2": s.copy()}}, salt=0)["a"]
+    assert boot.shape == (N_BOOTSTRAP, 2)
+    assert np.all(np.isin(np.round(boot * 10), np.arange(11)))  # k / 10: a resample of 10 episodes
+    means = boot.mean(axis=1)
+    assert means.mean() == pytest.approx(0.5, abs=0.01)
+    assert means.std() == pytest.approx(np.sqrt(0.25 / 10 / 2), rel=0.1)
+
+
+def test_two_runs_of_a_task_give_a_run_level_bootstrap():
+    episodes = [
+        EpisodeRecord("a", i, 0, i, bool(s), 0.0, 10, None, run=run)
+        for run, k in (("r1", 10), ("r2", 4))
+        for i, s in enumerate(_successes(k, 10))
+    ]
+    report = Report(
+        split={"name": "s", "digest": "d", "kinds": {"a": "train"}, "tokens": {"a": {"verb": "open"}}},
+        episodes=episodes,
+    )
+    row = report.per_task()["a"]
+    assert row["runs"] == 2 and row["ci_method"] == "bootstrap-runs" and row["score"] == pytest.approx(0.7)
+    lo, hi = row["ci"]
+    assert lo < 0.45 and hi == 1.0  # both runs drawn as r2 (mean about 0.4) a quarter of the time; both r1: 1.0
+
+
+def test_gap_leaves_out_a_missing_kind_and_has_no_ratio_when_train_is_never_solved():
+    agg = _report({"reach-a": ("train", 10), "push-b": ("train", 6), "turn-h": ("novel", 4)}).aggregates()
+    assert set(agg["gap"]) == {"novel", "test"}  # no recombination task: that row only is left out
+    assert agg["gap"]["test"]["difference"] == pytest.approx(0.2 - 0.4)
+    assert agg["gap"]["novel"]["ratio"] == pytest.approx(0.5)
+
+    zero = _report({"reach-a": ("train", 0), "push-b": ("train", 0), "press-f": ("recombination", 5)}).aggregates()
+    row = zero["gap"]["recombination"]
+    assert row["difference"] == pytest.approx(0.25)
+    assert row["ratio"] is None and row["ratio_undefined_fraction"] == 1.0  # every resample's train mean is 0
+    assert np.isnan(row["ratio_ci"][0]) and np.isnan(row["ratio_ci"][1])
+
+
+def test_gap_of_returns_has_a_difference_and_no_ratio():
+    episodes = [
+        EpisodeRecord(task, i, 0, i, None, float(r), 10, None)
+        for task, returns in (("a", [1.0, 3.0]), ("b", [5.0, 7.0]))
+        for i, r in enumerate(returns)
+    ]
+    report = Report(
+        split={
+            "name": "s",
+            "digest": "d",
+            "kinds": {"a": "train", "b": "novel"},
+            "tokens": {"a": {"verb": "open"}, "b": {"verb": "close"}},
+        },
+        episodes=episodes,
+    )
+    assert report.metric == "return"
+    row = report.aggregates()["gap"]["novel"]
+    assert row["difference"] == pytest.approx(4.0)
+    assert row["ratio"] is None and row["ratio_undefined_fraction"] == 1.0  # a return's sign is arbitrary
+    assert np.isnan(row["ratio_ci"][0]) and np.isnan(row["ratio_ci"][1])
