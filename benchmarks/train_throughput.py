@@ -58,13 +58,15 @@ def rate(preset: str, overrides: dict, seconds: float, device: str) -> tuple[flo
     """Updates/s of one configuration (after 3 warm-up updates) and its parameter count."""
     extra = {"encoder": "mlp"} if preset == "tiny" else {}
     cfg = load_wm3c_config(preset, {**extra, **overrides, "device": device})
-    shape = (6,) if cfg.encoder == "mlp" else (cfg.image_size, cfg.image_size, 3)
+    shape = (6,) if cfg.model.encoder == "mlp" else (cfg.model.image_size, cfg.model.image_size, 3)
     torch.manual_seed(0)
     model = WorldModel(cfg, shape, 4, 18, [3, 3, 3]).to(device)
     opts = model.make_optimizers()
-    b, t = cfg.batch_size, cfg.batch_length
+    b, t = cfg.optim.batch_size, cfg.optim.batch_length
     obs = (
-        torch.randn(b, t, *shape) if cfg.encoder == "mlp" else torch.randint(0, 256, (b, t, *shape), dtype=torch.uint8)
+        torch.randn(b, t, *shape)
+        if cfg.model.encoder == "mlp"
+        else torch.randint(0, 256, (b, t, *shape), dtype=torch.uint8)
     )
     is_first = torch.zeros(b, t)
     is_first[:, 0] = 1
@@ -78,7 +80,9 @@ def rate(preset: str, overrides: dict, seconds: float, device: str) -> tuple[flo
         "tokens": torch.randint(0, 3, (b, 3)),
     }
     batch = {k: v.to(device) for k, v in batch.items()}
-    model.step.fill_(max(cfg.mine_maximize_after, cfg.mine_minimize_after, cfg.sparsity_warmup // 2) + 1)
+    model.step.fill_(
+        max(cfg.mine.mine_maximize_after, cfg.mine.mine_minimize_after, cfg.sparsity.sparsity_warmup // 2) + 1
+    )
     for _ in range(3):
         model.update(batch, opts)
     if device != "cpu":
@@ -108,7 +112,7 @@ def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict 
     if obs == "state":
         space = gym.spaces.Box(-np.inf, np.inf, (MW_STATE_DIM,), np.float64)
     else:
-        space = gym.spaces.Box(0, 255, (cfg.image_size, cfg.image_size, 3), np.uint8)
+        space = gym.spaces.Box(0, 255, (cfg.model.image_size, cfg.model.image_size, 3), np.uint8)
     action_space = gym.spaces.Box(-1.0, 1.0, (MW_ACTION_DIM,), np.float32)
     torch.manual_seed(0)
     model, behavior = build_agent_parts(cfg, space, action_space, MW_TASKS, "metaworld")
@@ -127,7 +131,9 @@ def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict 
             replay.add(Episode(o, act, rng.random(MW_EPISODE).astype(np.float32), cont, task, tokens), write=False)
     loop = OnlineLoop(cfg, model, behavior, replay, SimpleNamespace(num_envs=1), [0], np.zeros((1, 2), np.int64), 0, 0)
     # every loss term active: past the MI and mask switches
-    model.step.fill_(max(cfg.mine_maximize_after, cfg.mine_minimize_after, cfg.sparsity_warmup // 2) + 1)
+    model.step.fill_(
+        max(cfg.mine.mine_maximize_after, cfg.mine.mine_minimize_after, cfg.sparsity.sparsity_warmup // 2) + 1
+    )
     params = sum(p.numel() for p in model.parameters()) + sum(p.numel() for p in behavior.parameters())
     return loop, params
 
@@ -163,7 +169,12 @@ def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[in
     base = {k: (min(v), statistics.median(v)) for k, v in times["dreamerv3"].items()}
     rows = []
     for name, (_, params) in loops.items():
-        row = {"preset": preset, "obs": obs, "batch": f"{cfg.batch_size}x{cfg.batch_length}", "variant": name}
+        row = {
+            "preset": preset,
+            "obs": obs,
+            "batch": f"{cfg.optim.batch_size}x{cfg.optim.batch_length}",
+            "variant": name,
+        }
         for kind, values in times[name].items():
             low, med = min(values), statistics.median(values)
             row[f"{kind}_s_min"], row[f"{kind}_s_median"] = low, med

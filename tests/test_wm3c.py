@@ -12,17 +12,17 @@ import torch.nn.functional as F
 
 from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
 from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
+from agents.wm3c.fit import Sequences, fit
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup
 from agents.wm3c.networks import TwoHotHead, VectorDecoder, VectorEncoder, symlog
-from agents.wm3c.train import Sequences, fit
 
 VOCAB = [3, 3, 3]
 
 
 def _model(preset="tiny", **overrides):
     cfg = load_wm3c_config(preset, overrides)
-    shape = (6,) if cfg.encoder == "mlp" else (cfg.image_size, cfg.image_size, 3)
+    shape = (6,) if cfg.model.encoder == "mlp" else (cfg.model.image_size, cfg.model.image_size, 3)
     torch.manual_seed(0)
     return WorldModel(cfg, shape, 3, 5, VOCAB), cfg
 
@@ -52,24 +52,29 @@ def test_shapes_for_each_preset(preset):
     with torch.no_grad():
         post, prior = model.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"])
         out = model.decode(post, batch["task"])
-    assert post.deter.shape == (2, 2, 3, cfg.deter)
-    assert post.stoch.shape == prior.logits.shape == (2, 2, 3, cfg.stoch, cfg.classes)
-    assert torch.allclose(post.stoch.sum(-1), torch.ones(2, 2, 3, cfg.stoch))  # one-hot samples
+    assert post.deter.shape == (2, 2, 3, cfg.model.deter)
+    assert post.stoch.shape == prior.logits.shape == (2, 2, 3, cfg.model.stoch, cfg.model.classes)
+    assert torch.allclose(post.stoch.sum(-1), torch.ones(2, 2, 3, cfg.model.stoch))  # one-hot samples
     assert out["obs"].shape == batch["obs"].shape
     assert out["reward"].shape == out["cont"].shape == (2, 2)
-    assert model.component_features(post).shape == (2, 2, 3, cfg.stoch * cfg.classes)
+    assert model.component_features(post).shape == (2, 2, 3, cfg.model.stoch * cfg.model.classes)
     mode = model.component_features(post, "mode")
-    assert mode.shape == (2, 2, 3, cfg.stoch * cfg.classes) and set(mode.unique().tolist()) <= {0.0, 1.0}
-    assert model.component_features(post, "state").shape == (2, 2, 3, cfg.deter + cfg.stoch * cfg.classes)
+    assert mode.shape == (2, 2, 3, cfg.model.stoch * cfg.model.classes) and set(mode.unique().tolist()) <= {0.0, 1.0}
+    assert model.component_features(post, "state").shape == (
+        2,
+        2,
+        3,
+        cfg.model.deter + cfg.model.stoch * cfg.model.classes,
+    )
     with pytest.raises(ValueError, match="unknown component feature kind 'deter'"):
         model.component_features(post, "deter")
 
 
 def test_paper_preset_matches_the_table():
     cfg = load_wm3c_config("paper")
-    assert (cfg.deter, cfg.stoch, cfg.classes, cfg.cnn_depth) == (512, 16, 32, 48)
-    assert (cfg.task_dim, cfg.token_dim, cfg.batch_size, cfg.batch_length) == (128, 128, 50, 50)
-    assert cfg.sparsity_rate == 0.25 and cfg.mine_maximize_after == cfg.mine_minimize_after == 10000
+    assert (cfg.model.deter, cfg.model.stoch, cfg.model.classes, cfg.model.cnn_depth) == (512, 16, 32, 48)
+    assert (cfg.model.task_dim, cfg.model.token_dim, cfg.optim.batch_size, cfg.optim.batch_length) == (128, 128, 50, 50)
+    assert cfg.sparsity.sparsity_rate == 0.25 and cfg.mine.mine_maximize_after == cfg.mine.mine_minimize_after == 10000
 
 
 def test_unknown_key_and_bad_value_are_errors():
@@ -87,9 +92,9 @@ def test_every_loss_term_is_finite_and_logged(unimix):
     # sequences that start mid-episode (no is_first at t=0) and a large raw logit: no NaN anywhere
     batch = _batch(model)
     batch["is_first"][:, 0] = 0
-    total, metrics, _ = model.loss(batch, step=cfg.mine_maximize_after + 1)
+    total, metrics, _ = model.loss(batch, step=cfg.mine.mine_maximize_after + 1)
     assert torch.isfinite(total)
-    assert torch.isfinite(model._logits(torch.full((2, model.stoch_dim * cfg.classes), 200.0))).all()
+    assert torch.isfinite(model._logits(torch.full((2, model.stoch_dim * cfg.model.classes), 200.0))).all()
     for key in (
         "loss/rep",
         "loss/obs",
@@ -116,13 +121,13 @@ def test_mi_term_reaches_the_representation_model_with_each_feature_kind(feature
     model, cfg = _model(
         "tiny", encoder="mlp", mine_features=features, rep_scale=0.0, trans_scale=0.0, sparsity_scale=0.0
     )
-    step = cfg.mine_maximize_after + cfg.mi_anneal_steps
-    assert model.schedules(step)["mi_coef"] == pytest.approx(cfg.mi_scale)
+    step = cfg.mine.mine_maximize_after + cfg.mine.mi_anneal_steps
+    assert model.schedules(step)["mi_coef"] == pytest.approx(cfg.loss.mi_scale)
     total, metrics, extras = model.loss(_batch(model, b=4, t=6), step=step)
     assert metrics["loss/mi"] != 0.0 and torch.isfinite(total)
     label, x, _, _ = extras["mine_inputs"]
-    codes = model.stoch_dim * cfg.classes
-    deter = cfg.deter if features == "state" else 0
+    codes = model.stoch_dim * cfg.model.classes
+    deter = cfg.model.deter if features == "state" else 0
     assert x.shape[-1] == deter + codes + max(VOCAB)  # [c_k, l_k] per estimator
     comp = x[..., deter : deter + codes]
     if features == "probs":
@@ -184,14 +189,14 @@ def test_overfitting_a_fixed_batch_drives_the_representation_loss_down():
 
 def test_posterior_entropy_term_adds_its_weight_times_the_code_entropy():
     model, cfg = _model("tiny", encoder="mlp")
-    batch, step = _batch(model), cfg.mine_maximize_after + 1
+    batch, step = _batch(model), cfg.mine.mine_maximize_after + 1
     torch.manual_seed(3)  # MINE draws a random subset of samples: the same one for both losses
     base, metrics, extras = model.loss(batch, step=step)
     # nats per step: the entropies of every stochastic variable of every component, summed
     want = torch.distributions.Categorical(logits=extras["post"].logits).entropy().sum((-1, -2)).mean()
     assert metrics["post/entropy"] == pytest.approx(want.item(), rel=1e-5)
     assert want.item() > 1.0  # an untrained posterior is broad, so the check below is not 0 == 0
-    model.cfg.post_entropy = 0.25
+    model.cfg.loss.post_entropy = 0.25
     torch.manual_seed(3)
     sharpened, _, _ = model.loss(batch, step=step)
     assert (sharpened - base).item() == pytest.approx(0.25 * want.item(), rel=1e-4)
@@ -242,10 +247,12 @@ def test_cosine_schedule_hits_its_endpoints():
     assert cosine_schedule(5, 0, 0.0, 2.0) == 2.0
     model, cfg = _model("tiny")
     assert model.schedules(0)["threshold"] == 0.0 and model.schedules(0)["mi_coef"] == 0.0
-    end = model.schedules(cfg.sparsity_warmup + cfg.mine_maximize_after + cfg.mi_anneal_steps)
-    assert end["threshold"] == pytest.approx(cfg.sparsity_rate) and end["mi_coef"] == pytest.approx(cfg.mi_scale)
-    assert model.schedules(cfg.mine_maximize_after - 1)["maximize"] == 0.0
-    assert model.schedules(cfg.mine_maximize_after)["maximize"] == 1.0
+    end = model.schedules(cfg.sparsity.sparsity_warmup + cfg.mine.mine_maximize_after + cfg.mine.mi_anneal_steps)
+    assert end["threshold"] == pytest.approx(cfg.sparsity.sparsity_rate) and end["mi_coef"] == pytest.approx(
+        cfg.loss.mi_scale
+    )
+    assert model.schedules(cfg.mine.mine_maximize_after - 1)["maximize"] == 0.0
+    assert model.schedules(cfg.mine.mine_maximize_after)["maximize"] == 1.0
 
 
 def test_vector_encoder_sees_the_observation_scale():
@@ -323,12 +330,12 @@ def test_ablation_switches_change_the_parameter_set():
     assert not base & {"token_embedding", "task_embedding", "mine"}
     # the baseline's latent has the same total size, as one component
     model, cfg = _model("tiny", factorized=False)
-    assert model.groups == 1 and model.deter_dim == 3 * cfg.deter and model.stoch_dim == 3 * cfg.stoch
+    assert model.groups == 1 and model.deter_dim == 3 * cfg.model.deter and model.stoch_dim == 3 * cfg.model.stoch
     post, _ = model.observe(*(_batch(model)[k] for k in ("obs", "prev_action", "is_first", "tokens")))
-    assert model.component_features(post).shape[-2:] == (3, cfg.stoch * cfg.classes)  # 3 contiguous slices
+    assert model.component_features(post).shape[-2:] == (3, cfg.model.stoch * cfg.model.classes)  # 3 contiguous slices
     state = model.component_features(post, "state")
-    assert state.shape[-2:] == (3, cfg.deter + cfg.stoch * cfg.classes)
-    assert torch.equal(state[..., 1, : cfg.deter], post.deter[..., 0, cfg.deter : 2 * cfg.deter])
+    assert state.shape[-2:] == (3, cfg.model.deter + cfg.model.stoch * cfg.model.classes)
+    assert torch.equal(state[..., 1, : cfg.model.deter], post.deter[..., 0, cfg.model.deter : 2 * cfg.model.deter])
 
 
 def test_two_hot_encodes_the_symlog_value():
@@ -367,7 +374,9 @@ def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp
         resumed,
         data,
         cfg20,
-        RunDir.create(tmp_path / "b", agent="wm3c", config=config_to_dict(cfg20), resume=True, ignore_keys=("steps",)),
+        RunDir.create(
+            tmp_path / "b", agent="wm3c", config=config_to_dict(cfg20), resume=True, ignore_keys=("run.steps",)
+        ),
         resume=True,
         progress=False,
     )

@@ -132,8 +132,8 @@ def test_imagination_and_acting_shapes_discrete_and_continuous():
     start = model.initial(n)
     task, tokens = torch.zeros(n, dtype=torch.long), torch.zeros(n, 3, dtype=torch.long)
     feats, actions, reward, cont = behavior.imagine(model, start, task, tokens)
-    assert feats.shape == (cfg.horizon + 1, n, behavior.feat_dim)
-    assert actions.shape == (cfg.horizon, n) and reward.shape == cont.shape == (cfg.horizon + 1, n)
+    assert feats.shape == (cfg.behavior.horizon + 1, n, behavior.feat_dim)
+    assert actions.shape == (cfg.behavior.horizon, n) and reward.shape == cont.shape == (cfg.behavior.horizon + 1, n)
     policy = PolicyState(model, behavior, n)
     act = policy.act(np.zeros((n, 6), np.float32), np.zeros(n, int), np.zeros((n, 3), int))
     assert act.shape == (n,) and set(act.tolist()) <= {0, 1, 2}
@@ -245,6 +245,36 @@ def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     assert "zero_shot=map" in report.stamp["agent"]
 
 
+def test_a_run_written_with_the_flat_config_of_older_versions_loads(tiny_run, tmp_path):
+    """Runs saved before the config had sections (flat config.yaml and checkpoint config) load, act,
+    stamp and plot as they did."""
+    import shutil
+
+    import yaml
+
+    from agents.wm3c.agent import load_agent
+    from agents.wm3c.curves import load_curves
+
+    new = load_agent(tiny_run)
+    old_run = tmp_path / "old"
+    shutil.copytree(tiny_run, old_run)
+    flat = new.cfg.flat()
+    assert "deter" in flat and "model" not in flat
+    payload = torch.load(old_run / "checkpoint.pt", weights_only=False)
+    payload["config"] = flat
+    torch.save(payload, old_run / "checkpoint.pt")
+    (old_run / "config.yaml").write_text(yaml.safe_dump(flat, sort_keys=False))
+    old = load_agent(old_run)
+    assert old.cfg == new.cfg and old.describe() == new.describe()
+    env = compenv.make("synth-000")
+    obs, _ = env.reset(seed=0)
+    env.close()
+    for agent in (new, old):
+        agent.reset("synth-000")
+    assert old.act(obs) == new.act(obs)
+    assert set(load_curves([str(old_run)], "return")) == {"wm3c"}  # the label: the variant, from config.yaml
+
+
 def test_adaptation_trains_only_the_dynamics_part(tiny_run):
     from agents.wm3c.agent import load_agent
 
@@ -266,7 +296,7 @@ def test_adaptation_trains_only_the_dynamics_part(tiny_run):
     assert rows == adaptation.novel_rows
     assert after["task_embedding.weight"].shape[0] == 3 and agent.tasks[-1] == "synth-012"
     assert agent.task_id("synth-012") == 2 and agent.adapted_steps == 120
-    assert adaptation.cfg.sparsity_rate == 0.35 and adaptation.cfg.mine_maximize_after == 0
+    assert adaptation.cfg.sparsity.sparsity_rate == 0.35 and adaptation.cfg.mine.mine_maximize_after == 0
 
 
 def test_full_adaptation_trains_the_encoder_and_decoders_too(tiny_run):
@@ -355,7 +385,7 @@ def test_intervene_on_a_trained_pixel_run(tmp_path):
     assert done.returncode == 0, done.stderr
     payload = torch.load(out / "checkpoint.pt", weights_only=False)
     assert payload["extra"]["meta"]["env_kwargs"] == {"size": 16}
-    from agents.wm3c.pixels import intervene
+    from agents.wm3c.intervene import intervene
 
     result = intervene(str(out), "button-press", "door-close", str(tmp_path / "grid.png"))
     change = result["mean_abs_pixel_change"]

@@ -6,8 +6,6 @@ loss term can be compared with a value computed here by hand (KL by ``torch.dist
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 import torch.nn.functional as F
@@ -45,7 +43,7 @@ def _states(model, post_shift: torch.Tensor, seed: int = 1):
     """Posterior and prior over ``(B, T, G)``: the posterior's logits are the prior's plus noise times
     ``post_shift``, of shape ``(G,)`` or ``(B, T, G)``."""
     g = torch.Generator().manual_seed(seed)
-    groups, s, k, d = model.groups, model.stoch_dim, model.cfg.classes, model.deter_dim
+    groups, s, k, d = model.groups, model.stoch_dim, model.cfg.model.classes, model.deter_dim
     prior_raw = torch.randn(B, T, groups, s, k, generator=g)
     noise = torch.randn(B, T, groups, s, k, generator=g)
     post_raw = prior_raw + post_shift.expand(B, T, groups)[..., None, None] * noise
@@ -129,9 +127,9 @@ def test_sparsity_term_is_each_masks_l1_while_its_ratio_is_below_the_threshold(m
         model.masks["obs"].b_gate[: 3 * deter.shape[-1] // 4] = -closed[: 3 * deter.shape[-1] // 4]
         model.masks["reward"].b_gate.fill_(0.3)
     l1 = {name: torch.relu(deter.abs() + model.masks[name].b_gate).mean().item() for name in ("obs", "reward", "cont")}
-    end = cfg.sparsity_warmup  # the threshold has reached sparsity_rate
+    end = cfg.sparsity.sparsity_warmup  # the threshold has reached sparsity_rate
     _, at_end, _ = _loss(model, post, prior, monkeypatch, step=end)
-    assert at_end["mask/threshold"] == pytest.approx(cfg.sparsity_rate)
+    assert at_end["mask/threshold"] == pytest.approx(cfg.sparsity.sparsity_rate)
     assert at_end["mask/obs_ratio"] == pytest.approx(0.75)
     assert at_end["mask/reward_ratio"] == 0.0 and at_end["mask/cont_ratio"] == 0.0
     for name in l1:
@@ -142,7 +140,7 @@ def test_sparsity_term_is_each_masks_l1_while_its_ratio_is_below_the_threshold(m
     assert at_start["mask/threshold"] == 0.0 and at_start["loss/spar"] == 0.0
     # the total carries sparsity_scale times the term
     total_1, _, _ = _loss(model, post, prior, monkeypatch, step=end)
-    model.cfg = dataclasses.replace(cfg, sparsity_scale=3.0)
+    model.cfg = cfg.replace(sparsity_scale=3.0)
     total_3, _, _ = _loss(model, post, prior, monkeypatch, step=end)
     assert (total_3 - total_1).item() == pytest.approx(2.0 * at_end["loss/spar"], rel=1e-4)
 
@@ -154,6 +152,6 @@ def test_total_is_the_weighted_sum_of_its_terms(monkeypatch):
     assert m["loss/rep"] == pytest.approx(m["loss/obs"] + m["loss/reward"] + m["loss/cont"], rel=1e-5)
     want = 2.0 * m["loss/rep"] + 3.0 * m["loss/trans"]
     if "loss/task_map" in m:  # the zero-shot task map's regression, where the model has one
-        want += model.cfg.task_map_scale * m["loss/task_map"]
+        want += model.cfg.loss.task_map_scale * m["loss/task_map"]
     assert total.item() == pytest.approx(want, rel=1e-5)
     assert m["loss/total"] == pytest.approx(want, rel=1e-5)

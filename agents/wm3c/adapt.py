@@ -10,7 +10,6 @@ the task is in the (new, empty) replay, at the run's ``train_ratio``.
 from __future__ import annotations
 
 import copy
-import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -63,9 +62,8 @@ class Adaptation:
         """``agent``: the :class:`agents.wm3c.agent.WM3CAgent` whose base model is adapted."""
         base_model, base_behavior, base_tasks = agent._base
         self.task, self.full = task, full
-        cfg = dataclasses.replace(
-            agent.cfg,
-            sparsity_rate=agent.cfg.adapt_sparsity_rate,
+        cfg = agent.cfg.replace(
+            sparsity_rate=agent.cfg.sparsity.adapt_sparsity_rate,
             mine_optimize_after=0,
             mine_maximize_after=0,
             mine_minimize_after=0,
@@ -101,7 +99,7 @@ class Adaptation:
         else:
             self.novel_rows = []
         self.model, self.behavior = model, behavior
-        self.replay = EpisodeReplay(cfg.replay_capacity)
+        self.replay = EpisodeReplay(cfg.run.replay_capacity)
         self.loop: OnlineLoop | None = None
         self.env_steps = 0
 

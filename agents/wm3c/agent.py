@@ -16,7 +16,6 @@ With ``full=True`` every parameter is fine-tuned (the baselines' protocol).
 from __future__ import annotations
 
 import copy
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -25,17 +24,18 @@ import gymnasium as gym
 import numpy as np
 
 import compenv
-from agents.common import config_from_dict, config_to_dict, load_checkpoint
+from agents.common import load_checkpoint
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import WM3CConfig, wm3c_config_from_dict
 from agents.wm3c.loop import AGENT, build_agent_parts
 from agents.wm3c.world_model import WorldModel
 
 __all__ = ["NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run"]
 
-#: config keys left out of :meth:`WM3CAgent.describe`: they do not change what is learned
+#: config keys (by themselves, as :meth:`WM3CConfig.flat` names them) left out of :meth:`WM3CAgent.describe`:
+#: they do not change what is learned
 NOT_DESCRIBED = frozenset(
     {
         "seed",
@@ -86,8 +86,11 @@ class WM3CAgent:
 
     # ------------------------------------------------------------------ protocol
     def describe(self) -> str:
-        """The variant and every config key that shapes the policy (so reports of ablations never merge)."""
-        items = config_to_dict(self.cfg)
+        """The variant and every config key that shapes the policy (so reports of ablations never merge).
+
+        Keys by themselves (unique across the config's sections) in :data:`agents.wm3c.config.FLAT_KEYS` order, as
+        before the config had sections, so that reports of older evaluations merge with new ones."""
+        items = self.cfg.flat()
         keys = ", ".join(f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED)
         adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
@@ -179,7 +182,7 @@ def load_run(arg: str | os.PathLike, device: str = "cpu") -> tuple[dict[str, Any
             f"{str(ckpt)!r} is a WM3C world model without a policy (from wm3c identify or pretrain); "
             "compenv eval and adapt need a `wm3c train` run"
         )
-    cfg = dataclasses.replace(config_from_dict(WM3CConfig, payload["config"]), device=device)
+    cfg = wm3c_config_from_dict(payload["config"]).replace(device=device)  # flat configs of older runs too
     return payload, cfg
 
 

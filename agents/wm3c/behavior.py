@@ -85,9 +85,10 @@ class Actor(nn.Module):
     def __init__(self, in_dim: int, action_dim: int, discrete: bool, cfg: WM3CConfig):
         super().__init__()
         self.discrete, self.action_dim = discrete, action_dim
-        self.min_std, self.max_std, self.unimix = cfg.actor_min_std, cfg.actor_max_std, cfg.unimix
+        own = cfg.behavior
+        self.min_std, self.max_std, self.unimix = own.actor_min_std, own.actor_max_std, cfg.model.unimix
         out = action_dim if discrete else 2 * action_dim
-        self.net = mlp(in_dim, cfg.actor_units, cfg.actor_layers, out)
+        self.net = mlp(in_dim, cfg.behavior.actor_units, cfg.behavior.actor_layers, out)
 
     def dist(self, feat: torch.Tensor) -> torch.distributions.Distribution:
         raw = self.net(feat)
@@ -121,19 +122,21 @@ class Behavior(nn.Module):
     def __init__(self, cfg: WM3CConfig, model: WorldModel, discrete: bool):
         super().__init__()
         self.cfg = cfg
-        self.feat_dim = model.groups * model.deter_dim + model.groups * model.stoch_dim * cfg.classes
+        self.feat_dim = model.groups * model.deter_dim + model.groups * model.stoch_dim * cfg.model.classes
         if cfg.use_task_embedding:
-            self.feat_dim += cfg.task_dim
+            self.feat_dim += cfg.model.task_dim
         self.actor = Actor(self.feat_dim, model.action_dim, discrete, cfg)
-        self.critic = TwoHotHead(self.feat_dim, cfg.actor_units, cfg.actor_layers, cfg.reward_bins)
+        self.critic = TwoHotHead(
+            self.feat_dim, cfg.behavior.actor_units, cfg.behavior.actor_layers, cfg.model.reward_bins
+        )
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self.returns = ReturnNormalizer(cfg.return_norm_decay)
+        self.returns = ReturnNormalizer(cfg.behavior.return_norm_decay)
 
     def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        eps = self.cfg.eps
+        eps = self.cfg.optim.eps
         return {
-            "actor": torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, eps=eps),
-            "critic": torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr, eps=eps),
+            "actor": torch.optim.Adam(self.actor.parameters(), lr=self.cfg.behavior.actor_lr, eps=eps),
+            "critic": torch.optim.Adam(self.critic.parameters(), lr=self.cfg.behavior.critic_lr, eps=eps),
         }
 
     @staticmethod
@@ -149,11 +152,11 @@ class Behavior(nn.Module):
         ctx = model.context(token_ids, start.deter.shape[0])
         z = model.task_vector(task, token_ids) if self.cfg.use_task_embedding else None  # fixed along the rollout
         state, feats, conts, actions = start, [], [], []
-        for t in range(self.cfg.horizon + 1):
+        for t in range(self.cfg.behavior.horizon + 1):
             heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"), z=z, penalties=False)
             feats.append(heads["reward"])
             conts.append(heads["cont"])
-            if t == self.cfg.horizon:
+            if t == self.cfg.behavior.horizon:
                 break
             sample = self.actor.dist(feats[-1]).sample()
             actions.append(sample)
@@ -177,8 +180,8 @@ class Behavior(nn.Module):
         task = batch["task"].long().repeat_interleave(t_len)
         tokens = batch["tokens"].long().repeat_interleave(t_len, 0)
         cont0 = batch["cont"].reshape(-1).float()
-        if cfg.imag_starts and cfg.imag_starts < b * t_len:  # a random subset of the start states
-            pick = torch.randperm(b * t_len, device=task.device)[: cfg.imag_starts]
+        if cfg.behavior.imag_starts and cfg.behavior.imag_starts < b * t_len:  # a random subset of the start states
+            pick = torch.randperm(b * t_len, device=task.device)[: cfg.behavior.imag_starts]
             flat = State(flat.deter[pick], flat.stoch[pick], flat.logits[pick])
             task, tokens, cont0 = task[pick], tokens[pick], cont0[pick]
         was_training = model.training
@@ -190,28 +193,28 @@ class Behavior(nn.Module):
         with torch.no_grad():
             value = self.critic.mean(self.critic(feats))
             slow = self.slow_critic.mean(self.slow_critic(feats))
-            ret = lambda_returns(reward, value, cont, cfg.discount, cfg.return_lambda)
-            weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.discount * cont[1:-1]], 0), 0)
+            ret = lambda_returns(reward, value, cont, cfg.behavior.discount, cfg.behavior.return_lambda)
+            weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]], 0), 0)
             scale = self.returns.update(ret)
             adv = (ret - value[:-1]) / scale
         # critic: returns and the slow critic's predictions as two-hot targets
         logits = self.critic(feats[:-1])
-        critic_loss = self.critic.loss(logits, ret) + cfg.critic_slow_reg * self.critic.loss(logits, slow[:-1])
+        critic_loss = self.critic.loss(logits, ret) + cfg.behavior.critic_slow_reg * self.critic.loss(logits, slow[:-1])
         critic_loss = (critic_loss * weight).mean()
         # actor: REINFORCE with normalized advantages and an entropy bonus
         dist = self.actor.dist(feats[:-1])
         entropy = dist.entropy()
-        actor_loss = (-(dist.log_prob(actions) * adv + cfg.actor_entropy * entropy) * weight).mean()
+        actor_loss = (-(dist.log_prob(actions) * adv + cfg.behavior.actor_entropy * entropy) * weight).mean()
         metrics: dict[str, Any] = {}
         for name, loss, module in (("actor", actor_loss, self.actor), ("critic", critic_loss, self.critic)):
             opt = optimizers[name]
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip))
+            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), cfg.optim.grad_clip))
             opt.step()
         with torch.no_grad():  # the slow critic follows the critic
             for slow_p, p in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
-                slow_p.mul_(cfg.critic_ema).add_((1 - cfg.critic_ema) * p)
+                slow_p.mul_(cfg.behavior.critic_ema).add_((1 - cfg.behavior.critic_ema) * p)
         metrics.update(
             {
                 "behavior/actor_loss": actor_loss.item(),

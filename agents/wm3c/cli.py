@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     if args.command == "intervene":
-        from agents.wm3c.pixels import intervene
+        from agents.wm3c.intervene import intervene
 
         try:
             result = intervene(args.run, args.task_a, args.task_b, args.out, args.context, args.seed)
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"replay {result['replay_bytes_per_step']:.0f} bytes/step; wrote {args.out}"
             )
         elif args.command == "pretrain":
-            from agents.wm3c.pixels import pretrain
+            from agents.wm3c.pretrain import pretrain
 
             result = pretrain(cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress)
             m = result["metrics"]

@@ -1,4 +1,22 @@
-"""WM3C's config: one flat dataclass loaded from ``presets.yaml`` with ``--set key=value`` overrides.
+"""WM3C's config: a dataclass of sections loaded from ``presets.yaml``, with ``--set`` overrides.
+
+Sections (each its own dataclass; ``cfg.model.deter``, ``cfg.behavior.horizon``, ...):
+
+- ``model``: the world model's architecture and switches (sizes per component, encoder, conditioning);
+- ``loss``: the world-model objective's weights and KL settings;
+- ``sparsity``: the gated decoding masks (switch, threshold schedule, adaptation threshold);
+- ``mine``: the MI constraints (switch, estimators, their schedule);
+- ``optim``: the optimizers (world-model learning rate; eps and gradient clip of every optimizer) and
+  the batch every update draws;
+- ``behavior``: the actor-critic learned in imagination (DreamerV3);
+- ``run``: a run's budget and schedule (steps, replay, evaluation, checkpoints, seed, device);
+- ``offline``: the episodes of offline runs (``wm3c identify``, ``wm3c pretrain``) and identify's
+  normalization and scoring.
+
+Every key name is unique across the sections, so a key may be given by itself (``--set deter=64``,
+YAML ``deter: 64`` in an old flat config) as well as dotted (``--set model.deter=64``). Configs
+written before the sections (flat ``config.yaml`` and checkpoint configs) load through
+:func:`nest_keys`.
 
 Model sizes are *per component*: with ``factorized: true`` and ``m`` language components the latent
 has ``m`` components of ``deter`` deterministic units and ``stoch x classes`` categorical variables
@@ -8,29 +26,54 @@ size (``m * deter`` units, ``m * stoch`` variables), without token or task condi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import difflib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from agents.common import ConfigError, load_config, require_at_least
+from agents.common import ConfigError, config_diff, config_from_dict, load_presets, parse_overrides, require_at_least
 
 PRESETS_FILE = Path(__file__).with_name("presets.yaml")
 
-__all__ = ["PRESETS_FILE", "WM3CConfig", "load_wm3c_config"]
+__all__ = [
+    "FLAT_KEYS",
+    "PRESETS_FILE",
+    "SECTIONS",
+    "WM3CConfig",
+    "config_mismatch",
+    "load_wm3c_config",
+    "nest_keys",
+    "wm3c_config_from_dict",
+]
+
+
+def _require_in(cfg: Any, section: str, name: str, low: float, high: float, closed: str = "[]") -> None:
+    """A :class:`ConfigError` unless ``low <= value <= high`` (``closed`` says which ends are included)."""
+    value = getattr(cfg, name)
+    above = value >= low if closed[0] == "[" else value > low
+    below = value <= high if closed[1] == "]" else value < high
+    if not (above and below):
+        raise ConfigError(f"{section}.{name} must be in {closed[0]}{low}, {high}{closed[1]}, got {value!r}")
+
+
+def _require_positive(cfg: Any, section: str, names: tuple[str, ...]) -> None:
+    for name in names:
+        if getattr(cfg, name) <= 0:
+            raise ConfigError(f"{section}.{name} must be > 0, got {getattr(cfg, name)!r}")
 
 
 @dataclass
-class WM3CConfig:
-    # ---- ablation switches
-    factorized: bool = True
-    mutual_information: bool = True
-    masks: bool = True
+class ModelConfig:
+    """The world model: switches, sizes (per component), encoder and decoders."""
+
+    factorized: bool = True  # false: the unfactorized (DreamerV3-like) baseline
     task_embedding: bool = True
     # the baseline's conditioning (factorized: false only): false is the DreamerV3-like baseline
     # without tokens or task embedding; true keeps both (its one latent reads every token embedding),
     # so that a comparison with WM3C isolates factorization from conditioning
     baseline_tokens: bool = False
-    # ---- sizes (per component)
     deter: int = 512
     stoch: int = 16
     classes: int = 32
@@ -49,39 +92,65 @@ class WM3CConfig:
     # whether the representation model reads the token embedding e_i (the paper's q(c_i | h_t, e_i, ...))
     posterior_tokens: bool = True
     reward_bins: int = 255
-    # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
-    # applied to every split before the encoder (and symlog, if on): "none", "standardize" (each dim
-    # by its mean and std) or
-    # "whiten" (ZCA: zero mean, identity covariance; CompSynth's observation covariance has principal
-    # standard deviations from 0.04 to 1.7, so reconstruction would neglect whole latent directions)
-    obs_normalize: Literal["none", "standardize", "whiten"] = "none"
     # vector observations: whether the MLP encoder reads symlog(obs) and the decoder predicts it
     # (DreamerV3's default, for inputs of unknown scale). Off, both work on the observation itself
     # with the plain squared error: for observations already normalized to unit scale, symlog only
     # compresses the tails (its slope is 1/3 at 2 standard deviations), where reconstruction errors
     # then count 9x less. Images are never symlogged.
     symlog_obs: bool = True
-    # identify: the features of each estimated block scored by block R^2 (WorldModel.component_features):
-    # "state" (the component's deterministic state and the one-hot most likely class of each of its
-    # stochastic variables), "mode" (those one-hots alone) or "probs" (the posterior class
-    # probabilities); the other kinds are scored too and reported beside it
-    block_features: Literal["state", "mode", "probs"] = "state"
-    # ---- world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar
+
+    def __post_init__(self) -> None:
+        positive = ("deter", "stoch", "classes", "hidden", "units", "layers", "cnn_depth", "image_size")
+        require_at_least(self, 1, (*positive, "task_dim", "token_dim", "reward_bins"), prefix="model.")
+        _require_in(self, "model", "unimix", 0, 1, "[)")
+        if self.reward_bins < 2:
+            raise ConfigError(f"model.reward_bins must be >= 2, got {self.reward_bins!r}")
+        if self.encoder == "cnn" and (self.image_size < 16 or self.image_size & (self.image_size - 1)):
+            raise ConfigError(f"model.image_size must be a power of two >= 16 for the CNN, got {self.image_size!r}")
+
+
+@dataclass
+class LossConfig:
+    """The world-model objective: alpha*l_rep + lambda*l_trans + beta*l_mi + gamma*l_spar (+ the extras)."""
+
     rep_scale: float = 1.0  # alpha
     trans_scale: float = 1.0  # lambda
-    mi_scale: float = 0.1  # beta (end value of its cosine schedule)
+    mi_scale: float = 0.1  # beta (end value of its cosine schedule, mine.mi_anneal_steps)
     sparsity_scale: float = 1.0  # gamma
     kl_dyn: float = 0.5
     kl_rep: float = 0.1
     free_bits: float = 1.0
     # not in the paper (0 there): weight of the posterior's entropy (nats, summed over a step's
-    # stochastic variables), added to the loss to sharpen the codes; no preset uses it (it did not
-    # raise CompSynth's block R^2: docs/results.md, run PE1)
+    # stochastic variables), added to the loss to sharpen the codes; no preset uses it
+    # (what it did on CompSynth: docs/results.md, "Findings behind the WM3C config and presets")
     post_entropy: float = 0.0
-    # ---- sparsity masks
+    task_map_scale: float = 1.0  # weight of the token-to-task-embedding map's regression loss
+
+    def __post_init__(self) -> None:
+        names = ("rep_scale", "trans_scale", "mi_scale", "sparsity_scale", "kl_dyn", "kl_rep", "free_bits")
+        require_at_least(self, 0, (*names, "post_entropy", "task_map_scale"), prefix="loss.")
+
+
+@dataclass
+class SparsityConfig:
+    """The gated sparsity masks on what the decoders read (threshold on a cosine warmup)."""
+
+    masks: bool = True
     sparsity_rate: float = 0.25
     sparsity_warmup: int = 10000
-    # ---- MINE
+    adapt_sparsity_rate: float = 0.35  # the adaptation table's sparsity threshold
+
+    def __post_init__(self) -> None:
+        require_at_least(self, 0, ("sparsity_warmup",), prefix="sparsity.")
+        _require_in(self, "sparsity", "sparsity_rate", 0, 1, "[)")
+        _require_in(self, "sparsity", "adapt_sparsity_rate", 0, 1, "[)")
+
+
+@dataclass
+class MineConfig:
+    """The mutual-information constraints: MINE estimators and when they are optimized, maximized, minimized."""
+
+    mutual_information: bool = True
     mine_hidden: int = 128
     mine_past: bool = True  # condition the estimators on s_{t-1}, a_{t-1} (the paper's tau = 1); false: tau = 0
     # what the estimators read of c_k,t: the posterior class "probs", the one-hot "sample" the
@@ -97,13 +166,34 @@ class WM3CConfig:
     mine_maximize_after: int = 10000
     mine_minimize_after: int = 10000
     mi_anneal_steps: int = 10000
-    # ---- optimization
+
+    def __post_init__(self) -> None:
+        require_at_least(self, 1, ("mine_hidden", "mine_updates", "mine_samples"), prefix="mine.")
+        after = ("mine_optimize_after", "mine_maximize_after", "mine_minimize_after", "mi_anneal_steps")
+        require_at_least(self, 0, after, prefix="mine.")
+        _require_in(self, "mine", "mine_ma_rate", 0, 1, "(]")
+        _require_positive(self, "mine", ("mine_lr",))
+
+
+@dataclass
+class OptimConfig:
+    """The optimizers (the world model's learning rate; eps and clip of every one) and each update's batch."""
+
     lr: float = 1e-4
     eps: float = 1e-8
     grad_clip: float = 1000.0
     batch_size: int = 50
     batch_length: int = 50
-    # ---- behaviour (actor-critic in imagination, DreamerV3)
+
+    def __post_init__(self) -> None:
+        require_at_least(self, 1, ("batch_size", "batch_length"), prefix="optim.")
+        _require_positive(self, "optim", ("lr", "eps", "grad_clip"))
+
+
+@dataclass
+class BehaviorConfig:
+    """The actor-critic learned in imagination (DreamerV3)."""
+
     actor_layers: int = 3
     actor_units: int = 640
     horizon: int = 15
@@ -118,85 +208,249 @@ class WM3CConfig:
     return_norm_decay: float = 0.99  # EMA decay of the 5th and 95th return percentiles
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
-    # ---- online training (wm3c train): steps, prefill and the eval/checkpoint periods count env steps
+
+    def __post_init__(self) -> None:
+        require_at_least(self, 1, ("actor_layers", "actor_units", "horizon"), prefix="behavior.")
+        require_at_least(self, 0, ("imag_starts", "actor_entropy", "critic_slow_reg"), prefix="behavior.")
+        for name in ("discount", "return_lambda", "critic_ema", "return_norm_decay"):
+            _require_in(self, "behavior", name, 0, 1)
+        if not 0 < self.actor_min_std <= self.actor_max_std:
+            raise ConfigError(
+                "behavior.actor_min_std must be > 0 and <= behavior.actor_max_std, "
+                f"got {self.actor_min_std!r}, {self.actor_max_std!r}"
+            )
+        _require_positive(self, "behavior", ("actor_lr", "critic_lr"))
+
+
+@dataclass
+class RunConfig:
+    """A run's budget and schedule. ``wm3c train`` counts env steps; identify and pretrain count updates."""
+
+    steps: int = 10000
     train_ratio: float = 500.0  # replayed steps per env step: updates = env steps * ratio / (batch x length)
     prefill: int = 5000  # env steps of uniform random actions before the first update
     replay_capacity: int = 1000000  # env steps kept (oldest episodes dropped first)
+    eval_every: int = 0
     eval_episodes_per_task: int = 10  # episodes per task of each periodic evaluation (wm3c train)
-    adapt_sparsity_rate: float = 0.35  # the adaptation table's sparsity threshold
-    task_map_scale: float = 1.0  # weight of the token-to-task-embedding map's regression loss
-    # ---- runs (identify / pretrain / train)
-    steps: int = 10000
+    log_every: int = 50
+    checkpoint_every: int = 500
+    device: str = "cpu"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = ("steps", "replay_capacity", "eval_episodes_per_task", "log_every", "checkpoint_every")
+        require_at_least(self, 1, positive, prefix="run.")
+        require_at_least(self, 0, ("prefill", "eval_every"), prefix="run.")
+        _require_positive(self, "run", ("train_ratio",))
+
+
+@dataclass
+class OfflineConfig:
+    """Offline runs: the episodes collected (identify, pretrain) and how identify normalizes and scores."""
+
     episodes: int = 240
     eval_episodes: int = 96
     episode_length: int = 50
     imagine_horizon: int = 15
     fit_size: int = 2000
     eval_size: int = 1000
-    log_every: int = 50
-    eval_every: int = 0
-    checkpoint_every: int = 500
-    device: str = "cpu"
-    seed: int = 0
+    # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
+    # applied to every split before the encoder (and symlog, if on): "none", "standardize" (each dim
+    # by its mean and std) or "whiten" (ZCA: zero mean, identity covariance), for observations whose
+    # principal directions differ widely in scale, where reconstruction would neglect the small ones
+    obs_normalize: Literal["none", "standardize", "whiten"] = "none"
+    # identify: the features of each estimated block scored by block R^2 (WorldModel.component_features):
+    # "state" (the component's deterministic state and the one-hot most likely class of each of its
+    # stochastic variables), "mode" (those one-hots alone) or "probs" (the posterior class
+    # probabilities); the other kinds are scored too and reported beside it
+    block_features: Literal["state", "mode", "probs"] = "state"
 
     def __post_init__(self) -> None:
-        positive = (
-            "deter stoch classes hidden units layers cnn_depth image_size task_dim token_dim reward_bins "
-            "mine_hidden mine_updates mine_samples batch_size batch_length steps episodes eval_episodes episode_length "
-            "imagine_horizon fit_size eval_size log_every checkpoint_every actor_layers actor_units horizon "
-            "replay_capacity eval_episodes_per_task"
-        ).split()
-        require_at_least(self, 1, positive)
-        non_negative = (
-            "rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep free_bits post_entropy sparsity_warmup "
-            "mine_optimize_after mine_maximize_after mine_minimize_after mi_anneal_steps eval_every actor_entropy "
-            "critic_slow_reg prefill task_map_scale imag_starts"
-        ).split()
-        require_at_least(self, 0, non_negative)
-        if not 0 <= self.unimix < 1:
-            raise ConfigError(f"unimix must be in [0, 1), got {self.unimix!r}")
-        if not 0 <= self.sparsity_rate < 1:
-            raise ConfigError(f"sparsity_rate must be in [0, 1), got {self.sparsity_rate!r}")
-        if not 0 < self.mine_ma_rate <= 1:
-            raise ConfigError(f"mine_ma_rate must be in (0, 1], got {self.mine_ma_rate!r}")
-        for name in ("discount", "return_lambda", "critic_ema", "return_norm_decay"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        if not 0 < self.actor_min_std <= self.actor_max_std:
-            raise ConfigError(
-                f"actor_min_std must be > 0 and <= actor_max_std, got {self.actor_min_std!r}, {self.actor_max_std!r}"
-            )
-        if not 0 <= self.adapt_sparsity_rate < 1:
-            raise ConfigError(f"adapt_sparsity_rate must be in [0, 1), got {self.adapt_sparsity_rate!r}")
-        for name in ("lr", "mine_lr", "eps", "grad_clip", "actor_lr", "critic_lr", "train_ratio"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if self.reward_bins < 2:
-            raise ConfigError(f"reward_bins must be >= 2, got {self.reward_bins!r}")
-        if self.encoder == "cnn" and (self.image_size < 16 or self.image_size & (self.image_size - 1)):
-            raise ConfigError(f"image_size must be a power of two >= 16 for the CNN, got {self.image_size!r}")
+        positive = ("episodes", "eval_episodes", "episode_length", "imagine_horizon", "fit_size", "eval_size")
+        require_at_least(self, 1, positive, prefix="offline.")
+
+
+#: the sections of :class:`WM3CConfig`, by name
+SECTIONS: dict[str, type] = {
+    "model": ModelConfig,
+    "loss": LossConfig,
+    "sparsity": SparsityConfig,
+    "mine": MineConfig,
+    "optim": OptimConfig,
+    "behavior": BehaviorConfig,
+    "run": RunConfig,
+    "offline": OfflineConfig,
+}
+
+
+@dataclass
+class WM3CConfig:
+    """Everything a WM3C run depends on (written to the run folder, checked on resume), by section."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    sparsity: SparsityConfig = field(default_factory=SparsityConfig)
+    mine: MineConfig = field(default_factory=MineConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    offline: OfflineConfig = field(default_factory=OfflineConfig)
 
     # effective switches: the unfactorized baseline has no components to condition or constrain
     @property
     def use_tokens(self) -> bool:
-        return self.factorized or self.baseline_tokens
+        return self.model.factorized or self.model.baseline_tokens
 
     @property
     def use_task_embedding(self) -> bool:
-        return self.task_embedding and (self.factorized or self.baseline_tokens)
+        return self.model.task_embedding and self.use_tokens
 
     @property
     def variant(self) -> str:
         """The agent's name in reports: ``wm3c``, ``dreamerv3`` or ``dreamerv3+tokens`` (the baselines)."""
-        if self.factorized:
+        if self.model.factorized:
             return "wm3c"
-        return "dreamerv3+tokens" if self.baseline_tokens else "dreamerv3"
+        return "dreamerv3+tokens" if self.model.baseline_tokens else "dreamerv3"
 
     @property
     def use_mi(self) -> bool:
-        return self.factorized and self.mutual_information
+        return self.model.factorized and self.mine.mutual_information
+
+    def flat(self) -> dict[str, Any]:
+        """Every key by its own name (unique across sections) and its value, in :data:`FLAT_KEYS` order."""
+        values = {name: getattr(getattr(self, _SECTION_OF[name]), name) for name in FLAT_KEYS}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+
+    def replace(self, changes: Mapping[str, Any] | None = None, /, **keys: Any) -> WM3CConfig:
+        """A copy with ``changes`` (keys by themselves or dotted, e.g. ``{"run.device": "cuda"}``) and
+        ``keys`` (by themselves: ``cfg.replace(device="cuda")``) applied; values are checked again."""
+        updates = nest_keys({**(changes or {}), **keys})
+        return WM3CConfig(
+            **{name: dataclasses.replace(getattr(self, name), **updates.get(name, {})) for name in SECTIONS}
+        )
+
+
+def _owners(sections: Mapping[str, type]) -> dict[str, list[str]]:
+    """Each key name and the sections that have it (one each in :data:`SECTIONS`, as :data:`FLAT_KEYS` relies on)."""
+    out: dict[str, list[str]] = {}
+    for section, cls in sections.items():
+        for f in dataclasses.fields(cls):
+            out.setdefault(f.name, []).append(section)
+    return out
+
+
+_SECTION_OF = {name: owners[0] for name, owners in _owners(SECTIONS).items()}
+
+#: every key, in the order of the flat config that came before the sections (config.yaml and
+#: checkpoint configs of older runs list them so): :meth:`WM3CConfig.flat` and the agent's
+#: ``describe()`` (the report stamp) keep it, so that reports of old and new evaluations merge.
+#: A new key goes at the end (tests check that this lists every key once).
+FLAT_KEYS: tuple[str, ...] = tuple(
+    """
+    factorized mutual_information masks task_embedding baseline_tokens deter stoch classes hidden units layers
+    encoder cnn_depth image_size task_dim token_dim unimix transition_inputs posterior_tokens reward_bins
+    obs_normalize symlog_obs block_features rep_scale trans_scale mi_scale sparsity_scale kl_dyn kl_rep
+    free_bits post_entropy sparsity_rate sparsity_warmup mine_hidden mine_past mine_features mine_updates
+    mine_samples mine_lr mine_ma_rate mine_optimize_after mine_maximize_after mine_minimize_after
+    mi_anneal_steps lr eps grad_clip batch_size batch_length actor_layers actor_units horizon imag_starts
+    discount return_lambda actor_entropy actor_lr critic_lr critic_ema critic_slow_reg return_norm_decay
+    actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
+    adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
+    eval_size log_every eval_every checkpoint_every device seed
+    """.split()
+)
+
+
+def _suggest(key: str, candidates: list[str]) -> str:
+    close = difflib.get_close_matches(key, candidates, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def nest_keys(
+    data: Mapping[str, Any], sections: Mapping[str, type] = SECTIONS, what: str = "WM3C config"
+) -> dict[str, dict[str, Any]]:
+    """``data`` by section: ``{"deter": 8, "run": {"seed": 1}}`` -> ``{"model": {"deter": 8}, "run": {"seed": 1}}``.
+
+    A top-level key is a section name (its value a mapping of that section's keys), a dotted
+    ``section.key``, or a key by itself, which goes to the one section that has it. So a flat config
+    of the layout before the sections loads unchanged. Unknown keys, a key of two sections given by
+    itself (write it dotted), a key given twice and a section given a plain value are
+    :class:`ConfigError`\\ s naming the key.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"expected a mapping of {what} keys, got {type(data).__name__}")
+    owners = _owners(sections)
+    dotted = [f"{s}.{f.name}" for s, cls in sections.items() for f in dataclasses.fields(cls)]
+    out: dict[str, dict[str, Any]] = {}
+
+    def put(section: str, key: str, value: Any) -> None:
+        if key in out.setdefault(section, {}):
+            raise ConfigError(f"{what} key {section}.{key} is given twice (by itself and in section {section})")
+        out[section][key] = value
+
+    for key, value in data.items():
+        key = str(key)
+        if "." in key:  # "section.key": as {"section": {"key": value}}
+            key, sub = key.split(".", 1)
+            value = {sub: value}
+        if key in sections:
+            if not isinstance(value, Mapping):
+                shown = getattr(value, "text", value)  # a command-line value: as typed
+                raise ConfigError(
+                    f"{what}: {key!r} is a section; give its keys as {key}.KEY=VALUE (or a mapping), got {shown!r}"
+                )
+            allowed = [f.name for f in dataclasses.fields(sections[key])]
+            for sub, sub_value in value.items():
+                sub = str(sub)
+                if sub not in allowed:
+                    home = owners.get(sub)
+                    hint = (
+                        f"; {sub} is a key of {' and '.join(home)} ({', '.join(f'{h}.{sub}' for h in home)})"
+                        if home
+                        else _suggest(sub, allowed)
+                    )
+                    raise ConfigError(f"unknown {what} key {key}.{sub}{hint}; section {key} has: {', '.join(allowed)}")
+                put(key, sub, sub_value)
+        elif key in owners:
+            if len(owners[key]) > 1:
+                choices = " or ".join(f"{s}.{key}" for s in owners[key])
+                raise ConfigError(
+                    f"{what} key {key!r} is ambiguous (in sections {', '.join(owners[key])}): write {choices}"
+                )
+            put(owners[key][0], key, value)
+        else:
+            listing = "; ".join(f"{s}: {', '.join(f.name for f in dataclasses.fields(c))}" for s, c in sections.items())
+            raise ConfigError(
+                f"unknown {what} key {key!r}{_suggest(key, [*owners, *dotted])}; allowed, each by itself or as "
+                f"section.key: {listing}"
+            )
+    return out
+
+
+def wm3c_config_from_dict(data: Mapping[str, Any]) -> WM3CConfig:
+    """A config from a dict by sections, of keys by themselves (the flat layout of older runs) or mixed."""
+    return config_from_dict(WM3CConfig, nest_keys(data))
+
+
+def config_mismatch(expected: Mapping[str, Any], saved: Mapping[str, Any], ignore_keys=()) -> list[str]:
+    """Dotted keys whose values differ between config dict ``expected`` and a ``saved`` one (flat or by
+    sections), except ``ignore_keys`` (dotted)."""
+    return [k for k in config_diff(dict(expected), nest_keys(saved)) if k not in ignore_keys]
 
 
 def load_wm3c_config(preset: str = "tiny", overrides=None) -> WM3CConfig:
-    """Preset ``preset`` of ``presets.yaml`` with ``overrides`` (``["k=v", ...]`` or a mapping)."""
-    return load_config(WM3CConfig, PRESETS_FILE, preset, overrides)
+    """Preset ``preset`` of ``presets.yaml`` with ``overrides`` (``["k=v", "section.k=v", ...]`` or a mapping).
+
+    A preset's ``base:`` is merged section by section (:func:`agents.common.load_presets`), then the
+    overrides, key by key.
+    """
+    presets = load_presets(PRESETS_FILE)
+    if preset not in presets:
+        raise ConfigError(f"unknown preset {preset!r}; known: {', '.join(presets)}")
+    try:
+        data = nest_keys(presets[preset])
+    except ConfigError as err:
+        raise ConfigError(f"{PRESETS_FILE.name}, preset {preset!r}: {err}") from None
+    for section, values in nest_keys(parse_overrides(overrides)).items():
+        data[section] = {**data.get(section, {}), **values}
+    return config_from_dict(WM3CConfig, data)

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 import compenv
-from agents.common import RunDir, config_from_dict
-from agents.wm3c.config import WM3CConfig
+from agents.common import RunDir
+from agents.wm3c.config import wm3c_config_from_dict
 from compenv.io import pyplot, write_png
 
 __all__ = ["load_curves", "plot_runs"]
@@ -28,7 +28,7 @@ def _label(spec: str) -> tuple[str, Path]:
     if sep and not Path(spec).exists():
         return label, Path(path)
     run = RunDir.open(spec, agent="wm3c")
-    return config_from_dict(WM3CConfig, run.config()).variant, Path(spec)
+    return wm3c_config_from_dict(run.config()).variant, Path(spec)
 
 
 def load_curves(specs: list[str], metric: str) -> dict[str, dict[str, dict[int, list[float]]]]:

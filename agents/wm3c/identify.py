@@ -1,7 +1,7 @@
 """The paper's identification experiment on CompSynth (section "Synthetic Data", figure 3).
 
 1. Generate random-policy rollouts of the 24 train tasks of split ``synthetic`` and train the world
-   model offline on them (:func:`agents.wm3c.train.fit`).
+   model offline on them (:func:`agents.wm3c.fit.fit`).
 2. **Block R^2 on train tasks**: on held-out train-task episodes, read out each component's block
    (see :meth:`WorldModel.component_features`; contiguous equal slices for the unfactorized
    baseline) and regress every true component on every block (``compenv.block_r2``, with fit and
@@ -20,8 +20,9 @@
    observations; each imagined block is mapped to the true component by a regressor fitted on
    train-task posteriors (``compenv.imagination_r2``). Both sides use the same features, with the
    *most likely class* of each variable (one-hot) in place of probabilities: prior probabilities
-   are spread out where posterior ones are sharp, and a regressor fitted on one lies off the other
-   (R^2 far below 0 in our runs), while the modes of both live on the same one-hot corners.
+   are spread out where posterior ones are sharp, and a regressor fitted on one lies off the other,
+   while the modes of both live on the same one-hot corners (what it measured: docs/results.md,
+   "Findings behind the WM3C config and presets").
 
 Outputs in the run folder: ``block_r2.json/.png`` (the chosen features) and
 ``block_r2_<other kind>.json/.png``, ``imagination_r2.json/.png``, ``identification.json``
@@ -41,9 +42,9 @@ import torch
 import torch.nn.functional as F
 
 import compenv
-from agents.common import RunDir, config_to_dict, plot_curves
+from agents.common import plot_curves
 from agents.wm3c.config import WM3CConfig
-from agents.wm3c.train import AGENT, RESUMABLE_KEYS, Sequences, fit
+from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit
 from agents.wm3c.world_model import WorldModel
 from compenv.io import atomic_write_bytes, atomic_write_text
 
@@ -168,13 +169,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     """Train on CompSynth train tasks, then measure block and imagination R^2; write everything to ``out``."""
     from compenv import synthetic
 
-    if cfg.encoder != "mlp":
-        raise ValueError(f"CompSynth observations are vectors: identify needs encoder=mlp, got {cfg.encoder!r}")
-    if cfg.imagine_horizon > cfg.episode_length:
-        raise ValueError(f"imagine_horizon {cfg.imagine_horizon} exceeds episode_length {cfg.episode_length}")
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    run = RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=RESUMABLE_KEYS)
+    if cfg.model.encoder != "mlp":
+        raise ValueError(f"CompSynth observations are vectors: identify needs encoder=mlp, got {cfg.model.encoder!r}")
+    if cfg.offline.imagine_horizon > cfg.offline.episode_length:
+        raise ValueError(
+            f"imagine_horizon {cfg.offline.imagine_horizon} exceeds episode_length {cfg.offline.episode_length}"
+        )
+    torch.manual_seed(cfg.run.seed)
+    np.random.seed(cfg.run.seed)
+    run = create_run(out, cfg, resume, RESUMABLE_KEYS)
     split = compenv.load_split(SPLIT)
     family = compenv.get_family(split.family)
     train_tasks = [t.name for t in split.tasks("train")]
@@ -186,37 +189,41 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         names = tuple(probe.unwrapped.component_slices)
     finally:
         probe.close()
-    train_ro = synthetic.rollouts(SPLIT, "train", cfg.episodes, cfg.episode_length, seed=cfg.seed)
-    eval_ro = synthetic.rollouts(SPLIT, "train", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 10_000)
-    test_ro = synthetic.rollouts(SPLIT, "test", cfg.eval_episodes, cfg.episode_length, seed=cfg.seed + 20_000)
-    normalizer = observation_normalizer(train_ro.observations, cfg.obs_normalize)
-    save_observation_normalizer(run.path / NORMALIZER_FILE, cfg.obs_normalize, normalizer)
+    train_ro = synthetic.rollouts(SPLIT, "train", cfg.offline.episodes, cfg.offline.episode_length, seed=cfg.run.seed)
+    eval_ro = synthetic.rollouts(
+        SPLIT, "train", cfg.offline.eval_episodes, cfg.offline.episode_length, seed=cfg.run.seed + 10_000
+    )
+    test_ro = synthetic.rollouts(
+        SPLIT, "test", cfg.offline.eval_episodes, cfg.offline.episode_length, seed=cfg.run.seed + 20_000
+    )
+    normalizer = observation_normalizer(train_ro.observations, cfg.offline.obs_normalize)
+    save_observation_normalizer(run.path / NORMALIZER_FILE, cfg.offline.obs_normalize, normalizer)
     data = rollouts_to_sequences(train_ro, task_index, n_actions, normalizer)
-    model = WorldModel(cfg, obs_shape, n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.device)
+    model = WorldModel(cfg, obs_shape, n_actions, len(train_tasks), family.nvec.tolist()).to(cfg.run.device)
     fit(model, data, cfg, run, resume=resume, progress=progress)
 
     eval_data = rollouts_to_sequences(eval_ro, task_index, n_actions, normalizer)
     test_data = rollouts_to_sequences(test_ro, task_index, n_actions, normalizer)
     true = eval_ro.blocks()
-    kind = "factorized" if cfg.factorized else "unfactorized baseline"
+    kind = "factorized" if cfg.model.factorized else "unfactorized baseline"
     episodes = eval_ro.episode_ids()  # fit/eval sets and CV folds keep episodes whole
     est = posterior_blocks(model, eval_data, names)
     blocks = {
         features: compenv.block_r2(
             est[features],
             true,
-            fit_size=cfg.fit_size,
-            eval_size=cfg.eval_size,
-            seed=cfg.seed,
+            fit_size=cfg.offline.fit_size,
+            eval_size=cfg.offline.eval_size,
+            seed=cfg.run.seed,
             label=f"{kind}, train tasks, {features} features",
             groups=episodes,
         )
         for features in WorldModel.FEATURE_KINDS
     }
-    block = blocks[cfg.block_features]
-    h = cfg.imagine_horizon
+    block = blocks[cfg.offline.block_features]
+    h = cfg.offline.imagine_horizon
     # probabilities of imagined priors are spread out where posterior ones are sharp: imagine with modes
-    imagine_kind = "mode" if cfg.block_features == "probs" else cfg.block_features
+    imagine_kind = "mode" if cfg.offline.block_features == "probs" else cfg.offline.block_features
     imagined = imagined_blocks(model, test_data, h, names, imagine_kind)
     imagined_true = {c: b[:, 1 : h + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
     imagination = compenv.imagination_r2(
@@ -224,15 +231,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         true,
         imagined,
         imagined_true,
-        fit_size=cfg.fit_size,
-        seed=cfg.seed,
+        fit_size=cfg.offline.fit_size,
+        seed=cfg.run.seed,
         label=f"{kind}, unseen test tasks",
         fit_groups=episodes,
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
     for features, result in blocks.items():
-        if features != cfg.block_features:
+        if features != cfg.offline.block_features:
             result.save_json(run.path / f"block_r2_{features}.json")
             result.plot(run.path / f"block_r2_{features}.png")
     imagination.save_json(run.path / "imagination_r2.json")
@@ -255,10 +262,10 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     plot_curves(rows, run.plots_dir / "losses.png", keys=loss_keys, smooth=5)
     summary = {
         "run": str(run.path),
-        "factorized": cfg.factorized,
-        "seed": cfg.seed,
+        "factorized": cfg.model.factorized,
+        "seed": cfg.run.seed,
         "steps": int(model.step),
-        "block_features": cfg.block_features,
+        "block_features": cfg.offline.block_features,
         "block_r2": block.matrix.tolist(),
         "diagonal": block.diagonal.tolist(),
         "diagonal_min": float(block.diagonal.min()),

@@ -26,7 +26,9 @@ from agents.wm3c.world_model import WorldModel
 
 AGENT = "wm3c"
 #: config keys a resumed run may change (a longer budget, how often it logs, evaluates, checkpoints)
-RESUMABLE_KEYS = ("steps", "log_every", "checkpoint_every", "eval_every", "eval_episodes_per_task", "device")
+RESUMABLE_KEYS = tuple(
+    f"run.{k}" for k in ("steps", "log_every", "checkpoint_every", "eval_every", "eval_episodes_per_task", "device")
+)
 
 __all__ = ["AGENT", "RESUMABLE_KEYS", "LoopState", "OnlineLoop", "build_agent_parts", "resolve_device"]
 
@@ -46,20 +48,20 @@ def build_agent_parts(cfg: WM3CConfig, obs_space: gym.Space, action_space: gym.S
     """The world model and behaviour for envs of these spaces (encoder from the observation's kind)."""
     obs_shape, kind = observation_spec(obs_space)
     want = "cnn" if kind == "image" else "mlp"
-    if cfg.encoder != want:
+    if cfg.model.encoder != want:
         raise ValueError(
             f"the env gives {kind} observations of shape {obs_shape}, which need encoder {want!r}; the config has "
-            f"encoder {cfg.encoder!r} (use a preset for this observation mode or --set encoder={want})"
+            f"encoder {cfg.model.encoder!r} (use a preset for this observation mode or --set encoder={want})"
         )
-    if kind == "image" and obs_shape[0] != cfg.image_size:
+    if kind == "image" and obs_shape[0] != cfg.model.image_size:
         raise ValueError(
-            f"the env gives {obs_shape[0]}x{obs_shape[1]} images and the config image_size is {cfg.image_size}; "
-            f"make the env with size={cfg.image_size} (--env size={cfg.image_size})"
+            f"the env gives {obs_shape[0]}x{obs_shape[1]} images and the config image_size is {cfg.model.image_size}; "
+            f"make the env with size={cfg.model.image_size} (--env size={cfg.model.image_size})"
         )
     action_dim, discrete = action_spec(action_space)
     nvec = compenv.get_family(family).nvec.tolist()
-    model = WorldModel(cfg, obs_shape, action_dim, n_tasks, nvec).to(cfg.device)
-    behavior = Behavior(cfg, model, discrete).to(cfg.device)
+    model = WorldModel(cfg, obs_shape, action_dim, n_tasks, nvec).to(cfg.run.device)
+    behavior = Behavior(cfg, model, discrete).to(cfg.run.device)
     return model, behavior
 
 
@@ -104,7 +106,7 @@ class OnlineLoop:
         self.discrete = behavior.actor.discrete
         self._obs: Any = None
         self._returns = np.zeros(self.n)
-        self.per_update = cfg.train_ratio / (cfg.batch_size * cfg.batch_length)
+        self.per_update = cfg.run.train_ratio / (cfg.optim.batch_size * cfg.optim.batch_length)
 
     # ------------------------------------------------------------------ acting
     def start(self, seed: int) -> None:
@@ -158,7 +160,7 @@ class OnlineLoop:
     def update(self) -> dict[str, float]:
         """One world-model update, then one behaviour update on the same batch's posterior states."""
         cfg = self.cfg
-        batch = self.replay.sample(cfg.batch_size, cfg.batch_length, self.rng, self.model.step.device)
+        batch = self.replay.sample(cfg.optim.batch_size, cfg.optim.batch_length, self.rng, self.model.step.device)
         extras: dict[str, Any] = {}
         metrics = self.model.update(batch, self.optimizers, extras_out=extras)
         metrics.update(self.behavior.update(self.model, extras["post"], batch, self.optimizers))

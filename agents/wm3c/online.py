@@ -25,9 +25,10 @@ import torch
 from tqdm import tqdm
 
 import compenv
-from agents.common import MetricLogger, RunDir, config_to_dict, load_checkpoint, restore_rng_state, save_checkpoint
+from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint
 from agents.wm3c.agent import WM3CAgent
 from agents.wm3c.config import WM3CConfig
+from agents.wm3c.fit import create_run, load_wm3c_checkpoint
 from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, build_agent_parts, resolve_device
 from agents.wm3c.replay import EpisodeReplay
 from compenv.io import atomic_write_text
@@ -59,15 +60,15 @@ def train(
     progress: bool = True,
     vectorization_mode: str = "sync",
 ) -> dict[str, Any]:
-    """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.steps`` env steps.
+    """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.run.steps`` env steps.
 
     Writes to ``out``: ``config.yaml``, ``run.json`` (split, tasks, env settings), metrics
     (JSONL/CSV/TensorBoard), ``checkpoint.pt`` (every ``checkpoint_every`` env steps and at exit),
     ``replay/`` (one file per episode) and ``evals/`` (a protocol report per evaluation). Returns
     a summary (env steps, updates, last evaluation).
     """
-    cfg.device = resolve_device(cfg.device)
-    torch.manual_seed(cfg.seed)
+    cfg.run.device = resolve_device(cfg.run.device)
+    torch.manual_seed(cfg.run.seed)
     sp = compenv.load_split(split)
     specs = _train_tasks(sp, tasks)
     env_kwargs = dict(env_kwargs or {})
@@ -81,16 +82,16 @@ def train(
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
-        run = RunDir.create(out, agent=AGENT, config=config, resume=resume, ignore_keys=RESUMABLE_KEYS)
+        run = create_run(out, cfg, resume, RESUMABLE_KEYS)
         _write_meta(run, meta, resume)
-        replay = EpisodeReplay(cfg.replay_capacity, run.path / "replay")
+        replay = EpisodeReplay(cfg.run.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])
-        loop = OnlineLoop(cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.seed, cfg.prefill)
+        loop = OnlineLoop(
+            cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.run.seed, cfg.run.prefill
+        )
         resume_step = None
         if resume and run.checkpoint_path.exists():
-            payload = load_checkpoint(
-                run.checkpoint_path, agent=AGENT, config=config, ignore_keys=RESUMABLE_KEYS, map_location=cfg.device
-            )
+            payload = load_wm3c_checkpoint(run.checkpoint_path, cfg, RESUMABLE_KEYS, map_location=cfg.run.device)
             model.load_state_dict(payload["modules"]["world_model"])
             behavior.load_state_dict(payload["modules"]["behavior"])
             for name, opt in loop.optimizers.items():
@@ -141,8 +142,8 @@ def train(
                     snapshot(),
                     sp,
                     phase=phase,
-                    episodes=cfg.eval_episodes_per_task,
-                    seed=cfg.seed,
+                    episodes=cfg.run.eval_episodes_per_task,
+                    seed=cfg.run.seed,
                     tasks=only,
                     progress=False,
                     **env_kwargs,
@@ -161,29 +162,29 @@ def train(
             last_eval.update(row)
             return row
 
-        loop.start(cfg.seed * 100_003 + loop.state.env_steps)
+        loop.start(cfg.run.seed * 100_003 + loop.state.env_steps)
         bar = tqdm(
-            total=cfg.steps,
-            initial=min(loop.state.env_steps, cfg.steps),
+            total=cfg.run.steps,
+            initial=min(loop.state.env_steps, cfg.run.steps),
             desc="wm3c train",
             unit="step",
             disable=not progress,
             dynamic_ncols=True,
         )
         t0, u0 = time.perf_counter(), loop.state.updates
-        next_log = _next(loop.state.env_steps, cfg.log_every)
-        next_eval = _next(loop.state.env_steps, cfg.eval_every) if cfg.eval_every else None
-        next_ckpt = _next(loop.state.env_steps, cfg.checkpoint_every)
+        next_log = _next(loop.state.env_steps, cfg.run.log_every)
+        next_eval = _next(loop.state.env_steps, cfg.run.eval_every) if cfg.run.eval_every else None
+        next_ckpt = _next(loop.state.env_steps, cfg.run.checkpoint_every)
         metrics: dict[str, float] = {}
         try:
-            while loop.state.env_steps < cfg.steps:
+            while loop.state.env_steps < cfg.run.steps:
                 loop.env_step()
                 for _ in range(loop.due_updates()):
                     metrics = loop.update()
                 step = loop.state.env_steps
                 bar.update(loop.n)
                 if step >= next_log:
-                    next_log = _next(step, cfg.log_every)
+                    next_log = _next(step, cfg.run.log_every)
                     elapsed = time.perf_counter() - t0
                     row = dict(metrics)
                     row.update(
@@ -202,13 +203,13 @@ def train(
                         post["succ"] = f"{last_eval.get('eval/train_success', math.nan):.2f}"
                     bar.set_postfix(post)
                 if next_eval is not None and step >= next_eval:
-                    next_eval = _next(step, cfg.eval_every)
+                    next_eval = _next(step, cfg.run.eval_every)
                     logger.log(step, evaluate(step))
                 if step >= next_ckpt:
-                    next_ckpt = _next(step, cfg.checkpoint_every)
+                    next_ckpt = _next(step, cfg.run.checkpoint_every)
                     checkpoint()
             checkpoint()
-            if cfg.eval_every and loop.state.env_steps not in _eval_steps(run):
+            if cfg.run.eval_every and loop.state.env_steps not in _eval_steps(run):
                 logger.log(loop.state.env_steps, evaluate(loop.state.env_steps))
         finally:
             bar.close()

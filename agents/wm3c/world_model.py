@@ -106,37 +106,39 @@ class WorldModel(nn.Module):
         self.m = m = len(self.token_vocab)
         if m < 1:
             raise ValueError("token_vocab needs at least one language component")
-        self.groups = g = m if cfg.factorized else 1
-        self.deter_dim = cfg.deter if cfg.factorized else m * cfg.deter
-        self.stoch_dim = cfg.stoch if cfg.factorized else m * cfg.stoch
-        k, s, d, h = cfg.classes, self.stoch_dim, self.deter_dim, cfg.hidden
+        self.groups = g = m if cfg.model.factorized else 1
+        self.deter_dim = cfg.model.deter if cfg.model.factorized else m * cfg.model.deter
+        self.stoch_dim = cfg.model.stoch if cfg.model.factorized else m * cfg.model.stoch
+        k, s, d, h = cfg.model.classes, self.stoch_dim, self.deter_dim, cfg.model.hidden
         # token input of each group: its own token's embedding, or all m of them for the one-latent baseline
-        tok = (cfg.token_dim if cfg.factorized else m * cfg.token_dim) if cfg.use_tokens else 0
+        tok = (cfg.model.token_dim if cfg.model.factorized else m * cfg.model.token_dim) if cfg.use_tokens else 0
         # encoders / decoders
-        if cfg.encoder == "mlp":
+        if cfg.model.encoder == "mlp":
             if len(self.obs_shape) != 1:
                 raise ValueError(f"the mlp encoder needs vector observations, got shape {self.obs_shape}")
-            self.encoder: nn.Module = VectorEncoder(self.obs_shape[0], cfg.units, cfg.layers, cfg.symlog_obs)
+            self.encoder: nn.Module = VectorEncoder(
+                self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
+            )
         else:
-            if len(self.obs_shape) != 3 or self.obs_shape[0] != cfg.image_size:
-                size = cfg.image_size
+            if len(self.obs_shape) != 3 or self.obs_shape[0] != cfg.model.image_size:
+                size = cfg.model.image_size
                 raise ValueError(f"the cnn encoder needs ({size}, {size}, C) images, got {obs_shape}")
-            self.encoder = ImageEncoder(cfg.image_size, cfg.cnn_depth, self.obs_shape[-1])
+            self.encoder = ImageEncoder(cfg.model.image_size, cfg.model.cnn_depth, self.obs_shape[-1])
         embed = self.encoder.out_dim
         # language and task conditioning
         if cfg.use_tokens:
-            self.token_embedding = nn.Embedding(sum(self.token_vocab), cfg.token_dim)
+            self.token_embedding = nn.Embedding(sum(self.token_vocab), cfg.model.token_dim)
             offsets = torch.tensor([0] + self.token_vocab[:-1]).cumsum(0)
             self.register_buffer("token_offsets", offsets, persistent=False)
         if cfg.use_task_embedding:
-            self.task_embedding = nn.Embedding(self.n_tasks, cfg.task_dim)
+            self.task_embedding = nn.Embedding(self.n_tasks, cfg.model.task_dim)
         #: what an unknown task (id -1) gets as z: "map" (of its tokens) or "mean" (of the table's rows)
         self.zero_shot = "map"
         #: adaptation: a (rows, 1) 0/1 mask of the token embedding rows that updates may change (None: all)
         self.token_rows: torch.Tensor | None = None
         # RSSM, one group per component. Inputs shared by every component (z_{t-1}, a_{t-1}, x_t) go
         # through one dense layer of G * hidden outputs; per-component weights are grouped layers.
-        if cfg.transition_inputs == "all":
+        if cfg.model.transition_inputs == "all":
             self.img_shared = nn.Linear(g * s * k + self.action_dim, g * h, bias=False)
         else:  # each component reads its own z_{i,t-1} (grouped) and the action (shared)
             self.img_own = GroupLinear(g, s * k, h, bias=False)
@@ -150,31 +152,33 @@ class WorldModel(nn.Module):
         self.prior_out = GroupLinear(g, h, s * k)
         self.post_embed = nn.Linear(embed, g * h, bias=False)
         self.post_deter = GroupLinear(g, d, h, bias=False)
-        self.post_token = GroupLinear(g, tok, h, bias=False) if tok and cfg.posterior_tokens else None
+        self.post_token = GroupLinear(g, tok, h, bias=False) if tok and cfg.model.posterior_tokens else None
         self.post_norm = GroupLayerNorm(g, h)
         self.post_out = GroupLinear(g, h, s * k)
         # decoders on [masked deter, stoch, task]
-        feat = g * d + g * s * k + (cfg.task_dim if cfg.use_task_embedding else 0)
-        if cfg.encoder == "mlp":
-            self.obs_decoder: nn.Module = VectorDecoder(feat, self.obs_shape[0], cfg.units, cfg.layers, cfg.symlog_obs)
+        feat = g * d + g * s * k + (cfg.model.task_dim if cfg.use_task_embedding else 0)
+        if cfg.model.encoder == "mlp":
+            self.obs_decoder: nn.Module = VectorDecoder(
+                feat, self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
+            )
         else:
-            self.obs_decoder = ImageDecoder(feat, cfg.image_size, cfg.cnn_depth, self.obs_shape[-1])
-        self.reward_head = TwoHotHead(feat, cfg.units, cfg.layers, cfg.reward_bins)
-        self.cont_head = BernoulliHead(feat, cfg.units, cfg.layers)
-        if cfg.masks:
+            self.obs_decoder = ImageDecoder(feat, cfg.model.image_size, cfg.model.cnn_depth, self.obs_shape[-1])
+        self.reward_head = TwoHotHead(feat, cfg.model.units, cfg.model.layers, cfg.model.reward_bins)
+        self.cont_head = BernoulliHead(feat, cfg.model.units, cfg.model.layers)
+        if cfg.sparsity.masks:
             self.masks = nn.ModuleDict({name: GatedMask(g * d) for name in ("obs", "reward", "cont")})
         if cfg.use_mi:
             vmax = max(self.token_vocab)
-            comp = s * k + (d if cfg.mine_features == "state" else 0)
-            past = g * comp + self.action_dim if cfg.mine_past else 0
-            self.mine = MINEGroup(m * m, vmax, comp + vmax, past, cfg.mine_hidden, cfg.mine_ma_rate)
+            comp = s * k + (d if cfg.mine.mine_features == "state" else 0)
+            past = g * comp + self.action_dim if cfg.mine.mine_past else 0
+            self.mine = MINEGroup(m * m, vmax, comp + vmax, past, cfg.mine.mine_hidden, cfg.mine.mine_ma_rate)
         if cfg.use_task_embedding:
             # the zero-shot rule for a task without a row: a map from its token embeddings to z,
             # regressed onto the table's rows during training (beyond the paper, which adapts only).
             # Initialized from its own generator so that every other tensor starts as it did without it.
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
-                self.task_map = mlp(m * cfg.token_dim, cfg.units, 1, cfg.task_dim)
+                self.task_map = mlp(m * cfg.model.token_dim, cfg.model.units, 1, cfg.model.task_dim)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ parameter groups
@@ -187,14 +191,14 @@ class WorldModel(nn.Module):
         """Adam for the world model (its parameters that require gradients) and, with MI on, a second
         Adam for the estimators."""
         params = [p for p in self.world_model_parameters() if p.requires_grad]
-        opts = {"model": torch.optim.Adam(params, lr=self.cfg.lr, eps=self.cfg.eps)}
+        opts = {"model": torch.optim.Adam(params, lr=self.cfg.optim.lr, eps=self.cfg.optim.eps)}
         if hasattr(self, "mine"):
-            opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine_lr, eps=self.cfg.eps)
+            opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine.mine_lr, eps=self.cfg.optim.eps)
         return opts
 
     # ------------------------------------------------------------------ RSSM
     def initial(self, batch: int) -> State:
-        g, s, k, d = self.groups, self.stoch_dim, self.cfg.classes, self.deter_dim
+        g, s, k, d = self.groups, self.stoch_dim, self.cfg.model.classes, self.deter_dim
         dev = self.step.device
         return State(
             torch.zeros(batch, g, d, device=dev),
@@ -209,11 +213,11 @@ class WorldModel(nn.Module):
         return self.token_embedding(token_ids.long() + self.token_offsets)
 
     def _logits(self, raw: torch.Tensor) -> torch.Tensor:
-        shape = (*raw.shape[:-1], self.stoch_dim, self.cfg.classes)
-        if self.cfg.unimix <= 0:  # log_softmax: log(softmax) underflows to -inf, and the KL to NaN
+        shape = (*raw.shape[:-1], self.stoch_dim, self.cfg.model.classes)
+        if self.cfg.model.unimix <= 0:  # log_softmax: log(softmax) underflows to -inf, and the KL to NaN
             return raw.reshape(shape).log_softmax(-1)
         probs = raw.reshape(shape).softmax(-1)
-        probs = (1 - self.cfg.unimix) * probs + self.cfg.unimix / self.cfg.classes
+        probs = (1 - self.cfg.model.unimix) * probs + self.cfg.model.unimix / self.cfg.model.classes
         return torch.log(probs)
 
     @staticmethod
@@ -228,7 +232,7 @@ class WorldModel(nn.Module):
 
     def context(self, token_ids: torch.Tensor | None, batch: int) -> dict[str, Any]:
         """What stays fixed along a sequence: block-diagonal weights and the token terms ``e_i``."""
-        g, h = self.groups, self.cfg.hidden
+        g, h = self.groups, self.cfg.model.hidden
         ctx: dict[str, Any] = {
             "gru": self.gru_linear.block(),
             "prior_hidden": self.prior_hidden.block(),
@@ -238,7 +242,7 @@ class WorldModel(nn.Module):
             "img_tok": 0.0,
             "post_tok": 0.0,
         }
-        if self.cfg.transition_inputs == "own":
+        if self.cfg.model.transition_inputs == "own":
             ctx["img_own"] = self.img_own.block()
         tokens = self.tokens(token_ids) if token_ids is not None else None
         if tokens is not None:
@@ -360,9 +364,9 @@ class WorldModel(nn.Module):
             rest.append(z.reshape(z.shape[0], *([1] * (len(lead) - 1)), -1).expand(*lead, -1))
         feats, mask_info = {}, {}
         for name in heads:
-            if self.cfg.masks and not penalties:
+            if self.cfg.sparsity.masks and not penalties:
                 masked = self.masks[name].apply(deter)
-            elif self.cfg.masks:
+            elif self.cfg.sparsity.masks:
                 masked, l1, ratio = self.masks[name](deter)
                 mask_info[name] = (l1, ratio)
             else:
@@ -405,13 +409,15 @@ class WorldModel(nn.Module):
     def schedules(self, step: int) -> dict[str, float]:
         """The scheduled quantities at ``step``: sparsity threshold, MI coefficient and switches."""
         cfg = self.cfg
-        out = {"threshold": cosine_schedule(step, cfg.sparsity_warmup, 0.0, cfg.sparsity_rate)}
-        maximize = cfg.use_mi and step >= cfg.mine_maximize_after
-        minimize = cfg.use_mi and step >= cfg.mine_minimize_after
-        start = min(cfg.mine_maximize_after, cfg.mine_minimize_after)
-        out["mi_coef"] = cosine_schedule(step - start, cfg.mi_anneal_steps, 0.0, cfg.mi_scale) if cfg.use_mi else 0.0
+        out = {"threshold": cosine_schedule(step, cfg.sparsity.sparsity_warmup, 0.0, cfg.sparsity.sparsity_rate)}
+        maximize = cfg.use_mi and step >= cfg.mine.mine_maximize_after
+        minimize = cfg.use_mi and step >= cfg.mine.mine_minimize_after
+        start = min(cfg.mine.mine_maximize_after, cfg.mine.mine_minimize_after)
+        out["mi_coef"] = (
+            cosine_schedule(step - start, cfg.mine.mi_anneal_steps, 0.0, cfg.loss.mi_scale) if cfg.use_mi else 0.0
+        )
         out["maximize"], out["minimize"] = float(maximize), float(minimize)
-        out["optimize_mine"] = float(cfg.use_mi and step >= cfg.mine_optimize_after)
+        out["optimize_mine"] = float(cfg.use_mi and step >= cfg.mine.mine_optimize_after)
         return out
 
     def loss(self, batch: dict[str, torch.Tensor], step: int | None = None):
@@ -437,10 +443,10 @@ class WorldModel(nn.Module):
         # component-wise KL (B, T, G), balanced, free bits per component
         kl_dyn = categorical_kl(post.logits.detach(), prior.logits)
         kl_rep = categorical_kl(post.logits, prior.logits.detach())
-        free = cfg.free_bits / self.groups
+        free = cfg.loss.free_bits / self.groups
         dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
         rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
-        l_trans = cfg.kl_dyn * dyn + cfg.kl_rep * rep
+        l_trans = cfg.loss.kl_dyn * dyn + cfg.loss.kl_rep * rep
         # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
         entropy = -(post.logits.exp() * post.logits).sum((-1, -2, -3)).mean()
         metrics: dict[str, float] = {
@@ -468,24 +474,24 @@ class WorldModel(nn.Module):
         extras: dict[str, Any] = {"post": post, "prior": prior}
         if cfg.use_mi:
             b, t_len = batch["prev_action"].shape[:2]
-            if cfg.mine_features in ("sample", "state"):
+            if cfg.mine.mine_features in ("sample", "state"):
                 comp = post.stoch.reshape(b, t_len, self.m, -1)  # straight-through one-hot samples
-                if cfg.mine_features == "state":
+                if cfg.mine.mine_features == "state":
                     comp = torch.cat([post.deter.reshape(b, t_len, self.m, -1), comp], -1)
             else:
                 comp = self.component_features(post)  # (B, T, m, S*K), with gradients
             prev = torch.cat([torch.zeros_like(comp[:, :1]), comp[:, :-1]], 1).detach()  # s_{t-1}, stop-gradient
             prev = prev * (1.0 - batch["is_first"].float()).reshape(b, t_len, 1, 1)
-            if not cfg.mine_past:
+            if not cfg.mine.mine_past:
                 prev = prev[..., :0]
             onehot = token_onehot(batch["tokens"], max(self.token_vocab)).unsqueeze(1).expand(b, t_len, self.m, -1)
             # samples whose s_{t-1} is known: not the first step of a batch sequence, unless it starts an episode
             known = batch["is_first"].reshape(b, t_len).bool().clone()
             known[:, 1:] = True
-            if not cfg.mine_past:
+            if not cfg.mine.mine_past:
                 known[:] = True  # no s_{t-1} in the conditioning: every step serves
             candidates = known.reshape(-1).nonzero().squeeze(1)
-            n = min(candidates.numel(), cfg.mine_samples)
+            n = min(candidates.numel(), cfg.mine.mine_samples)
             pick = candidates[torch.randperm(candidates.numel(), device=comp.device)[:n]]  # a random subset
             perm = torch.randperm(n, device=comp.device)
             label, x, shared = build_inputs(
@@ -501,17 +507,17 @@ class WorldModel(nn.Module):
                 metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.tolist()
             metrics["mi/coef"] = sched["mi_coef"]
         metrics["loss/mi"] = l_mi.item()
-        total = cfg.rep_scale * l_rep + cfg.trans_scale * l_trans + sched["mi_coef"] * l_mi
-        if cfg.use_task_embedding and cfg.task_map_scale:  # the zero-shot map regresses onto the table's rows
+        total = cfg.loss.rep_scale * l_rep + cfg.loss.trans_scale * l_trans + sched["mi_coef"] * l_mi
+        if cfg.use_task_embedding and cfg.loss.task_map_scale:  # the zero-shot map regresses onto the table's rows
             known = batch["task"].long() >= 0
             target = self.task_embedding(batch["task"].long().clamp(min=0)).detach()
             err = ((self.task_from_tokens(batch["tokens"]) - target) ** 2).sum(-1)
             map_loss = (err * known).sum() / known.sum().clamp(min=1)
             metrics["loss/task_map"] = map_loss.item()
-            total = total + cfg.task_map_scale * map_loss
-        total = total + cfg.sparsity_scale * l_spar
-        if cfg.post_entropy:
-            total = total + cfg.post_entropy * entropy
+            total = total + cfg.loss.task_map_scale * map_loss
+        total = total + cfg.loss.sparsity_scale * l_spar
+        if cfg.loss.post_entropy:
+            total = total + cfg.loss.post_entropy * entropy
         metrics["loss/total"] = total.item()
         return total, metrics, extras
 
@@ -532,16 +538,18 @@ class WorldModel(nn.Module):
         total.backward()
         if self.token_rows is not None and self.token_embedding.weight.grad is not None:
             self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
-        metrics["grad/model_norm"] = float(nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.grad_clip))
+        metrics["grad/model_norm"] = float(
+            nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
+        )
         opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
             label, x, shared, _ = extras["mine_inputs"]
-            for _ in range(self.cfg.mine_updates):  # a fresh shuffle of the labels each time
+            for _ in range(self.cfg.mine.mine_updates):  # a fresh shuffle of the labels each time
                 perm = torch.randperm(x.shape[0], device=x.device)
                 mine_loss, bounds = self.mine.estimator_loss(label, x, shared, perm)
                 optimizers["mine"].zero_grad(set_to_none=True)
                 mine_loss.backward()
-                nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.grad_clip)
+                nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.optim.grad_clip)
                 optimizers["mine"].step()
             metrics["mine/loss"] = mine_loss.item()
             grid = bounds.reshape(self.m, self.m)

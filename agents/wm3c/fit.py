@@ -1,4 +1,4 @@
-"""Offline training of the world model on fixed sequences: batches, the update loop, checkpoints.
+"""Offline fit of the world model on fixed sequences: batches, the update loop, checkpoints.
 
 Shared by ``wm3c identify`` (CompSynth) and ``wm3c pretrain`` (Meta-World pixels). Sequences are
 held as tensors ``(E, T, ...)`` in the model's convention (``prev_action`` is ``a_{t-1}``, zero at
@@ -14,17 +14,67 @@ from typing import Any
 
 import numpy as np
 import torch
+import yaml
 from tqdm import tqdm
 
-from agents.common import MetricLogger, RunDir, config_to_dict, load_checkpoint, restore_rng_state, save_checkpoint
-from agents.wm3c.config import WM3CConfig
+from agents.common import (
+    CheckpointError,
+    MetricLogger,
+    RunDir,
+    RunDirError,
+    config_to_dict,
+    load_checkpoint,
+    restore_rng_state,
+    save_checkpoint,
+)
+from agents.wm3c.config import SECTIONS, WM3CConfig, config_mismatch, nest_keys
 from agents.wm3c.world_model import WorldModel
+from compenv.io import atomic_write_text
 
 AGENT = "wm3c"
 #: keys a resumed run may change (a longer budget, how often it logs)
-RESUMABLE_KEYS = ("steps", "log_every", "checkpoint_every", "eval_every")
+RESUMABLE_KEYS = ("run.steps", "run.log_every", "run.checkpoint_every", "run.eval_every")
 
-__all__ = ["AGENT", "Sequences", "fit", "sample_batch"]
+__all__ = [
+    "AGENT",
+    "RESUMABLE_KEYS",
+    "Sequences",
+    "create_run",
+    "fit",
+    "load_model",
+    "load_wm3c_checkpoint",
+    "sample_batch",
+]
+
+
+def create_run(out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tuple[str, ...]) -> RunDir:
+    """:meth:`RunDir.create` for ``cfg``. A run folder written before the config had sections (a flat
+    ``config.yaml``) resumes too: its config is compared by sections, and rewritten so when it matches."""
+    run = RunDir(out)
+    if resume and run.info_path.exists() and run.config_path.exists():
+        saved = run.config()
+        if not set(saved) <= set(SECTIONS):  # the flat layout
+            mismatched = config_mismatch(config_to_dict(cfg), saved, ignore_keys)
+            if mismatched:
+                raise RunDirError(
+                    f"cannot resume {str(run.path)!r} with another config; mismatched keys: {', '.join(mismatched)}"
+                )
+            atomic_write_text(run.config_path, yaml.safe_dump(nest_keys(saved), sort_keys=False))
+    return RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys)
+
+
+def load_wm3c_checkpoint(
+    path: str | Path, cfg: WM3CConfig, ignore_keys: tuple[str, ...], map_location: Any = "cpu"
+) -> dict[str, Any]:
+    """A WM3C checkpoint written with ``cfg`` (except the dotted ``ignore_keys``); the checkpoint's config
+    may be of the flat layout before the sections."""
+    payload = load_checkpoint(path, agent=AGENT, map_location=map_location)
+    mismatched = config_mismatch(config_to_dict(cfg), payload["config"], ignore_keys)
+    if mismatched:
+        raise CheckpointError(
+            f"{str(path)!r} was written with another config; mismatched keys: {', '.join(mismatched)}"
+        )
+    return payload
 
 
 @dataclass
@@ -77,17 +127,17 @@ def fit(
     progress: bool = True,
     on_eval=None,
 ) -> dict[str, Any]:
-    """Train ``model`` for ``cfg.steps`` updates (continuing from ``run``'s checkpoint with ``resume``).
+    """Train ``model`` for ``cfg.run.steps`` updates (continuing from ``run``'s checkpoint with ``resume``).
 
     Logs every ``log_every`` updates, checkpoints every ``checkpoint_every`` and at the end, and calls
     ``on_eval(step)`` every ``eval_every`` updates (0: never) when given. Returns the last metrics.
     """
     optimizers = model.make_optimizers()
-    rng = np.random.default_rng([cfg.seed, 1])
+    rng = np.random.default_rng([cfg.run.seed, 1])
     config = config_to_dict(cfg)
     resume_step = None
     if resume and run.checkpoint_path.exists():
-        payload = load_checkpoint(run.checkpoint_path, agent=AGENT, config=config, ignore_keys=RESUMABLE_KEYS)
+        payload = load_wm3c_checkpoint(run.checkpoint_path, cfg, RESUMABLE_KEYS)
         model.load_state_dict(payload["modules"]["world_model"])
         for name, opt in optimizers.items():
             opt.load_state_dict(payload["optimizers"][name])
@@ -109,19 +159,19 @@ def fit(
 
     metrics: dict[str, float] = {}
     start = int(model.step)
-    bar = tqdm(total=cfg.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
     try:
-        while int(model.step) < cfg.steps:
-            batch = sample_batch(data, cfg.batch_size, cfg.batch_length, rng, cfg.device)
+        while int(model.step) < cfg.run.steps:
+            batch = sample_batch(data, cfg.optim.batch_size, cfg.optim.batch_length, rng, cfg.run.device)
             metrics = model.update(batch, optimizers)
             step = int(model.step)
             bar.update(1)
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            if step % cfg.run.log_every == 0 or step == cfg.run.steps:
                 logger.log(step, metrics)
                 bar.set_postfix(rep=f"{metrics['loss/rep']:.3f}", kl=f"{metrics['loss/kl_dyn']:.2f}")
-            if on_eval is not None and cfg.eval_every and step % cfg.eval_every == 0:
+            if on_eval is not None and cfg.run.eval_every and step % cfg.run.eval_every == 0:
                 logger.log(step, on_eval(step))
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
                 checkpoint()
         if int(model.step) == start:  # nothing to do (already trained): still leave a checkpoint
             checkpoint()
@@ -133,6 +183,6 @@ def fit(
 
 def load_model(path: str | Path, model: WorldModel, cfg: WM3CConfig) -> int:
     """Load the world model of checkpoint ``path`` (written for ``cfg``) into ``model``; its step."""
-    payload = load_checkpoint(path, agent=AGENT, config=config_to_dict(cfg), ignore_keys=RESUMABLE_KEYS)
+    payload = load_wm3c_checkpoint(path, cfg, RESUMABLE_KEYS)
     model.load_state_dict(payload["modules"]["world_model"])
     return int(payload["step"])

@@ -1,0 +1,195 @@
+"""WM3C's config by sections: presets, flat and dotted overrides, errors, and configs of older runs.
+
+``data/wm3c-control-s1/`` holds what an older version (the flat config, before the sections) wrote
+and stamped: ``config.yaml`` of the run ``wm3c train --split synthetic --preset control --steps 36000
+--seed 1 --set eval_every=6000`` (runs/control/wm3c-s1), and ``stamp.txt``, the agent stamp
+(``describe()``) of ``compenv eval --agent wm3c:RUN --split synthetic --phase test`` on that run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+import compenv
+from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, config_to_dict
+from agents.wm3c.config import (
+    FLAT_KEYS,
+    SECTIONS,
+    WM3CConfig,
+    load_wm3c_config,
+    nest_keys,
+    wm3c_config_from_dict,
+)
+
+DATA = Path(__file__).parent / "data" / "wm3c-control-s1"
+
+
+def test_a_flat_config_of_an_older_run_loads_into_the_sections():
+    flat = yaml.safe_load((DATA / "config.yaml").read_text())
+    assert "model" not in flat and flat["deter"] == 32  # the old layout: every key at the top
+    cfg = wm3c_config_from_dict(flat)
+    # the run was made with: --preset control --steps 36000 --seed 1 --set eval_every=6000
+    assert cfg == load_wm3c_config("control", ["steps=36000", "seed=1", "eval_every=6000"])
+    assert (cfg.model.deter, cfg.model.stoch, cfg.model.classes, cfg.model.encoder) == (32, 4, 8, "mlp")
+    assert (cfg.run.steps, cfg.run.seed, cfg.run.eval_every, cfg.run.prefill) == (36000, 1, 6000, 2400)
+    assert (cfg.behavior.actor_units, cfg.behavior.imag_starts, cfg.mine.mine_hidden) == (64, 256, 32)
+    assert cfg.flat() == flat and list(cfg.flat()) == list(flat)  # every value, in the old order
+    assert wm3c_config_from_dict(config_to_dict(cfg)) == cfg  # and the sectioned dict round-trips
+
+
+def test_the_agent_stamp_is_the_one_older_versions_wrote():
+    """Report.merge compares stamps: evaluations of old and new versions of one run must merge."""
+    from agents.wm3c.agent import WM3CAgent
+    from agents.wm3c.loop import build_agent_parts
+
+    cfg = wm3c_config_from_dict(yaml.safe_load((DATA / "config.yaml").read_text()))
+    tasks = [t.name for t in compenv.load_split("synthetic").tasks("train")]
+    env = compenv.make(tasks[0], process_seed=2, process_config={"action_strength": 2.0})
+    try:
+        model, behavior = build_agent_parts(cfg, env.observation_space, env.action_space, len(tasks), "synthetic")
+    finally:
+        env.close()
+    agent = WM3CAgent(model, behavior, cfg, tasks, "synthetic")
+    assert agent.describe() == (DATA / "stamp.txt").read_text().strip()
+
+
+def test_flat_and_dotted_overrides_agree_and_the_public_flags_work():
+    flat = load_wm3c_config("tiny", ["factorized=false", "eval_every=6000", "baseline_tokens=true", "lr=3e-4"])
+    dotted = load_wm3c_config(
+        "tiny", ["model.factorized=false", "run.eval_every=6000", "model.baseline_tokens=true", "optim.lr=3e-4"]
+    )
+    mapping = load_wm3c_config(
+        "tiny", {"factorized": False, "run.eval_every": 6000, "model": {"baseline_tokens": True}, "lr": 3e-4}
+    )
+    assert flat == dotted == mapping
+    assert (flat.model.factorized, flat.run.eval_every, flat.optim.lr, flat.variant) == (
+        False,
+        6000,
+        3e-4,
+        "dreamerv3+tokens",
+    )
+    assert load_wm3c_config("tiny").run.eval_every == 100000  # paper's, which tiny inherits
+
+
+def test_a_base_preset_is_merged_section_by_section():
+    paper, small = load_wm3c_config("paper"), load_wm3c_config("small")
+    assert (small.model.deter, small.model.cnn_depth) == (256, 24)  # small's own model keys
+    assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "cnn", 64)  # paper's
+    assert small.mine.mine_optimize_after == paper.mine.mine_optimize_after == 0
+    assert (small.behavior.actor_units, small.behavior.horizon) == (256, 15)
+
+
+def test_config_key_errors_name_the_key_and_what_is_allowed():
+    with pytest.raises(ConfigError, match=r"unknown WM3C config key 'dter' \(did you mean 'deter'\?\).*model: "):
+        load_wm3c_config("tiny", ["dter=1"])
+    with pytest.raises(ConfigError, match=r"model\.mine_lr; mine_lr is a key of mine \(mine\.mine_lr\)"):
+        load_wm3c_config("tiny", ["model.mine_lr=1"])
+    with pytest.raises(ConfigError, match=r"model\.dter \(did you mean 'deter'\?\); section model has: factorized"):
+        load_wm3c_config("tiny", ["model.dter=1"])
+    with pytest.raises(ConfigError, match=r"'model' is a section; give its keys as model\.KEY=VALUE.*got '3'"):
+        load_wm3c_config("tiny", ["model=3"])
+    with pytest.raises(ConfigError, match=r"model\.deter is given twice"):
+        load_wm3c_config("tiny", ["deter=1", "model.deter=2"])
+    with pytest.raises(ConfigError, match=r"sparsity\.sparsity_rate must be in \[0, 1\), got 1\.5"):
+        load_wm3c_config("tiny", ["sparsity_rate=1.5"])
+    with pytest.raises(ConfigError, match=r"behavior\.discount must be in \[0, 1\], got 2\.0"):
+        load_wm3c_config("tiny", ["behavior.discount=2"])
+
+
+def test_a_key_in_two_sections_must_be_dotted():
+    @dataclasses.dataclass
+    class Net:
+        width: int = 1
+        lr: float = 0.1
+
+    @dataclasses.dataclass
+    class Critic:
+        lr: float = 0.2
+
+    sections = {"net": Net, "critic": Critic}
+    assert nest_keys({"width": 3, "critic": {"lr": 1.0}}, sections) == {"net": {"width": 3}, "critic": {"lr": 1.0}}
+    with pytest.raises(
+        ConfigError, match=r"'lr' is ambiguous \(in sections net, critic\): write net\.lr or critic\.lr"
+    ):
+        nest_keys({"lr": 1.0}, sections)
+
+
+def test_every_key_is_in_one_section_and_listed_once_in_flat_keys():
+    """What keeps flat keys (``--set deter=64``) and the old flat configs loading: no key in two sections."""
+    keys = [f.name for cls in SECTIONS.values() for f in dataclasses.fields(cls)]
+    assert len(keys) == len(set(keys)) == len(FLAT_KEYS) and set(FLAT_KEYS) == set(keys)
+    assert not set(SECTIONS) & set(keys)  # a section's name is never a key's
+    assert [f.name for f in dataclasses.fields(WM3CConfig)] == list(SECTIONS)
+
+
+def test_replace_takes_keys_by_themselves_or_dotted_and_checks_them():
+    cfg = load_wm3c_config("tiny")
+    other = cfg.replace({"run.device": "meta"}, sparsity_rate=0.35)
+    assert (other.run.device, other.sparsity.sparsity_rate, cfg.run.device, cfg.sparsity.sparsity_rate) == (
+        "meta",
+        0.35,
+        "cpu",
+        0.25,
+    )
+    with pytest.raises(ConfigError, match="sparsity_rate"):
+        cfg.replace(sparsity_rate=1.5)
+
+
+def _flatten_run(run: RunDir) -> None:
+    """Make ``run`` look as an older version wrote it: flat config.yaml and checkpoint config."""
+    flat = wm3c_config_from_dict(run.config()).flat()
+    run.config_path.write_text(yaml.safe_dump(flat, sort_keys=False))
+    payload = torch.load(run.checkpoint_path, weights_only=False)
+    payload["config"] = flat
+    torch.save(payload, run.checkpoint_path)
+
+
+def _sequences(e=6, t=10):
+    from agents.wm3c.fit import Sequences
+
+    g = torch.Generator().manual_seed(3)
+    return Sequences(
+        obs=torch.randn(e, t, 6, generator=g),
+        prev_action=torch.nn.functional.one_hot(torch.randint(0, 3, (e, t), generator=g), 3).float(),
+        reward=torch.randn(e, t, generator=g),
+        cont=torch.ones(e, t),
+        task=torch.randint(0, 5, (e,), generator=g),
+        tokens=torch.randint(0, 3, (e, 3), generator=g),
+    )
+
+
+def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
+    from agents.wm3c.fit import RESUMABLE_KEYS, create_run, fit, load_model
+    from agents.wm3c.world_model import WorldModel
+
+    def model(*overrides):
+        cfg = load_wm3c_config("tiny", ["encoder=mlp", *overrides])
+        torch.manual_seed(0)
+        return WorldModel(cfg, (6,), 3, 5, [3, 3, 3]), cfg
+
+    data = _sequences()
+    straight, cfg20 = model("steps=20")
+    fit(straight, data, cfg20, create_run(tmp_path / "a", cfg20, False, RESUMABLE_KEYS), progress=False)
+    first, cfg10 = model("steps=10")
+    run = create_run(tmp_path / "r", cfg10, False, RESUMABLE_KEYS)
+    fit(first, data, cfg10, run, progress=False)
+    _flatten_run(run)
+    other, cfg_other = model("steps=20", "deter=8")
+    with pytest.raises(RunDirError, match=r"mismatched keys: model\.deter$"):
+        create_run(tmp_path / "r", cfg_other, True, RESUMABLE_KEYS)
+    with pytest.raises(CheckpointError, match=r"mismatched keys: model\.deter$"):
+        load_model(run.checkpoint_path, other, cfg_other)
+    assert "model" not in run.config()  # a refused resume leaves the old folder as it was
+    resumed, _ = model("steps=20")
+    assert load_model(run.checkpoint_path, resumed, cfg20) == 10  # the flat checkpoint loads
+    again = create_run(tmp_path / "r", cfg20, True, RESUMABLE_KEYS)
+    assert again.config() == config_to_dict(cfg20)  # by sections now
+    fit(resumed, data, cfg20, again, resume=True, progress=False)
+    assert int(resumed.step) == 20
+    for (name, a), (_, b) in zip(straight.state_dict().items(), resumed.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name  # resumed from the flat checkpoint as if never stopped
