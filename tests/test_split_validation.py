@@ -78,6 +78,31 @@ CASES = {
         _split(test=[{"task": "drawer-close", "kind": "novel", "novel": "drawer"}, RECOMBINATION]),
         ["task 'drawer-close' in test: 'novel' must map a component to the novel token"],
     ),
+    "the entries after a bad 'novel' are still checked": (
+        _split(
+            test=[
+                {"task": "drawer-close", "kind": "novel", "novel": "drawer"},
+                {"task": "drawer-open", "kind": "recombination"},
+            ]
+        ),
+        [
+            "task 'drawer-close' in test: 'novel' must map a component to the novel token",
+            "task 'drawer-open': recombination whose object token 'drawer' never appears in train "
+            "(mark it novel with novel: {object: drawer}, or train on a task with that token)",
+        ],
+    ),
+    "novel with two novel tokens": (
+        _split(
+            test=[
+                RECOMBINATION,
+                {"task": "button-press", "kind": "novel", "novel": {"verb": "press", "object": "button"}},
+            ]
+        ),
+        [
+            "task 'button-press': a novel task holds one novel token, this one names 2 "
+            "({'verb': 'press', 'object': 'button'}): test one unseen token at a time"
+        ],
+    ),
     "duplicate in test": (
         _split(test=[RECOMBINATION, RECOMBINATION]),
         ["task 'door-open': listed 2 times in test (duplicate)"],
@@ -157,4 +182,5 @@ def test_a_valid_split_keeps_its_tasks_kinds_and_novel_tokens():
     # the digest is of the content: the same split gives the same digest, another split another
     again = parse_split(_split(test=[RECOMBINATION, novel]), "other.yaml")
     assert again.digest == split.digest
+    assert again.description == ""  # none given
     assert parse_split(_split(), "s.yaml").digest != split.digest
