@@ -155,3 +155,89 @@ def test_total_is_the_weighted_sum_of_its_terms(monkeypatch):
         want += model.cfg.loss.task_map_scale * m["loss/task_map"]
     assert total.item() == pytest.approx(want, rel=1e-5)
     assert m["loss/total"] == pytest.approx(want, rel=1e-5)
+
+
+def _mine_inputs(model, post, prior, batch, monkeypatch):
+    monkeypatch.setattr(model, "observe", lambda *args, **kwargs: (post, prior))
+    _, _, extras = model.loss(batch, step=0)
+    return extras["mine_inputs"]
+
+
+@pytest.mark.parametrize("features, past", [("state", True), ("sample", False)])
+def test_mine_inputs_pair_each_step_with_its_own_past_and_leave_out_unknown_pasts(monkeypatch, features, past):
+    """The estimators' samples, rebuilt by hand from a fixed posterior: each (b, t) sample holds its own
+    components ``c_k,t`` (``deter`` and ``stoch`` of component k, or ``stoch`` only), its language label,
+    and the shared ``[s_{t-1}, a_{t-1}]``: ``s_{t-1}`` is the previous step's components, zero at an
+    episode start. A sequence's first step is left out unless an episode starts there (its past is
+    unknown); without the past every step serves and the shared input is ``a_{t-1}`` alone.
+
+    Sequence 0 starts an episode at t=0; sequence 1 starts mid-episode and a new episode begins at t=2.
+    """
+    model = _model(mutual_information=True, mine_features=features, mine_past=past, mine_samples=1000)
+    m, groups, d = model.m, model.groups, model.deter_dim
+    s, k = model.stoch_dim, model.cfg.model.classes
+    g = torch.Generator().manual_seed(5)
+    deter = torch.randn(B, T, groups, d, generator=g)
+    stoch = torch.randn(B, T, groups, s, k, generator=g)  # distinct rows: each sample is recognisable
+    logits = torch.randn(B, T, groups, s, k, generator=g).log_softmax(-1)
+    post, prior = State(deter, stoch, logits.clone()), State(deter.clone(), stoch.clone(), logits.clone())
+    batch = _batch(model)
+    batch["is_first"] = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    label, x, shared, perm = _mine_inputs(model, post, prior, batch, monkeypatch)
+
+    def comp(b, t):  # (m, features) of step (b, t)
+        parts = [deter[b, t].reshape(m, -1)] if features == "state" else []
+        return torch.cat([*parts, stoch[b, t].reshape(m, -1)], -1)
+
+    width = comp(0, 0).shape[-1]
+    steps = [(b, t) for b in range(B) for t in range(T) if not past or t > 0 or batch["is_first"][b, t]]
+    assert x.shape[0] == label.shape[0] == shared.shape[0] == len(steps) == (5 if past else 6)
+    assert sorted(perm.tolist()) == list(range(len(steps)))  # the marginal's shuffle
+    found = []
+    for row in range(x.shape[0]):
+        (b, t), *others = [(b, t) for b, t in steps if torch.equal(x[row, 0, :width], comp(b, t)[0])]
+        assert not others
+        found.append((b, t))
+        for i in range(m):
+            want_label = F.one_hot(batch["tokens"][b, i], label.shape[-1]).float()
+            for kk in range(m):
+                torch.testing.assert_close(label[row, i * m + kk], want_label)
+                torch.testing.assert_close(x[row, i * m + kk, :width], comp(b, t)[kk])
+        if past:
+            starts = t == 0 or batch["is_first"][b, t] == 1
+            prev = torch.zeros(m * width) if starts else comp(b, t - 1).reshape(-1)
+            torch.testing.assert_close(shared[row], torch.cat([prev, batch["prev_action"][b, t]]))
+        else:
+            torch.testing.assert_close(shared[row], batch["prev_action"][b, t])
+    assert sorted(found) == steps
+
+
+def test_mine_takes_at_most_mine_samples_of_the_known_steps(monkeypatch):
+    model = _model(mutual_information=True, mine_features="state", mine_samples=3)
+    post, prior = _states(model, torch.tensor([1.0, 1.0]))
+    label, x, shared, perm = _mine_inputs(model, post, prior, _batch(model), monkeypatch)
+    assert x.shape[0] == label.shape[0] == shared.shape[0] == 3 and sorted(perm.tolist()) == [0, 1, 2]
+
+
+def test_loss_is_taken_at_the_given_step_or_the_models_own(monkeypatch):
+    """The sparsity threshold follows ``step`` when one is given, else the model's update count."""
+    model = _model(sparsity_warmup=10, sparsity_rate=0.2)
+    post, prior = _states(model, torch.tensor([1.0, 1.0]))
+    monkeypatch.setattr(model, "observe", lambda *args, **kwargs: (post, prior))
+    batch = _batch(model)
+    half = model.schedules(5)["threshold"]
+    assert 0.0 < half < 0.2
+    model.step.fill_(10)
+    assert model.loss(batch, step=5)[1]["mask/threshold"] == pytest.approx(half)
+    assert model.loss(batch)[1]["mask/threshold"] == pytest.approx(0.2)  # the model's step, 10
+    model.step.fill_(5)
+    assert model.loss(batch)[1]["mask/threshold"] == pytest.approx(half)
+
+
+def test_posterior_entropy_is_logged_in_nats_per_step(monkeypatch):
+    model = _model()
+    post, prior = _states(model, torch.tensor([1.0, 1.0]))
+    _, metrics, _ = _loss(model, post, prior, monkeypatch)
+    # summed over groups, variables and classes, averaged over (B, T)
+    want = torch.distributions.Categorical(logits=post.logits).entropy().sum((-1, -2)).mean()
+    assert metrics["post/entropy"] == pytest.approx(want.item(), rel=1e-5)
