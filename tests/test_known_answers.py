@@ -176,6 +176,61 @@ def test_dv_bound_by_hand():
     torch.testing.assert_close(MINEGroup.dv_bound(t_joint, t_marg), want)
 
 
+def test_dv_bound_counts_the_batch_not_the_groups():
+    """Three samples of two groups: ``log mean exp`` divides by n = 3 (the batch axis)."""
+    from agents.wm3c.mine import MINEGroup
+
+    t_joint = torch.tensor([[1.0, 0.0], [2.0, 3.0], [3.0, 0.0]])
+    t_marg = torch.zeros(3, 2)
+    torch.testing.assert_close(MINEGroup.dv_bound(t_joint, t_marg), torch.tensor([2.0, 1.0]))  # log mean e^0 = 0
+
+
+def test_mine_statistics_network_by_hand():
+    """``T(label, x, shared)`` of each group: ``out(mid(silu(norm(W_x x + W_s shared + W_l label))))``;
+    the marginal's samples pair each ``x`` and ``shared`` with the label of sample ``perm[i]``."""
+    from agents.wm3c.mine import MINEGroup
+
+    torch.manual_seed(0)
+    n, groups, hidden = 7, 3, 6
+    label, x, shared, perm = torch.randn(n, groups, 2), torch.randn(n, groups, 4), torch.randn(n, 5), torch.randperm(n)
+    for shared_dim in (5, 0):
+        net = MINEGroup(groups, 2, 4, shared_dim, hidden)
+        s = shared[:, :shared_dim]
+        with torch.no_grad():
+            t_joint, t_marg = net(label, x, s, perm)
+
+            def stat(lab, net=net, s=s, shared_dim=shared_dim):
+                pre = net.w_x(x) + net.w_label(lab)
+                if shared_dim:
+                    pre = pre + net.w_shared(s).reshape(n, groups, hidden)
+                return net.out(net.mid(torch.nn.functional.silu(net.norm(pre)))).reshape(n, groups)
+
+            torch.testing.assert_close(t_joint, stat(label))
+            torch.testing.assert_close(t_marg, stat(label[perm]))
+
+
+def test_mine_loss_clamps_the_marginal_statistic_at_30_and_the_moving_average_at_1e_6():
+    """exp(T) of the marginal samples is taken at min(T, 30) (the statistic is 30.5 here: the moving
+    average starts at e^30), and the average is floored at 1e-6 when it divides (T = -20: e^-20 / 1e-6)."""
+    from agents.wm3c.mine import MINEGroup
+
+    def constant_net(value):
+        net = MINEGroup(2, 3, 4, 0, 8)
+        with torch.no_grad():
+            net.out.weight.zero_()
+            net.out.bias.fill_(value)
+        return net
+
+    inputs = (torch.randn(5, 2, 3), torch.randn(5, 2, 4), torch.zeros(5, 0), torch.randperm(5))
+    high = constant_net(30.5)
+    high.estimator_loss(*inputs)
+    torch.testing.assert_close(high.ma_exp, torch.full((2,), math.exp(30.0)))
+    low = constant_net(-20.0)
+    loss, _ = low.estimator_loss(*inputs)
+    torch.testing.assert_close(low.ma_exp, torch.full((2,), math.exp(-20.0)))
+    assert loss.item() == pytest.approx(-2 * (-20.0 - math.exp(-20.0) / 1e-6), abs=1e-5)
+
+
 def _train_mine_on_tokens(dependent: bool, vocab: int = 4, steps: int = 400, n: int = 256) -> float:
     from agents.wm3c.mine import MINEGroup
 
