@@ -165,6 +165,30 @@ def test_cameras_without_a_turn_give_upright_unmirrored_frames(make_env, camera,
     assert col_right > col0 + 5 and abs(row_right - row0) < 2, "camera-right should be image-right"
 
 
+def test_every_camera_is_found_by_name_and_unknown_ones_are_refused(make_env):
+    env = make_env("reach", size=64)
+    renderer = env.unwrapped.renderer
+    model = env.unwrapped._raw.model
+    assert model.ncam > 1
+    for cam_id in range(model.ncam):  # the first camera (id 0) included
+        assert renderer.view(model.cam(cam_id).name).camera_id == cam_id
+    with pytest.raises(ValueError) as err:
+        renderer.view("bogus")
+    assert str(err.value) == "unknown camera 'bogus'"
+
+
+def test_frames_up_to_the_renderers_size_and_no_larger(make_env):
+    env = make_env("reach", size=64, camera="topview")
+    env.reset(seed=0)
+    renderer = env.unwrapped.renderer
+    w, h = renderer.max_width, renderer.max_height
+    assert renderer.render("topview", w, h).shape == (h, w, 3)  # the largest frame allowed
+    for width, height in ((w + 1, h), (w, h + 1)):  # too wide alone, too tall alone
+        with pytest.raises(ValueError) as err:
+            renderer.render("topview", width, height)
+        assert str(err.value) == f"frame {width}x{height} exceeds this renderer's {w}x{h}"
+
+
 # ----------------------------------------------------------------------------- MINE
 def test_dv_bound_by_hand():
     from agents.wm3c.mine import MINEGroup
