@@ -6,7 +6,8 @@
         so mutmut regenerates the mutants of a mutated file and re-runs only the functions whose
         code changed), and a changed or removed file that mutmut copied unmutated into mutants/ is
         deleted there (mutmut copies a file only when it is missing, so a stale copy would stay).
-        Unchanged files keep their mtime. CONFIG is scripts/mutmut.toml (for only_mutate).
+        Unchanged files keep their mtime. A mutated file whose mutants were left half-written (a run
+        stopped while making them) is made again. CONFIG is scripts/mutmut.toml (for only_mutate).
 
     python scripts/mutate_run.py run CHILDREN PATTERN...      (in WORK)
         mutmut's `run` on the mutants whose names match a PATTERN (fnmatch) and that have no
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import filecmp
 import fnmatch
+import json
 import os
 import shutil
 import sys
@@ -77,6 +79,18 @@ def sync(stage: Path, work: Path, config: Path) -> None:
         drop_mutmut_copy(rel)
         (mutants / rel).unlink(missing_ok=True)
         removed += 1
+    # a run stopped while mutmut was writing a file's mutants can leave the mutated copy without its
+    # results file (or with a truncated one); mutmut would then take the copy as done and run none of
+    # its mutants: delete both, so that they are made again
+    for rel in sorted(mutated):
+        copy, meta = mutants / rel, mutants / f"{rel}.meta"
+        try:
+            json.loads(meta.read_text())
+        except (OSError, ValueError):
+            if copy.exists() or meta.exists():
+                print(f"mutate: {rel}'s mutants were left unfinished: made again")
+            copy.unlink(missing_ok=True)
+            meta.unlink(missing_ok=True)
     print(f"mutate: snapshot updated in {work} ({changed} files new or changed, {removed} removed)")
 
 
