@@ -88,7 +88,7 @@ def sync(stage: Path, work: Path, config: Path) -> None:
             json.loads(meta.read_text())
         except (OSError, ValueError):
             if copy.exists() or meta.exists():
-                print(f"mutate: {rel}'s mutants were left unfinished: made again")
+                print(f"mutate: {rel}: no finished mutants (a run stopped while making them, or none yet)")
             copy.unlink(missing_ok=True)
             meta.unlink(missing_ok=True)
     print(f"mutate: snapshot updated in {work} ({changed} files new or changed, {removed} removed)")
