@@ -365,6 +365,10 @@ def test_cosine_schedule_between_any_two_values():
     # falling from 2 to 0.5, a quarter of the way: 0.5 + 0.75 (1 + cos(pi / 4))
     assert cosine_schedule(25, 100, 2.0, 0.5) == pytest.approx(0.5 + 0.75 * (1 + math.cos(math.pi / 4)))
     assert cosine_schedule(10, 100, 0.3, 0.3) == pytest.approx(0.3)
+    # outside [0, duration] the value holds at its ends; a schedule of no duration is at its end at once
+    assert cosine_schedule(150, 100, 0.2, 1.0) == pytest.approx(1.0)
+    assert cosine_schedule(-20, 100, 0.2, 1.0) == pytest.approx(0.2)
+    assert cosine_schedule(0, 0, 0.2, 1.0) == pytest.approx(1.0)
 
 
 def test_a_gate_exactly_at_zero_is_closed_and_counted_as_closed():
