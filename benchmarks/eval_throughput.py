@@ -1,61 +1,86 @@
-"""Evaluation throughput (episodes/s) of the scripted expert on 6 tasks, sync vs async, side by side.
+"""Evaluation throughput (episodes/s) of the scripted expert on 6 tasks, side by side in one run.
 
 Pixels (64x64, render_quality "fast"), the default action repeat (250 agent steps per episode).
-  sync       all 6 tasks in one process (SyncVectorEnv)
-  async-2    2 worker processes at a time (AsyncVectorEnv over chunks of 2 tasks)
-  async-6    one worker process per task
-Worker start-up (spawn) is counted: it is part of what an evaluation costs.
-Target (2-core CPU): async with 2 workers at least 1.6x sync.
+  sync                 all 6 tasks in this process, stepped in lockstep (SyncVectorEnv)
+  episodes, 2 workers  vectorization_mode="async", stepping="episodes": 2 worker processes, each
+                       running whole tasks (all their episodes) on its own copy of the expert
+  lockstep, 2 workers  vectorization_mode="async", stepping="lockstep": chunks of 2 tasks stepped
+                       together, one worker process per task (AsyncVectorEnv)
+  lockstep, 6 workers  (--all) one worker process per task, all 6 in lockstep
+Worker start-up (spawn) is counted: it is part of what an evaluation costs. The parent imports
+Meta-World and builds one env before the first timing, so that no mode pays the one-time imports.
+Every mode's episode records are checked equal to sync's, to the last digit.
+Target (2-core CPU): episodes with 2 workers at least 1.9x sync.
 
-    python benchmarks/eval_throughput.py [--episodes 2]
+    python benchmarks/eval_throughput.py [--episodes 4] [--all]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import platform
 import time
 
 import compenv
 
 TASKS = ["door-open", "drawer-close", "button-press", "window-open", "faucet-close", "handle-press"]
+TARGET = 1.9
 
 
-def run(mode: str, num_envs: int, episodes: int) -> float:
+def run(episodes: int, **kwargs) -> tuple[float, list]:
     start = time.perf_counter()
-    report = compenv.evaluate(
-        "expert",
-        "wm3c",
-        phase="all",
-        episodes=episodes,
-        vectorization_mode=mode,
-        num_envs=num_envs,
-        progress=False,
-        tasks=TASKS,
-    )
+    report = compenv.evaluate("expert", "wm3c", phase="all", episodes=episodes, progress=False, tasks=TASKS, **kwargs)
     elapsed = time.perf_counter() - start
     assert len(report.episodes) == len(TASKS) * episodes
-    return len(report.episodes) / elapsed
+    return len(report.episodes) / elapsed, report.episodes
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or "unknown CPU"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=2, help="episodes per task (default 2)")
+    parser.add_argument("--episodes", type=int, default=4, help="episodes per task (default 4)")
+    parser.add_argument("--all", action="store_true", help="also lockstep with one worker per task")
     args = parser.parse_args()
-    rates = {
-        "sync": run("sync", len(TASKS), args.episodes),
-        "async-2": run("async", 2, args.episodes),
-        "async-6": run("async", len(TASKS), args.episodes),
+    warm = compenv.make(TASKS[0])
+    warm.reset(seed=0)
+    warm.close()
+    load_before = os.getloadavg()
+    configs = {
+        "sync": {"vectorization_mode": "sync"},
+        "episodes, 2 workers": {"vectorization_mode": "async", "stepping": "episodes", "num_envs": 2},
+        "lockstep, 2 workers": {"vectorization_mode": "async", "stepping": "lockstep", "num_envs": 2},
     }
+    if args.all:
+        configs["lockstep, 6 workers"] = {"vectorization_mode": "async", "stepping": "lockstep"}
+    rates, same = {}, {}
+    baseline = None
+    for name, kwargs in configs.items():
+        rates[name], records = run(args.episodes, **kwargs)
+        baseline = records if baseline is None else baseline
+        same[name] = records == baseline
+    load_after = os.getloadavg()
     print(
-        f"{os.cpu_count()} cores, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, expert on {len(TASKS)} tasks, "
-        f"{args.episodes} episodes each, pixels 64x64 fast\n"
+        f"{cpu_model()}, {os.cpu_count()} cores, MUJOCO_GL={os.environ.get('MUJOCO_GL')}; expert on {len(TASKS)} "
+        f"tasks, {args.episodes} episodes each, pixels 64x64 fast; load average (1, 5, 15 min) "
+        f"{', '.join(f'{x:.2f}' for x in load_before)} before, {', '.join(f'{x:.2f}' for x in load_after)} after\n"
     )
-    print("| mode | episodes/s | vs sync |\n|---|---|---|")
-    for mode, rate in rates.items():
-        print(f"| {mode} | {rate:.3f} | {rate / rates['sync']:.2f}x |")
-    verdict = "ok" if rates["async-2"] / rates["sync"] >= 1.6 else "MISSED"
-    print(f"\ntarget async-2 >= 1.6x sync: {verdict}")
+    print("| mode | episodes/s | vs sync | records equal to sync's |\n|---|---|---|---|")
+    for name, rate in rates.items():
+        print(f"| {name} | {rate:.3f} | {rate / rates['sync']:.2f}x | {'yes' if same[name] else 'NO'} |")
+    ratio = rates["episodes, 2 workers"] / rates["sync"]
+    print(
+        f"\ntarget episodes with 2 workers >= {TARGET}x sync: {'met' if ratio >= TARGET else 'MISSED'} ({ratio:.2f}x)"
+    )
+    if not all(same.values()):
+        raise SystemExit("some mode's episode records differ from sync's")
 
 
 if __name__ == "__main__":

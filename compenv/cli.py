@@ -102,6 +102,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         vectorization_mode=args.mode,
         num_envs=args.num_envs,
         run=args.run,
+        stepping=args.stepping,
         **parse_env_kwargs(args.env),
     )
     print(report.table())
@@ -247,8 +248,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes (default 0)")
     p.add_argument("--run", help="id of the training run the agent comes from (runs on the same episodes merge)")
-    p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
-    p.add_argument("--num-envs", type=int, help="tasks run side by side (default: all of the phase)")
+    p.add_argument(
+        "--mode", default="sync", choices=("sync", "async"), help="sync: in this process; async: in worker processes"
+    )
+    p.add_argument(
+        "--stepping",
+        default="auto",
+        choices=("auto", "lockstep", "episodes"),
+        help="lockstep: all tasks' envs step together; episodes (async): each worker runs whole tasks on its own copy "
+        "of the agent, same records; auto (default): episodes for an async agent with clone() that does not act "
+        "batched, else lockstep",
+    )
+    p.add_argument(
+        "--num-envs",
+        type=int,
+        help="tasks run side by side (default: all of the phase); with episodes stepping, the worker processes "
+        "(default: one per CPU)",
+    )
     p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. obs_mode=state")
     p.add_argument("--out", metavar="FILE.json", help="write the report here (atomically)")
     p.set_defaults(func=_cmd_eval)

@@ -2,7 +2,10 @@
 
 All follow the agent protocol of the suite: ``reset(task)`` at each episode start, then
 ``act(obs, info) -> action``. The expert and the planner are *privileged* (``privileged = True``):
-they read the true state, which a learning agent is not given; reports stamp it.
+they read the true state, which a learning agent is not given (``compenv.evaluate`` makes their
+envs with ``privileged=True``, every other agent's without); reports stamp it. All three have
+``clone()``, so ``compenv.evaluate`` may run each task's episodes whole on a copy of them in a
+worker process (``stepping="episodes"``).
 """
 
 from __future__ import annotations
@@ -44,6 +47,10 @@ class RandomAgent:
             space.seed(self.seed)
             self._spaces[self._family] = space
 
+    def clone(self) -> RandomAgent:
+        """An independent copy that draws the same actions from here on as this agent would."""
+        return copy.deepcopy(self)
+
     def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
         return self._spaces[self._family].sample()
 
@@ -64,6 +71,10 @@ class ExpertAgent:
     def __init__(self) -> None:
         self._policy = None
         self._task: TaskSpec | None = None
+
+    def clone(self) -> ExpertAgent:
+        """An independent copy (the scripted policies keep no state between steps)."""
+        return copy.deepcopy(self)
 
     def reset(self, task: TaskSpec | str) -> None:
         from metaworld.policies import ENV_POLICY_MAP
@@ -167,7 +178,10 @@ class PlannerAgent:
         if self._tokens is None:
             raise RuntimeError("call reset(task) or start_batch(tasks) before acting: the planner needs the tokens")
         if any("latent" not in info for info in infos):
-            raise KeyError("the planner needs the true latent in info['latent'] (a CompSynth environment provides it)")
+            raise KeyError(
+                "the planner needs the true latent in info['latent']: make the CompSynth env with privileged=True "
+                "(compenv.evaluate does so for the planner)"
+            )
         latents = np.stack([np.asarray(info["latent"], dtype=np.float64) for info in infos])
         if len(latents) != len(self._tokens):
             raise ValueError(f"{len(latents)} observations for {len(self._tokens)} started envs")

@@ -16,8 +16,9 @@ The process follows the paper's equations 1-2 and the assumptions of its theorem
   :func:`check_assumption5` measures it on the sampled process.
 
 All parameters come from one ``process_seed``: the 27 tasks share one world and differ only in
-their tokens. :class:`CompSynthEnv` is one task as a Gymnasium environment (``info["latent"]`` is
-the true ``s_t``); :func:`rollouts` generates many episodes at once, in numpy, for offline training.
+their tokens. :class:`CompSynthEnv` is one task as a Gymnasium environment (made with
+``privileged=True``, ``info["latent"]`` is the true ``s_t``); :func:`rollouts` generates many
+episodes at once, in numpy, for offline training.
 
 These are CompSynth's public names (``compenv.synthetic.rollouts(...)``); the code lives in the
 modules of :mod:`compenv.envs.synthetic`. ``CompSynth/<task>-v0`` ids are registered with this

@@ -53,10 +53,9 @@ def test_default_observation_is_a_64x64_uint8_image(make_env):
     assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
     obs, info = env.reset(seed=0)
     assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8 and obs.std() > 10
-    assert set(info) == {"success", "task", "verb", "object", "token_ids", "state"}
+    assert set(info) == {"success", "task", "verb", "object", "token_ids"}  # the true state only if privileged
     assert info["task"] == "door-open" and (info["verb"], info["object"]) == ("open", "door")
     assert tuple(info["token_ids"]) == compenv.get_task("door-open").token_ids
-    assert info["state"].shape == (39,)
     assert env.unwrapped.max_episode_steps == 250
 
 
@@ -102,8 +101,8 @@ def test_episode_is_250_steps_then_needs_a_reset(make_env):
 
 
 def test_action_repeat_sums_rewards_and_ors_success(make_env):
-    once = make_env("reach", obs_mode="state", action_repeat=1)
-    twice = make_env("reach", obs_mode="state", action_repeat=2)
+    once = make_env("reach", obs_mode="state", action_repeat=1, privileged=True)
+    twice = make_env("reach", obs_mode="state", action_repeat=2, privileged=True)
     once.reset(seed=3)
     twice.reset(seed=3)
     for a in ACTIONS:
@@ -116,13 +115,13 @@ def test_action_repeat_sums_rewards_and_ors_success(make_env):
 
 
 def test_expert_success_is_reported_as_a_bool_and_or_ed(make_env):
-    env = make_env("reach", obs_mode="state", action_repeat=4)
+    env = make_env("reach", obs_mode="state", action_repeat=4, privileged=True)
     result = run_episode(env, ExpertAgent(), seed=0)
     assert result["success"] is True and result["first_success_step"] < 60
 
 
 def test_reset_seed_fixes_the_episode_and_different_seeds_differ(make_env):
-    a, b = make_env("pick-place"), make_env("pick-place")
+    a, b = make_env("pick-place", privileged=True), make_env("pick-place", privileged=True)
     frames_a, states_a = _rollout(a, seed=7)
     frames_b, states_b = _rollout(b, seed=7)
     np.testing.assert_array_equal(frames_a, frames_b)
@@ -141,7 +140,7 @@ def test_reset_seed_fixes_the_episode_and_different_seeds_differ(make_env):
 @pytest.mark.parametrize("task", ["drawer-open", "faucet-open", "window-close"])
 def test_first_observation_is_not_stale(make_env, task):
     # Meta-World's own reset reports these objects where they were before the reset
-    env = make_env(task, obs_mode="state")
+    env = make_env(task, obs_mode="state", privileged=True)
     _, info = env.reset(seed=0)
     _, _, _, _, after = env.step(np.zeros(4))
     assert np.abs(info["state"][4:7] - after["state"][4:7]).max() < 0.01
@@ -186,7 +185,7 @@ def test_frames_are_upright_and_not_mirrored(make_env, camera):
 
 
 def test_envs_rendering_in_one_process_each_get_their_own_frames(make_env):
-    alone = [_rollout(make_env(task), seed=0)[0] for task in ("door-open", "drawer-close")]
+    alone = [_rollout(make_env(task, privileged=True), seed=0)[0] for task in ("door-open", "drawer-close")]
     a, b = make_env("door-open"), make_env("drawer-close")
     fa, fb = [a.reset(seed=0)[0]], [b.reset(seed=0)[0]]
     for action in ACTIONS:
@@ -325,13 +324,13 @@ def test_spec_json_round_trip_makes_the_same_env():
 
 @pytest.mark.parametrize("task", ["button-press", "door-open", "drawer-close", "faucet-close", "plate-slide"])
 def test_expert_solves_tasks_through_the_wrapper(make_env, task):
-    env = make_env(task, obs_mode="state")
+    env = make_env(task, obs_mode="state", privileged=True)
     result = run_episode(env, ExpertAgent(), seed=0)
     assert result["success"], result
 
 
 def test_expert_needs_only_info_in_pixel_mode(make_env):
-    env = make_env("door-open", render_quality="fast", size=32)
+    env = make_env("door-open", render_quality="fast", size=32, privileged=True)
     assert run_episode(env, ExpertAgent(), seed=1)["success"]
 
 

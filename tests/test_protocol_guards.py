@@ -124,7 +124,7 @@ def test_metaworld_variations_reproduce_metaworlds_50_goals():
     spec = compenv.get_task("reach")
     mt1 = metaworld.MT1(spec.metaworld_name, seed=METAWORLD_VARIATION_SEED)
     raw = mt1.train_classes[spec.metaworld_name]()
-    env = compenv.make("reach", obs_mode="state", variations="metaworld")
+    env = compenv.make("reach", obs_mode="state", variations="metaworld", privileged=True)
     vecs = metaworld_variations(spec.metaworld_name)
     assert vecs.shape[0] == 50 and len(np.unique(vecs, axis=0)) == 50
     for k in (0, 7, 49):

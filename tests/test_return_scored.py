@@ -139,7 +139,7 @@ def test_planner_checks_its_process_and_family():
     assert report.stamp["agent"] == "planner(horizon=2)" and report.stamp["env_kwargs"]["process_seed"] == 1
     # the planner's plan is the best first action by exhaustive search: check one step by hand
     planner = PlannerAgent(horizon=2)
-    env = compenv.make("synth-012")
+    env = compenv.make("synth-012", privileged=True)
     _, info = env.reset(seed=3)
     proc, tokens = planner.process, np.array([env.unwrapped.task.token_ids])
     best = max(

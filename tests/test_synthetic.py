@@ -18,7 +18,7 @@ from compenv.tasks.splits import load_split
 
 def _by_hand(task, seed, actions, **env_kwargs):
     """One episode stepped through ``gymnasium.make`` with the given actions."""
-    env = gym.make(f"CompSynth/{task}-v0", **env_kwargs)
+    env = gym.make(f"CompSynth/{task}-v0", privileged=True, **env_kwargs)
     obs, info = env.reset(seed=int(seed))
     observations, latents, rewards, truncations = [obs], [info["latent"]], [], []
     for action in actions:
@@ -80,7 +80,7 @@ def test_check_env_passes_without_warnings(kwargs):
 
 
 def test_env_exposes_the_true_latent_and_its_components():
-    env = gym.make("CompSynth/synth-201-v0", include_tokens=True).unwrapped
+    env = gym.make("CompSynth/synth-201-v0", include_tokens=True, privileged=True).unwrapped
     assert env.action_space == gym.spaces.Discrete(3)
     obs, info = env.reset(seed=3)
     assert obs["observation"].shape == (6,) and obs["observation"].dtype == np.float32

@@ -83,11 +83,12 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         action_repeat: simulator steps per agent step; rewards are summed and success OR-ed over
             them. An episode is Meta-World's 500 simulator steps, ``500 // action_repeat`` agent steps.
         include_tokens: add a ``tokens`` entry (MultiDiscrete, one id per language component).
-        privileged: put the true 39-float state (goal included) in ``info["state"]``, whatever
-            ``obs_mode`` (the scripted expert needs it). ``compenv.evaluate`` makes its envs with
-            ``privileged=False`` for every agent that is not privileged, so that an agent learning
-            from pixels cannot read it there. Still on by default here, until the last direct user
-            of the expert (``agents/wm3c/pixels.py``) asks for it.
+        privileged: put the true 39-float state (goal included) in ``info["state"]`` (and, with
+            ``variations="metaworld"``, the variation's index in ``info["variation"]``), whatever
+            ``obs_mode``. Off by default, so that an agent learning from pixels cannot read the
+            state there; the scripted expert needs it on (``compenv.evaluate`` makes the envs of
+            privileged agents, the expert and the planner, with ``privileged=True``). The task's
+            name and token ids stay in ``info`` either way: they are the task's language instruction.
         variations: ``"continuous"`` (default: every reset draws a fresh goal/object variation) or
             ``"metaworld"`` (every reset takes one of Meta-World's own 50 pre-sampled variations of
             the task, as its MT benchmarks evaluate: ``reset(options={"variation": k})`` picks
@@ -109,7 +110,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         include_tokens: bool = False,
         render_mode: str | None = None,
         render_size: int | Sequence[int] = 256,
-        privileged: bool = True,
+        privileged: bool = False,
         variations: str = "continuous",
     ):
         # pickling rebuilds the env from these arguments (no simulator or GL state travels)

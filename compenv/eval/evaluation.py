@@ -2,7 +2,18 @@
 
 Episodes are fixed by ``(split digest, task, episode index, seed)``: every agent sees the same
 initial states, and a rerun gives the same numbers for a deterministic agent. Episodes of
-different tasks run side by side in the suite's vector env, one sub-environment per task.
+different tasks run side by side, in one of two steppings (:data:`STEPPINGS`):
+
+- ``"lockstep"``: the suite's vector env, one sub-environment per task, all stepped together
+  (in this process with ``vectorization_mode="sync"``, in one worker process per task with
+  ``"async"``); one agent copy per task acts in this process, or one batched agent for all.
+- ``"episodes"``: each task's episodes run whole, one task after another, in a pool of worker
+  processes (``"async"``; in this process with ``"sync"``), each with its own copy of the agent, so
+  no step waits for another task's. Every task gets a copy of the agent as given and plays its
+  episodes in order, as in lockstep, so the records are the same to the last digit.
+
+An agent declares it can be copied into workers by a ``clone()`` method (a copy that acts as the
+original would from here on), and it must pickle (the copy travels to the worker by pickle).
 """
 
 from __future__ import annotations
@@ -12,9 +23,15 @@ import dataclasses
 import datetime as dt
 import hashlib
 import inspect
+import multiprocessing
 import os
+import pickle
+import signal
+import traceback
+from collections import deque
 from collections.abc import Sequence
 from importlib import metadata
+from multiprocessing.connection import wait as wait_for
 from typing import Any
 
 import gymnasium as gym
@@ -22,7 +39,14 @@ import numpy as np
 from tqdm import tqdm
 
 from compenv._checks import int_at_least
-from compenv.envs.vector import make_task_vec
+from compenv.envs.vector import (
+    UNGUARDED_MAIN_EXIT,
+    VECTORIZATION_MODES,
+    UnguardedMainError,
+    make_task_vec,
+    refuse_unguarded_main,
+    spawning_workers,
+)
 from compenv.eval.adapters import as_agent, describe, per_env_copies, start_episode
 from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, curve_point
 from compenv.registration import ENTRY_POINTS, make
@@ -30,6 +54,10 @@ from compenv.tasks.catalog import TaskSpec, get_task
 from compenv.tasks.splits import Split, load_split
 
 EVAL_PHASES = ("train", "test", "all")
+#: How the episodes of tasks side by side are stepped (module docstring): ``"auto"`` picks
+#: ``"episodes"`` with ``vectorization_mode="async"`` for an agent that can be copied (``clone()``,
+#: picklable) and does not act batched, else ``"lockstep"``.
+STEPPINGS = ("auto", "lockstep", "episodes")
 
 
 class AgentActionError(RuntimeError):
@@ -52,8 +80,8 @@ def env_class(family: str) -> type:
 
 _NOT_SETTINGS = ("self", "task", "render_mode", "render_size", "privileged")
 #: What each family's info holds that a learning agent must not read: only privileged agents get it
-#: (CompMW envs leave it out unless made with ``privileged=True``; the loop drops the rest).
-PRIVILEGED_INFO = {"metaworld": ("state",), "synthetic": ("latent",)}
+#: (the envs leave it out unless made with ``privileged=True``; the loop drops it too).
+PRIVILEGED_INFO = {"metaworld": ("state", "variation"), "synthetic": ("latent",)}
 
 
 def is_privileged(agent: Any) -> bool:
@@ -64,8 +92,7 @@ def is_privileged(agent: Any) -> bool:
 def family_env_kwargs(family: str, env_kwargs: dict[str, Any], privileged: bool) -> dict[str, Any]:
     """``env_kwargs`` for the envs of ``family``, with the true state in their info only if ``privileged``."""
     out = {k: v for k, v in env_kwargs.items() if k != "privileged"}
-    if family == "metaworld":
-        out["privileged"] = privileged
+    out["privileged"] = bool(privileged)
     return out
 
 
@@ -165,6 +192,7 @@ def run_episodes(
     batched: bool = True,
     run: str | None = None,
     privileged: bool = False,
+    stepping: str = "lockstep",
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
@@ -172,21 +200,35 @@ def run_episodes(
     With ``batched`` (the default) an agent with ``start_batch`` and ``act_batch`` acts for all the
     tasks side by side in one call per step (:func:`acts_batched`); otherwise each task's own copy
     of the agent is asked with ``act``. The agent reads the true state (``PRIVILEGED_INFO``) only
-    if ``privileged``.
+    if ``privileged``. ``stepping`` is one of :data:`STEPPINGS` (:func:`resolve_stepping`); with
+    ``"episodes"``, ``num_envs`` is the number of worker processes (default: one per CPU, at most
+    one per task) and every agent acts with ``act``.
     """
     specs = [get_task(t) for t in tasks]
     if len({s.family for s in specs}) > 1:
         raise ValueError(f"tasks of one family at a time, got {sorted({s.family for s in specs})}")
-    num_envs = len(specs) if num_envs is None else int_at_least("num_envs", num_envs, 1)
+    if num_envs is not None:
+        num_envs = int_at_least("num_envs", num_envs, 1)
+    stepping, blob = _stepping_and_blob(agent, vectorization_mode, stepping, batched)
     own_bar = not isinstance(progress, tqdm)
     bar = tqdm(total=len(specs) * episodes, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
     records: list[EpisodeRecord] = []
+    kwargs = family_env_kwargs(specs[0].family, env_kwargs, privileged) if specs else {}
+    hide = () if privileged or not specs else PRIVILEGED_INFO.get(specs[0].family, ())
     try:
-        for start in range(0, len(specs), num_envs):
-            chunk = specs[start : start + num_envs]
-            kwargs = family_env_kwargs(chunk[0].family, env_kwargs, privileged)
-            hide = () if privileged else PRIVILEGED_INFO.get(chunk[0].family, ())
-            records += _run_chunk(agent, chunk, episodes, seed, digest, vectorization_mode, bar, batched, hide, kwargs)
+        if stepping == "episodes" and vectorization_mode == "async":
+            workers = min(len(specs), num_envs or usable_cpus())
+            records = _run_in_workers(blob, specs, episodes, seed, digest, bar, hide, kwargs, workers)
+        elif stepping == "episodes":
+            for spec in specs:
+                records += _run_chunk(agent, [spec], episodes, seed, digest, "sync", bar, False, hide, kwargs)
+        else:
+            size = num_envs or len(specs)
+            for start in range(0, len(specs), size):
+                chunk = specs[start : start + size]
+                records += _run_chunk(
+                    agent, chunk, episodes, seed, digest, vectorization_mode, bar, batched, hide, kwargs
+                )
     finally:
         if own_bar:
             bar.close()
@@ -194,6 +236,59 @@ def run_episodes(
         records = [dataclasses.replace(r, run=run) for r in records]
     order = {s.name: i for i, s in enumerate(specs)}
     return sorted(records, key=lambda r: (order[r.task], r.episode))
+
+
+def copyable(agent: Any) -> bool:
+    """Whether ``agent`` says it can be copied into worker processes: it has a ``clone()`` method
+    (and must then pickle: :func:`resolve_stepping` checks). The random, expert and planner
+    reference agents have one; so do MT-SAC's and WM3C's."""
+    return callable(getattr(agent, "clone", None))
+
+
+def _agent_blob(agent: Any) -> tuple[bytes | None, str | None]:
+    """``agent`` pickled, or ``None`` and why not."""
+    try:
+        return pickle.dumps(agent, protocol=pickle.HIGHEST_PROTOCOL), None
+    except Exception as err:  # pickling raises many kinds (PicklingError, TypeError, AttributeError)
+        return None, f"{type(err).__name__}: {err}"
+
+
+def _stepping_and_blob(agent: Any, mode: str, stepping: str, batched: bool) -> tuple[str, bytes | None]:
+    if mode not in VECTORIZATION_MODES:
+        raise ValueError(f"unknown vectorization_mode {mode!r}; allowed: {', '.join(VECTORIZATION_MODES)}")
+    if stepping not in STEPPINGS:
+        raise ValueError(f"unknown stepping {stepping!r}; allowed: {', '.join(STEPPINGS)}")
+    if stepping == "lockstep" or (stepping == "auto" and (mode == "sync" or (batched and acts_batched(agent)))):
+        return "lockstep", None
+    if not copyable(agent):
+        if stepping == "auto":
+            return "lockstep", None
+        raise ValueError(
+            f"stepping='episodes' runs each task on its own copy of the agent, and {describe(agent)} has no "
+            "clone() method to say it can be copied: add one, or use stepping='lockstep'"
+        )
+    if mode == "sync":  # the copies stay in this process
+        return "episodes", None
+    blob, why = _agent_blob(agent)
+    if blob is None:
+        if stepping == "auto":
+            return "lockstep", None
+        raise ValueError(
+            f"stepping='episodes' with vectorization_mode='async' sends a copy of the agent to each worker "
+            f"process by pickle, and {describe(agent)} does not pickle ({why}): use stepping='lockstep'"
+        )
+    return "episodes", blob
+
+
+def resolve_stepping(agent: Any, vectorization_mode: str = "sync", stepping: str = "auto", batched: bool = True) -> str:
+    """The stepping (``"lockstep"`` or ``"episodes"``) that ``stepping`` (one of :data:`STEPPINGS`) means for ``agent``.
+
+    ``"auto"``: ``"episodes"`` with ``vectorization_mode="async"`` for an agent that can be copied
+    (:func:`copyable`, and it pickles) unless it acts batched (``batched`` and :func:`acts_batched`:
+    there one forward pass for all tasks is what pays), else ``"lockstep"``. ``"episodes"`` asked for
+    an agent that cannot be copied is an error naming why.
+    """
+    return _stepping_and_blob(agent, vectorization_mode, stepping, batched)[0]
 
 
 def acts_batched(agent: Any) -> bool:
@@ -276,6 +371,138 @@ def _run_chunk(agent, specs, episodes, seed, digest, mode, bar, batched, hide, e
     return records
 
 
+class _PipeBar:
+    """The progress bar of :func:`_run_chunk` in a worker: each finished episode is told to the parent."""
+
+    def __init__(self, conn: Any):
+        self.conn = conn
+
+    def set_postfix_str(self, text: str) -> None:
+        pass
+
+    def update(self, n: int) -> None:
+        self.conn.send(("progress", n))
+
+
+def _episode_worker(conn, blob, episodes, seed, digest, hide, env_kwargs) -> None:
+    """A worker process of ``stepping="episodes"``: run whole tasks (all their episodes, in order) on a fresh
+    copy of the agent each, until told to stop (``None``)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it ends the workers
+    bar = _PipeBar(conn)
+    while True:
+        unit = conn.recv()
+        if unit is None:
+            return
+        index, task = unit
+        try:
+            spec = get_task(task)
+            agent = pickle.loads(blob)  # the agent as given, as each task gets it in lockstep
+            records = _run_chunk(agent, [spec], episodes, seed, digest, "sync", bar, False, hide, env_kwargs)
+        except Exception as err:
+            try:
+                raised = pickle.dumps(err)
+                pickle.loads(raised)
+            except Exception:
+                raised = pickle.dumps(RuntimeError(f"{type(err).__name__}: {err}"))
+            conn.send(("error", index, raised, traceback.format_exc()))
+            return
+        conn.send(("done", index, records))
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the OS has one): the default worker count."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+def _run_in_workers(blob, specs, episodes, seed, digest, bar, hide, env_kwargs, workers) -> list[EpisodeRecord]:
+    """Each task's episodes run whole in one of ``workers`` spawned processes, handed out as workers free up."""
+    ctx = multiprocessing.get_context("spawn")  # fresh processes: no GL state inherited (see make_task_vec)
+    pending = deque(enumerate(specs))
+    conns, procs, running = [], [], {}  # running: worker -> (index, task name)
+    results: dict[int, list[EpisodeRecord]] = {}
+
+    def send(w: int, message: Any) -> None:
+        try:
+            conns[w].send(message)
+        except OSError:  # the worker is gone (BrokenPipeError): its sentinel says so below
+            pass
+
+    def hand_out(w: int) -> None:
+        if pending:
+            index, spec = pending.popleft()
+            running[w] = (index, spec.name)
+            send(w, (index, spec.name))  # a TaskSpec does not pickle (its tokens' mappingproxy)
+        else:
+            running.pop(w, None)
+            send(w, None)
+
+    def handle(w: int, message: tuple) -> None:
+        kind = message[0]
+        if kind == "progress":
+            bar.update(message[1])
+        elif kind == "done":
+            results[message[1]] = message[2]
+            hand_out(w)
+        else:
+            _, index, raised, trace = message
+            err = pickle.loads(raised)
+            err.add_note(f"(in the evaluation worker of task {specs[index].name!r}; its traceback:)\n{trace}")
+            raise err
+
+    def receive(w: int) -> tuple | None:
+        try:
+            return conns[w].recv() if conns[w].poll() else None
+        except (EOFError, OSError):  # the worker is gone: its sentinel says so
+            return None
+
+    try:
+        with spawning_workers():
+            for w in range(workers):
+                parent_conn, child_conn = ctx.Pipe()
+                proc = ctx.Process(
+                    target=_episode_worker,
+                    args=(child_conn, blob, episodes, seed, digest, hide, env_kwargs),
+                    name=f"compenv-eval-{w}",
+                    daemon=True,
+                )
+                proc.start()
+                child_conn.close()
+                conns.append(parent_conn)
+                procs.append(proc)
+        for w in range(workers):
+            hand_out(w)
+        while running:
+            bar.set_postfix_str(", ".join(name for _, name in running.values())[:60])
+            busy = list(running)
+            ready = set(wait_for([conns[w] for w in busy] + [procs[w].sentinel for w in busy]))
+            for w in busy:
+                if conns[w] not in ready and procs[w].sentinel not in ready:
+                    continue
+                while w in running and (message := receive(w)) is not None:
+                    handle(w, message)
+                if w in running and not procs[w].is_alive():
+                    if procs[w].exitcode == UNGUARDED_MAIN_EXIT:
+                        raise UnguardedMainError()
+                    raise RuntimeError(
+                        f"the evaluation worker of task {running[w][1]!r} ended (exit code "
+                        f"{procs[w].exitcode}) before its episodes were done"
+                    )
+    finally:
+        for w in range(len(conns)):
+            send(w, None)
+        for proc in procs:
+            proc.join(5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        for conn in conns:
+            conn.close()
+    return [r for index in sorted(results) for r in results[index]]
+
+
 def check_env_kwargs(spec: TaskSpec, env_kwargs: dict[str, Any]) -> None:
     """Build one env of ``spec`` with ``env_kwargs`` (nothing rendered), so that a bad setting fails here,
     before any worker process or progress bar starts."""
@@ -320,6 +547,7 @@ def evaluate(
     progress: bool = True,
     batched: bool = True,
     run: str | None = None,
+    stepping: str = "auto",
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -332,6 +560,12 @@ def evaluate(
     ``num_envs`` tasks run side by side (default: all of them); ``tasks`` restricts the evaluation
     to some tasks of the phase. An agent with ``start_batch``/``act_batch`` acts for the tasks side
     by side in one call per step unless ``batched=False`` (:func:`acts_batched`).
+
+    ``stepping`` (:data:`STEPPINGS`, :func:`resolve_stepping`): with ``vectorization_mode="async"``
+    and the default ``"auto"``, an agent that can be copied (a ``clone()`` method, picklable: the
+    reference agents) and does not act batched runs whole episodes in ``num_envs`` worker
+    processes (default: one per CPU), each with its own copy, instead of stepping every task in
+    lockstep; the records are the same either way. The stamp says which stepping ran.
 
     ``run`` names the training run the agent comes from (default: the agent's ``run_id``, if it
     has one), apart from ``seed``, which fixes the episodes: every run of every agent meets the
@@ -346,6 +580,14 @@ def evaluate(
     seed = int_at_least("seed", seed, 0)
     if num_envs is not None:
         int_at_least("num_envs", num_envs, 1)
+    if vectorization_mode not in VECTORIZATION_MODES:
+        raise ValueError(
+            f"unknown vectorization_mode {vectorization_mode!r}; allowed: {', '.join(VECTORIZATION_MODES)}"
+        )
+    if stepping not in STEPPINGS:
+        raise ValueError(f"unknown stepping {stepping!r}; allowed: {', '.join(STEPPINGS)}")
+    if vectorization_mode == "async":
+        refuse_unguarded_main()  # a spawned worker re-running an unguarded main stops before any work
     sp = load_split(split)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
@@ -354,6 +596,11 @@ def evaluate(
     check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
     run = run if run is not None else getattr(agent, "run_id", None)
     run = None if run is None else str(run)
+    stepping = resolve_stepping(agent, vectorization_mode, stepping, batched)
+    if stepping == "episodes" and vectorization_mode == "async":
+        side_by_side = min(len(specs), num_envs or usable_cpus())
+    else:
+        side_by_side = len(specs) if num_envs is None else num_envs
     stamp = make_stamp(
         sp,
         resolved,
@@ -363,8 +610,9 @@ def evaluate(
         seeds=[seed],
         episodes_per_task=episodes,
         vectorization_mode=vectorization_mode,
-        num_envs=len(specs) if num_envs is None else num_envs,
-        batched_acting=batched and acts_batched(agent),
+        stepping=stepping,
+        num_envs=side_by_side,
+        batched_acting=stepping == "lockstep" and batched and acts_batched(agent),
         runs=[] if run is None else [run],
     )
     records = run_episodes(
@@ -379,6 +627,7 @@ def evaluate(
         batched,
         run,
         privileged,
+        stepping,
         **env_kwargs,
     )
     return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)

@@ -169,7 +169,15 @@ def _num(value: Any) -> float:
 
 
 #: Stamp entries that may differ between reports merged into one; the merged stamp lists them.
-MERGE_RECORDED = ("versions", "render", "episodes_per_task", "vectorization_mode", "num_envs", "batched_acting")
+MERGE_RECORDED = (
+    "versions",
+    "render",
+    "episodes_per_task",
+    "vectorization_mode",
+    "stepping",
+    "num_envs",
+    "batched_acting",
+)
 
 
 @dataclass

@@ -31,8 +31,9 @@ class CompSynthEnv(gym.Env):
 
     Observations are ``o_t`` (6 float32); the reward is ``r_t`` (the last output of ``g``);
     actions are ``Discrete(3)`` (the paper's one-hot of dimension 3). An episode lasts ``length``
-    steps and is then truncated. ``info["latent"]`` is the true ``s_t``; ``component_slices``
-    says where each component lies in it.
+    steps and is then truncated. With ``privileged=True``, ``info["latent"]`` is the true ``s_t``;
+    ``component_slices`` says where each component lies in it. ``info`` always holds the task's
+    name, its token ids and the step count.
 
     Args:
         task: task name from the catalog (``"synth-012"``).
@@ -40,6 +41,9 @@ class CompSynthEnv(gym.Env):
         process_seed: the seed of every process parameter (the same for all tasks of one world).
         process_config: overrides of :class:`SynthConfig` (a JSON-serializable mapping).
         include_tokens: observe a Dict of ``observation`` and ``tokens`` (MultiDiscrete ids).
+        privileged: put the true latent ``s_t`` in ``info["latent"]``. Off by default, so that a
+            learning agent cannot read it; the planner needs it on (``compenv.evaluate`` makes the
+            envs of privileged agents with ``privileged=True``).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -54,6 +58,7 @@ class CompSynthEnv(gym.Env):
         process_config: Mapping[str, Any] | None = None,
         include_tokens: bool = False,
         render_mode: str | None = None,
+        privileged: bool = False,
     ):
         spec = get_task(task)
         if spec.family != FAMILY:
@@ -64,6 +69,9 @@ class CompSynthEnv(gym.Env):
         self.length = int_at_least("length", length, 1)
         self.process = get_process(process_seed, process_config)
         self.include_tokens = bool(include_tokens)
+        if not isinstance(privileged, (bool, np.bool_)):
+            raise ValueError(f"privileged must be True or False, got {privileged!r}")
+        self.privileged = bool(privileged)
         self.render_mode = None
         self.action_space = spaces.Discrete(N_ACTIONS)
         observation = spaces.Box(-OBS_BOUND, OBS_BOUND, (OBS_DIM,), dtype=np.float32)
@@ -79,12 +87,12 @@ class CompSynthEnv(gym.Env):
 
     @property
     def component_slices(self) -> dict[str, slice]:
-        """Where each component (``c1``, ``c2``, ``c3``) lies in ``info["latent"]``."""
+        """Where each component (``c1``, ``c2``, ``c3``) lies in the latent (``info["latent"]`` when privileged)."""
         return dict(COMPONENT_SLICES)
 
     @property
     def latent(self) -> np.ndarray:
-        """The current true latent ``s_t`` (also ``info["latent"]``)."""
+        """The current true latent ``s_t`` (also ``info["latent"]`` when ``privileged``)."""
         if self._latent is None:
             raise gym.error.ResetNeeded("call reset() first")
         return self._latent.copy()
@@ -95,12 +103,10 @@ class CompSynthEnv(gym.Env):
         return self._obs.copy()
 
     def _info(self) -> dict[str, Any]:
-        return {
-            "latent": self._latent.copy(),
-            "task": self.task.name,
-            "token_ids": self._token_ids.copy(),
-            "step": self._steps,
-        }
+        info = {"task": self.task.name, "token_ids": self._token_ids.copy(), "step": self._steps}
+        if self.privileged:
+            info["latent"] = self._latent.copy()
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode: ``s_0`` then ``o_0``, drawn from the env's generator (see :func:`rollouts`)."""
