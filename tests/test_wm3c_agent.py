@@ -245,6 +245,28 @@ def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     assert "zero_shot=map" in report.stamp["agent"]
 
 
+def test_an_evaluation_gives_the_same_episodes_whatever_drew_random_numbers_before(tiny_run):
+    """The agent samples its latents (and, stochastic, its actions) from a stream of its own, seeded
+    by the run's seed, the task and the episode's number: two evaluations give the same records
+    although torch's global generator is in another state each time, and acting leaves it as it was."""
+    from agents.wm3c.agent import load_agent
+
+    def records(agent, global_seed, batched):
+        torch.manual_seed(global_seed)
+        before = torch.get_rng_state()
+        report = compenv.evaluate(
+            agent, "synthetic", phase="train", tasks=TWO.split(","), episodes=2, seed=3, progress=False, batched=batched
+        )
+        assert torch.equal(torch.get_rng_state(), before)  # the caller's stream is untouched
+        return [(e.task, e.episode, e.episode_return) for e in report.episodes]
+
+    for arg in (str(tiny_run), f"{tiny_run}?stochastic"):
+        for batched in (True, False):
+            first = records(load_agent(arg), 0, batched)
+            assert records(load_agent(arg), 12345, batched) == first
+            assert len({r for _, _, r in first}) == 4  # four episodes, four returns
+
+
 def test_a_run_written_with_the_flat_config_of_older_versions_loads(tiny_run, tmp_path):
     """Runs saved before the config had sections (flat config.yaml and checkpoint config) load, act,
     stamp and plot as they did."""

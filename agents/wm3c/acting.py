@@ -5,10 +5,16 @@
 (transition from ``s_{t-1}, a_{t-1}``, then representation from ``o_t``) and samples the ``n``
 actions from the actor on the reward-masked features. An environment whose episode starts is
 marked with :meth:`PolicyState.reset`: its state and last action are zeroed, as in training.
+
+Sampling (the posterior's latents, and actions unless deterministic) draws from torch's global
+random stream, or, given a ``seed``, from a stream of the policy's own (:class:`PrivateRNG`), so
+that an evaluation gives the same episodes whatever else has drawn random numbers before it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import zlib
 from typing import Any
 
 import gymnasium as gym
@@ -18,7 +24,41 @@ import torch
 from agents.wm3c.behavior import Behavior
 from agents.wm3c.world_model import State, WorldModel
 
-__all__ = ["PolicyState", "action_spec", "observation_spec"]
+__all__ = ["PolicyState", "PrivateRNG", "action_spec", "observation_spec", "stream_seed"]
+
+
+def stream_seed(*parts: int | str) -> int:
+    """A 63-bit seed from integers and strings (strings by their CRC-32), the same in every process."""
+    ints = [zlib.crc32(p.encode()) if isinstance(p, str) else int(p) for p in parts]
+    return int(np.random.SeedSequence(ints).generate_state(2, dtype=np.uint64)[0] >> np.uint64(1))
+
+
+class PrivateRNG:
+    """A random stream of its own for code that samples from torch's global generator
+    (``Distribution.sample`` takes no generator): inside ``with rng:`` the global state is this
+    stream's, and the caller's global state is restored on exit, untouched."""
+
+    def __init__(self, seed: int, device: torch.device):
+        self.devices = [device] if device.type == "cuda" else []
+        with torch.random.fork_rng(devices=self.devices):
+            torch.manual_seed(int(seed))
+            self._save()
+
+    def _save(self) -> None:
+        self.cpu = torch.get_rng_state()
+        self.cuda = torch.cuda.get_rng_state(self.devices[0]) if self.devices else None
+
+    def __enter__(self) -> PrivateRNG:
+        self._fork = torch.random.fork_rng(devices=self.devices)
+        self._fork.__enter__()
+        torch.set_rng_state(self.cpu)
+        if self.devices:
+            torch.cuda.set_rng_state(self.cuda, self.devices[0])
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._save()
+        self._fork.__exit__(*exc)
 
 
 def observation_spec(space: gym.Space) -> tuple[tuple[int, ...], str]:
@@ -47,9 +87,10 @@ def action_spec(space: gym.Space) -> tuple[int, bool]:
 class PolicyState:
     """The posterior and last action of ``n`` environments, advanced together."""
 
-    def __init__(self, model: WorldModel, behavior: Behavior, n: int):
+    def __init__(self, model: WorldModel, behavior: Behavior, n: int, seed: int | None = None):
         self.model, self.behavior, self.n = model, behavior, int(n)
         dev = model.step.device
+        self.rng = PrivateRNG(seed, dev) if seed is not None else None
         self.state: State = model.initial(self.n)
         self.prev_action = torch.zeros(self.n, model.action_dim, device=dev)
         self.first = torch.ones(self.n, device=dev)
@@ -65,25 +106,30 @@ class PolicyState:
     def act(self, obs: Any, task: np.ndarray, tokens: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Actions for the ``n`` observations ``obs`` of tasks ``task (n,)`` (table ids, -1 for none)
         with token ids ``tokens (n, m)``: class ids ``(n,)`` or vectors ``(n, A)``."""
-        model, dev = self.model, self.model.step.device
+        model = self.model
         was_training = model.training
         model.eval()
         try:
-            obs_t = torch.as_tensor(np.asarray(obs), device=dev)
-            if obs_t.dtype != torch.uint8:
-                obs_t = obs_t.float()
-            task_t = torch.as_tensor(np.asarray(task, dtype=np.int64), device=dev)
-            tokens_t = torch.as_tensor(np.asarray(tokens, dtype=np.int64), device=dev)
-            keep = (1.0 - self.first).reshape(self.n, 1, 1)
-            state = State(self.state.deter * keep, self.state.stoch * keep.unsqueeze(-1), self.state.logits)
-            ctx = model.context(tokens_t, self.n)
-            prior = model.img_step(state, self.prev_action * keep.reshape(self.n, 1), ctx)
-            post = model.obs_step(prior, model.post_embed(model.encoder(obs_t)), ctx)
-            feat = Behavior.policy_features(model, post, task_t, tokens_t)
-            sample = self.behavior.actor.act(feat, deterministic)
-            self.prev_action = self.behavior.actor.encode(sample)
-            self.state = post
-            self.first[:] = 0.0
+            with self.rng if self.rng is not None else contextlib.nullcontext():
+                return self._act(obs, task, tokens, deterministic)
         finally:
             model.train(was_training)
+
+    def _act(self, obs: Any, task: np.ndarray, tokens: np.ndarray, deterministic: bool) -> np.ndarray:
+        model, dev = self.model, self.model.step.device
+        obs_t = torch.as_tensor(np.asarray(obs), device=dev)
+        if obs_t.dtype != torch.uint8:
+            obs_t = obs_t.float()
+        task_t = torch.as_tensor(np.asarray(task, dtype=np.int64), device=dev)
+        tokens_t = torch.as_tensor(np.asarray(tokens, dtype=np.int64), device=dev)
+        keep = (1.0 - self.first).reshape(self.n, 1, 1)
+        state = State(self.state.deter * keep, self.state.stoch * keep.unsqueeze(-1), self.state.logits)
+        ctx = model.context(tokens_t, self.n)
+        prior = model.img_step(state, self.prev_action * keep.reshape(self.n, 1), ctx)
+        post = model.obs_step(prior, model.post_embed(model.encoder(obs_t)), ctx)
+        feat = Behavior.policy_features(model, post, task_t, tokens_t)
+        sample = self.behavior.actor.act(feat, deterministic)
+        self.prev_action = self.behavior.actor.encode(sample)
+        self.state = post
+        self.first[:] = 0.0
         return sample.cpu().numpy()

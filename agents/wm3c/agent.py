@@ -25,7 +25,7 @@ import numpy as np
 
 import compenv
 from agents.common import load_checkpoint
-from agents.wm3c.acting import PolicyState
+from agents.wm3c.acting import PolicyState, stream_seed
 from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
 from agents.wm3c.config import WM3CConfig, wm3c_config_from_dict
@@ -81,6 +81,7 @@ class WM3CAgent:
         self._policy: PolicyState | None = None
         self._batch: tuple[PolicyState, np.ndarray, np.ndarray] | None = None
         self._adapt: Any = None  # the running adaptation (its learner), see adapt()
+        self._episodes: dict[str, int] = {}  # episodes started per task (or batch), for their random streams
         self._base = (model, behavior, list(tasks))  # what every new task's adaptation starts from
         self.train_meta: dict[str, Any] = {"tasks": list(tasks), "family": family, "env_kwargs": self.env_kwargs}
 
@@ -100,7 +101,16 @@ class WM3CAgent:
         """A snapshot for another env or test task: shares the (never changed in place) model, own state."""
         other = copy.copy(self)
         other._task, other._policy, other._batch, other._adapt = None, None, None, None
+        other._episodes = {}
         return other
+
+    def _episode_seed(self, key: str) -> int:
+        """The seed of the next episode's random stream for ``key`` (a task, or the tasks of a batch):
+        the run's seed, the key and how many episodes of it this copy has started, so that a copy's
+        i-th episode of a task samples the same latents in every evaluation, whatever ran before."""
+        count = self._episodes.get(key, 0)
+        self._episodes[key] = count + 1
+        return stream_seed(int(self.cfg.run.seed), key, count)
 
     def task_id(self, task: compenv.TaskSpec | str) -> int:
         """The task's row of the task table, or -1 (zero-shot) for a task the model has no row for."""
@@ -114,9 +124,7 @@ class WM3CAgent:
                 f"this WM3C run was trained on the {self.family!r} family; task {self._task.name!r} "
                 f"is of family {self._task.family!r}"
             )
-        if self._policy is None:
-            self._policy = PolicyState(self.model, self.behavior, 1)
-        self._policy.reset()
+        self._policy = PolicyState(self.model, self.behavior, 1, seed=self._episode_seed(self._task.name))
 
     def _check_obs(self, obs: np.ndarray, batch: bool) -> np.ndarray:
         obs = np.asarray(obs)
@@ -143,7 +151,8 @@ class WM3CAgent:
         specs = [compenv.get_task(t) for t in tasks]
         ids = np.array([self.task_id(s) for s in specs])
         tokens = np.stack([np.asarray(s.token_ids, dtype=np.int64) for s in specs])
-        self._batch = (PolicyState(self.model, self.behavior, len(specs)), ids, tokens)
+        seed = self._episode_seed("|".join(s.name for s in specs))
+        self._batch = (PolicyState(self.model, self.behavior, len(specs), seed=seed), ids, tokens)
 
     def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
         """Actions for the observations of every env started by :meth:`start_batch`, in one forward pass."""
