@@ -95,6 +95,24 @@ def test_run_dir_create_resume_and_refusals(tmp_path):
     assert RunDir.create(tmp_path / "r", agent="mtsac", config=cfg, resume=True).path == run.path
 
 
+def test_run_json_names_the_commit_of_the_code(tmp_path):
+    """run.json records the git commit the code ran at (as git itself says), so every number of a run
+    can be traced to its code; no commit outside a git checkout."""
+    import subprocess
+    from pathlib import Path
+
+    import compenv
+
+    root = Path(compenv.__file__).resolve().parent.parent
+    info = RunDir.create(tmp_path / "r", agent="mtsac", config={"lr": 0.1}).info()
+    if not (root / ".git").exists():
+        assert info["code"] == {}
+        return
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+    assert info["code"]["commit"] == head.stdout.strip() and len(info["code"]["commit"]) == 40
+    assert isinstance(info["code"]["dirty"], bool)
+
+
 def test_metric_logger_writes_jsonl_csv_tensorboard_and_trims_on_resume(tmp_path):
     run = RunDir.create(tmp_path / "r", agent="a", config={})
     with MetricLogger(run) as log:

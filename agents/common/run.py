@@ -2,7 +2,7 @@
 
 A run folder holds::
 
-    run.json         agent name, creation date, versions, command line
+    run.json         agent name, creation date, versions, command line, the git commit of the code
     config.yaml      the full resolved config
     metrics.jsonl    one JSON object per logged row: {"step": ..., "<group>/<name>": ...}
     metrics.csv      the same rows as a table (rewritten from the JSONL on close)
@@ -22,6 +22,7 @@ import io
 import json
 import math
 import os
+import subprocess
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -88,6 +89,7 @@ class RunDir:
             "created": run.info().get("created") if exists else _dt.datetime.now(_dt.timezone.utc).isoformat(),
             "command": sys.argv,
             "versions": _versions(),
+            "code": code_version(),
         }
         # run.json last: a folder with it always has its config too
         atomic_write_text(run.config_path, yaml.safe_dump(dict(config), sort_keys=False))
@@ -127,6 +129,25 @@ class RunDir:
 
     def __repr__(self) -> str:
         return f"RunDir({str(self.path)!r})"
+
+
+def code_version() -> dict[str, Any]:
+    """The git commit of the code that runs (and whether its tree had uncommitted edits), when the
+    package is a git checkout; ``{}`` for an installed copy or without git."""
+    root = Path(compenv.__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return {}
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        status = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    if head.returncode != 0:
+        return {}
+    return {"commit": head.stdout.strip(), "dirty": bool(status.stdout.strip())}
 
 
 def _versions() -> dict[str, str]:
