@@ -395,8 +395,10 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     from agents.wm3c.cli import main
 
     out = tmp_path / "ident"
-    assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 0
+    args = ["identify", "--preset", "tiny", "--set", "encoder=mlp", "--set", "process_seed=1"]  # not the default draw
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
     summary = json.loads((out / "identification.json").read_text())
+    assert summary["process_seed"] == 1
     assert np.asarray(summary["block_r2"]).shape == (3, 3)
     assert summary["block_features"] == "state" and summary["imagination_features"] == "state"
     assert sorted(summary["by_features"]) == ["mode", "probs", "state"]
@@ -415,10 +417,29 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
         assert (out / name).exists(), name
     assert main(["summarize", str(out), "--out", str(tmp_path / "summary.json")]) == 0
     table = (tmp_path / "summary.md").read_text()
-    assert "| factorized | state | 0 |" in table and "With probs features instead, factorized" in table
+    assert "| factorized, process 1 | state | 0 |" in table and "With probs features instead, factorized" in table
     # the same folder again without --resume is refused
     assert main(["identify", "--preset", "tiny", "--set", "encoder=mlp", "--out", str(out), "--no-progress"]) == 2
     assert main(["identify", "--preset", "tiny", "--set", "bogus=1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_summaries_never_pool_runs_of_different_process_draws():
+    from agents.wm3c.summarize import summarize
+
+    def run(seed, draw=None, off=0.1):
+        r = {"run": f"r{seed}", "factorized": True, "seed": seed, "steps": 10, "block_features": "state",
+             "block_r2": np.eye(3).tolist(), "diagonal": [1.0, 1.0, 1.0], "diagonal_min": 1.0,
+             "off_diagonal_mean": off, "off_diagonal_max": off, "imagination_r2_mean": [0.5, 0.4],
+             "target_met": True}  # fmt: skip
+        if draw is not None:
+            r["process_seed"] = draw
+        return r
+
+    out = summarize([run(0), run(1, 0, 0.3), run(0, 2, 0.5), run(1, 2, 0.7)])
+    assert sorted(out) == ["factorized", "factorized, process 2"]
+    assert out["factorized"]["process_seed"] == 0 and out["factorized, process 2"]["process_seed"] == 2
+    assert out["factorized"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)  # runs without the key: draw 0
+    assert out["factorized, process 2"]["off_diagonal_mean"]["mean"] == pytest.approx(0.6)
 
 
 def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):

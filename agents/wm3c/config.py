@@ -254,6 +254,9 @@ class OfflineConfig:
     imagine_horizon: int = 15
     fit_size: int = 2000
     eval_size: int = 1000
+    # identify: the draw of CompSynth's process trained and scored on (the env's process_seed):
+    # tuning and held-out draws are told apart by it
+    process_seed: int = 0
     # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
     # applied to every split before the encoder (and symlog, if on): "none", "standardize" (each dim
     # by its mean and std) or "whiten" (ZCA: zero mean, identity covariance), for observations whose
@@ -268,6 +271,7 @@ class OfflineConfig:
     def __post_init__(self) -> None:
         positive = ("episodes", "eval_episodes", "episode_length", "imagine_horizon", "fit_size", "eval_size")
         require_at_least(self, 1, positive, prefix="offline.")
+        require_at_least(self, 0, ("process_seed",), prefix="offline.")
 
 
 #: the sections of :class:`WM3CConfig`, by name
@@ -356,7 +360,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     discount return_lambda actor_entropy actor_lr critic_lr critic_ema critic_slow_reg return_norm_decay
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
-    eval_size log_every eval_every checkpoint_every device seed
+    eval_size process_seed log_every eval_every checkpoint_every device seed
     """.split()
 )
 

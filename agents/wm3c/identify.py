@@ -183,18 +183,20 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     train_tasks = [t.name for t in split.tasks("train")]
     task_index = {name: i for i, name in enumerate(train_tasks)}
     # what the model's shapes need, read from the env: its action count, observation shape, latent components
-    probe = compenv.make(train_tasks[0])
+    process = {"process_seed": cfg.offline.process_seed}
+    probe = compenv.make(train_tasks[0], **process)
     try:
         n_actions, obs_shape = int(probe.action_space.n), tuple(probe.observation_space.shape)
         names = tuple(probe.unwrapped.component_slices)
     finally:
         probe.close()
-    train_ro = synthetic.rollouts(SPLIT, "train", cfg.offline.episodes, cfg.offline.episode_length, seed=cfg.run.seed)
+    off = cfg.offline
+    train_ro = synthetic.rollouts(SPLIT, "train", off.episodes, off.episode_length, seed=cfg.run.seed, **process)
     eval_ro = synthetic.rollouts(
-        SPLIT, "train", cfg.offline.eval_episodes, cfg.offline.episode_length, seed=cfg.run.seed + 10_000
+        SPLIT, "train", off.eval_episodes, off.episode_length, seed=cfg.run.seed + 10_000, **process
     )
     test_ro = synthetic.rollouts(
-        SPLIT, "test", cfg.offline.eval_episodes, cfg.offline.episode_length, seed=cfg.run.seed + 20_000
+        SPLIT, "test", off.eval_episodes, off.episode_length, seed=cfg.run.seed + 20_000, **process
     )
     normalizer = observation_normalizer(train_ro.observations, cfg.offline.obs_normalize)
     save_observation_normalizer(run.path / NORMALIZER_FILE, cfg.offline.obs_normalize, normalizer)
@@ -264,6 +266,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "run": str(run.path),
         "factorized": cfg.model.factorized,
         "seed": cfg.run.seed,
+        "process_seed": cfg.offline.process_seed,
         "steps": int(model.step),
         "block_features": cfg.offline.block_features,
         "block_r2": block.matrix.tolist(),

@@ -41,10 +41,13 @@ def _stat_rows(rows: Sequence[Sequence[float]]) -> dict[str, list[float]]:
 
 
 def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Per variant: seeds, matrix mean/std, and the scalar statistics."""
+    """Per variant (and process draw, when not the default 0): seeds, matrix mean/std, and the scalar
+    statistics. Runs of different process draws never share a group."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for run in runs:
-        groups.setdefault("factorized" if run["factorized"] else "unfactorized", []).append(run)
+        name = "factorized" if run["factorized"] else "unfactorized"
+        draw = int(run.get("process_seed", 0))  # runs from before the key trained on draw 0
+        groups.setdefault(name if draw == 0 else f"{name}, process {draw}", []).append(run)
     out: dict[str, Any] = {}
     for name, group in groups.items():
         # runs from before the choice of block features scored the probabilities
@@ -60,6 +63,7 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "block_features": chosen,
             "runs": [r["run"] for r in group],
             "seeds": [r["seed"] for r in group],
+            "process_seed": int(group[0].get("process_seed", 0)),
             "steps": [r["steps"] for r in group],
             "matrix_mean": mats.mean(0).tolist(),
             "matrix_std": mats.std(0).tolist(),
