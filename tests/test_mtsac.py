@@ -17,7 +17,7 @@ from agents.mtsac.config import PRESETS, PRESETS_FILE, MTSACConfig
 from agents.mtsac.envs import make_train_env
 from agents.mtsac.model import build_model, read_checkpoint, restore
 
-TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100", "eval_every=150"]
+TINY = ["learning_starts=60", "log_every=40", "checkpoint_every=100", "eval_every=150", "seed=4"]
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +76,8 @@ def test_tiny_run_writes_its_report(run_dir):
     assert (run_dir / "plots" / "rollout.png").exists()
     train_report = compenv.Report.from_json(run_dir / "eval" / "train.json")
     assert train_report.tasks == ["button-press", "door-close"]
+    # the protocol's evaluation seed 0 for every training seed (paired episodes), the run named by its seed
+    assert train_report.seeds == [0] and train_report.runs == ["seed4"]
     test_report = compenv.Report.from_json(run_dir / "eval" / "test.json")
     assert test_report.tasks == ["door-open"] and test_report.stamp["agent"].startswith("mtsac(")
     assert "door-open" in (run_dir / "eval" / "test.md").read_text()

@@ -187,7 +187,7 @@ def test_unfactorized_baselines_with_and_without_token_conditioning():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("wm3c") / "run"
-    done = _wm3c(*_tiny_args(out, 300, "eval_every=150"))
+    done = _wm3c(*_tiny_args(out, 300, "eval_every=150", "seed=4"))
     assert done.returncode == 0, done.stderr
     return out
 
@@ -201,6 +201,8 @@ def test_tiny_run_writes_checkpoint_logs_and_evaluation_reports(tiny_run):
     assert [p.name for p in evals] == ["step000000150-train.json", "step000000300-train.json"]
     report = json.loads(evals[-1].read_text())
     assert {e["task"] for e in report["episodes"]} == set(TWO.split(","))
+    # the protocol's evaluation seed 0 for every training seed (paired episodes), the run named by its seed
+    assert {(e["seed"], e["run"]) for e in report["episodes"]} == {(0, "seed4")}
     payload = torch.load(tiny_run / "checkpoint.pt", weights_only=False)
     assert payload["step"] == 300 and payload["extra"]["replay_added"] == len(list((tiny_run / "replay").glob("*.npz")))
 

@@ -24,6 +24,7 @@ from agents.mtsac.config import PIXEL_ONLY_KEYS, STATE_ONLY_KEYS, MTSACConfig
 NOT_DESCRIBED = frozenset(
     {
         "seed",
+        "eval_seed",
         "test_tasks",
         "vectorization_mode",
         "torch_threads",

@@ -61,6 +61,9 @@ class MTSACConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     aug_pad: int = 4  # pixels: random shift of up to this many pixels (0: no augmentation)
     seed: int = 0
+    # the protocol's evaluation seed (periodic and final evaluations): the same episodes for every
+    # training seed and agent (paired), the training seed recorded as the report's run id
+    eval_seed: int = 0
     torch_threads: int = 1  # CPU threads of torch (0: torch's default); rendering needs the other cores
     log_every: int = 1_000  # environment steps
     eval_every: int = 100_000  # environment steps (0: only at the end)

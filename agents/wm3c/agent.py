@@ -39,6 +39,7 @@ __all__ = ["NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run"]
 NOT_DESCRIBED = frozenset(
     {
         "seed",
+        "eval_seed",
         "process_seed",  # identify's process draw; a trained agent's process is in its env settings
         "device",
         "log_every",

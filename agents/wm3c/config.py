@@ -236,6 +236,9 @@ class RunConfig:
     checkpoint_every: int = 500
     device: str = "cpu"
     seed: int = 0
+    # the protocol's evaluation seed of the periodic evaluations: the same episodes for every
+    # training seed and every agent (paired), the training seed recorded as the report's run id
+    eval_seed: int = 0
 
     def __post_init__(self) -> None:
         positive = ("steps", "replay_capacity", "eval_episodes_per_task", "log_every", "checkpoint_every")
@@ -360,7 +363,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     discount return_lambda actor_entropy actor_lr critic_lr critic_ema critic_slow_reg return_norm_decay
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
-    eval_size process_seed log_every eval_every checkpoint_every device seed
+    eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed
     """.split()
 )
 
