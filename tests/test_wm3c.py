@@ -399,6 +399,9 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     summary = json.loads((out / "identification.json").read_text())
     assert summary["process_seed"] == 1
+    # the same run on the default draw trains on other data: another result, to the last digit
+    assert main([*args[:-2], "--out", str(tmp_path / "p0"), "--no-progress"]) == 0
+    assert json.loads((tmp_path / "p0" / "identification.json").read_text())["block_r2"] != summary["block_r2"]
     assert np.asarray(summary["block_r2"]).shape == (3, 3)
     assert summary["block_features"] == "state" and summary["imagination_features"] == "state"
     assert sorted(summary["by_features"]) == ["mode", "probs", "state"]
