@@ -135,6 +135,53 @@ def test_tokens_control_only_their_own_component():
     assert [c.embedding.shape for c in process.components] == [(3, 2), (3, 3), (3, 4)]
 
 
+def test_action_binding_zero_is_the_process_without_it():
+    # transition means of the control process (process_seed 2, action_strength 2.0) computed by the
+    # code before action_binding existed (commit bfed0e0): the setting's default changes nothing
+    process = S.SynthProcess(2, {"action_strength": 2.0})
+    latents = np.array([[0.5, -1.0, 0.2, 0.0, 1.5, -0.3], [-0.7, 0.1, 0.9, -1.2, 0.4, 0.8]])
+    mean = process.transition_mean(latents, np.array([2, 0]), np.array([[0, 1, 2], [2, 2, 1]]))
+    before = [
+        [1.107401906371, -1.17209163507, -0.510957827316, 0.361247293816, 2.250068866663, 0.015109154806],
+        [-2.513198561604, 0.482189676149, 1.011727611164, -2.479733691812, -0.456968182738, -1.187255004252],
+    ]
+    np.testing.assert_allclose(mean, before, rtol=0, atol=1e-9)
+
+
+def test_action_binding_mixes_shared_and_per_token_action_weights():
+    shared = S.SynthProcess(5, {"action_strength": 2.0})
+    bound = S.SynthProcess(5, {"action_strength": 2.0, "action_binding": 1.0})
+    half = S.SynthProcess(5, {"action_strength": 2.0, "action_binding": 0.25})
+    for c0, c1, cb in zip(shared.components, bound.components, half.components, strict=True):
+        assert c0.w_action.shape == c1.w_action.shape == (3, 32, 3)
+        np.testing.assert_array_equal(c0.w_action[0], c0.w_action[2])  # one set of weights for every token value
+        assert np.abs(c1.w_action[0] - c1.w_action[1]).min() > 0  # a set of its own per token value
+        # b = 0.25: sqrt(0.75) of the shared draw plus sqrt(0.25) of the own draws
+        np.testing.assert_allclose(cb.w_action, np.sqrt(0.75) * c0.w_action + 0.5 * c1.w_action, atol=1e-12)
+        np.testing.assert_array_equal(c1.w_state, c0.w_state)  # every other draw is unchanged
+        np.testing.assert_array_equal(c1.token_bias, c0.token_bias)
+    np.testing.assert_array_equal(bound.reward_weight, shared.reward_weight)
+    with pytest.raises(ValueError, match=r"action_binding must be a number in \[0, 1\], got 1.5"):
+        S.SynthConfig(action_binding=1.5)
+
+
+def test_with_bound_actions_the_best_constant_action_depends_on_the_task():
+    # the control variant of docs/agent-results.md: no single action is good everywhere, so a policy
+    # has to read the task; without the binding, one action is best on most tasks
+    def best_constant_actions(binding):
+        env_kwargs = {"process_seed": 5, "process_config": {"action_strength": 2.0, "action_binding": binding}}
+        returns = [
+            [v["mean_return"] for v in compenv.evaluate(
+                lambda obs, info, a=a: a, "synthetic", phase="all", episodes=2, seed=1000, progress=False, **env_kwargs
+            ).per_task().values()]
+            for a in range(3)
+        ]
+        return np.bincount(np.argmax(returns, axis=0), minlength=3)
+
+    assert best_constant_actions(1.0).min() >= 5  # each action is the best on several of the 27 tasks
+    assert best_constant_actions(0.0).max() >= 20
+
+
 def test_emission_is_well_conditioned_and_invertible():
     process = S.get_process()
     assert max(process.weight_condition_numbers) <= process.config.max_condition

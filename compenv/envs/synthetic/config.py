@@ -72,6 +72,14 @@ class SynthConfig:
         cross_coupling: scale of the other components' ``s_{t-1}`` dims in each transition MLP's
             input (0: each component sees only its own past; the paper allows all of ``s_{t-1}``).
         action_strength: scale of the one-hot action in the transition MLPs' input.
+        action_binding: how much of each component's action weights belongs to its token value, in
+            [0, 1]: the weights are ``action_strength * (sqrt(1 - b) * shared + sqrt(b) * own[v])``,
+            ``shared`` one draw per component and ``own[v]`` one per token value ``v``. At 0 (the
+            default) an action moves a component the same way in every task, and one constant
+            action can be good everywhere; at 1 what an action does depends on the task's tokens,
+            so the best policy does too, and an unseen recombination needs each component's own
+            action effect composed. The ``own`` draws come from a stream of their own: at 0 the
+            process is exactly the one without this setting.
         token_strength: scale of the token embedding in the transition MLPs' input.
         token_shift: size of the token's own shift of each component's mean (its largest
             coordinate from the three values' centre). With ``token_strength`` 0 too, tokens have
@@ -93,6 +101,7 @@ class SynthConfig:
     persistence: float = 0.5
     cross_coupling: float = 0.05
     action_strength: float = 0.5
+    action_binding: float = 0.0
     token_strength: float = 0.2
     token_shift: float = 0.5
     noise_std: float = 0.5
@@ -115,6 +124,7 @@ class SynthConfig:
             "persistence": (self.persistence, 0.0, 1.0, "[0, 1)"),
             "cross_coupling": (self.cross_coupling, 0.0, np.inf, ">= 0"),
             "action_strength": (self.action_strength, 0.0, np.inf, ">= 0"),
+            "action_binding": (self.action_binding, 0.0, np.nextafter(1.0, np.inf), "in [0, 1]"),
             "token_strength": (self.token_strength, 0.0, np.inf, ">= 0"),
             "token_shift": (self.token_shift, 0.0, np.inf, ">= 0"),
             "obs_noise_std": (self.obs_noise_std, 0.0, np.inf, ">= 0"),

@@ -62,7 +62,7 @@ def _well_conditioned(rng: np.random.Generator, n: int, max_condition: float, wh
 class _ComponentTransition:
     embedding: np.ndarray  # (N_TOKEN_VALUES, embedding_dim)
     w_state: np.ndarray  # (hidden, LATENT_DIM), input scales folded in
-    w_action: np.ndarray  # (hidden, N_ACTIONS)
+    w_action: np.ndarray  # (N_TOKEN_VALUES, hidden, N_ACTIONS): the action weights under each token value
     w_token: np.ndarray  # (hidden, embedding_dim)
     bias: np.ndarray  # (hidden,)
     w_out: np.ndarray  # (COMPONENT_DIM, hidden)
@@ -82,7 +82,7 @@ class SynthProcess:
         self.config = cfg = SynthConfig.from_overrides(config)
         rng = np.random.default_rng([self.process_seed, 0x5E7])
         self.components: tuple[_ComponentTransition, ...] = tuple(
-            self._sample_component(rng, i, cfg) for i in range(len(COMPONENTS))
+            self._sample_component(rng, i, cfg, self.process_seed) for i in range(len(COMPONENTS))
         )
         # emission g: square smooth-leaky layers, then a square output layer for o and a bounded reward head
         self.mixing_weights = tuple(
@@ -103,7 +103,9 @@ class SynthProcess:
         tasks = np.array(list(np.ndindex(*(N_TOKEN_VALUES,) * len(COMPONENTS))))  # (27, 3), in index order
         self._offsets = np.concatenate(
             [
-                (c.token_bias[tasks[:, i]][:, None, :] + c.w_action.T[None, :, :] + c.bias).reshape(-1, cfg.hidden_dim)
+                (c.token_bias[tasks[:, i]][:, None, :] + c.w_action[tasks[:, i]].transpose(0, 2, 1) + c.bias).reshape(
+                    -1, cfg.hidden_dim
+                )
                 for i, c in enumerate(comps)
             ],
             axis=1,
@@ -116,7 +118,7 @@ class SynthProcess:
         self._output_inverse = np.linalg.inv(self.output_weight)
 
     @staticmethod
-    def _sample_component(rng: np.random.Generator, i: int, cfg: SynthConfig) -> _ComponentTransition:
+    def _sample_component(rng: np.random.Generator, i: int, cfg: SynthConfig, rng_seed: int) -> _ComponentTransition:
         emb_dim, hidden = cfg.embedding_dims[i], cfg.hidden_dim
         # the token's own shift of the mean: three affinely independent points, well spread (the
         # matrix of their differences has condition number <= SHIFT_MAX_CONDITION), so that the
@@ -134,7 +136,13 @@ class SynthProcess:
         scale = np.full(LATENT_DIM, cfg.cross_coupling)
         scale[COMPONENT_SLICES[COMPONENTS[i]]] = 1.0
         w_state = w_state * scale
-        w_action = rng.normal(0.0, 1.0, (hidden, N_ACTIONS)) * cfg.action_strength
+        w_action = rng.normal(0.0, 1.0, (hidden, N_ACTIONS))
+        if cfg.action_binding > 0:  # a stream of its own, so that the draws above and below are unchanged
+            own = np.random.default_rng([rng_seed, 0xAC7, i]).normal(0.0, 1.0, (N_TOKEN_VALUES, hidden, N_ACTIONS))
+            w_action = np.sqrt(1.0 - cfg.action_binding) * w_action + np.sqrt(cfg.action_binding) * own
+        else:
+            w_action = np.broadcast_to(w_action, (N_TOKEN_VALUES, hidden, N_ACTIONS))
+        w_action = w_action * cfg.action_strength
         w_token = rng.normal(0.0, 1.0 / np.sqrt(emb_dim), (hidden, emb_dim)) * cfg.token_strength
         bias = rng.normal(0.0, 0.5, hidden)
         w_out = rng.normal(0.0, 1.0 / np.sqrt(hidden), (COMPONENT_DIM, hidden))
