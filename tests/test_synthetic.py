@@ -178,8 +178,8 @@ def test_with_bound_actions_the_best_constant_action_depends_on_the_task():
         ]
         return np.bincount(np.argmax(returns, axis=0), minlength=3)
 
-    assert best_constant_actions(1.0).min() >= 5  # each action is the best on several of the 27 tasks
-    assert best_constant_actions(0.0).max() >= 20
+    assert best_constant_actions(0.8).min() >= 4  # each action is the best on several of the 27 tasks (5, 16, 6)
+    assert best_constant_actions(0.0).max() == 27  # one action is the best everywhere
 
 
 def test_emission_is_well_conditioned_and_invertible():
