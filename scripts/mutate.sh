@@ -19,6 +19,10 @@ WORK=$ROOT/build/mutate
 REF=${MUTATE_REF:-HEAD}
 CHILDREN=${MUTATE_CHILDREN:-1}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
+# llvmpipe (software OpenGL) without its rasterizer threads: mutmut forks each mutant's process from
+# one that has already rendered in the clean and stats runs, and a forked child of a process with
+# llvmpipe's threads waits forever on a lock one of them held (seen: every Renderer mutant hung)
+export LP_NUM_THREADS=0
 
 # the functions that carry the behaviours the issue names (fnmatch patterns on mutmut's names;
 # mutmut writes a method of class C as xǁCǁmethod)
