@@ -6,6 +6,8 @@ loss term can be compared with a value computed here by hand (KL by ``torch.dist
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -241,3 +243,105 @@ def test_posterior_entropy_is_logged_in_nats_per_step(monkeypatch):
     # summed over groups, variables and classes, averaged over (B, T)
     want = torch.distributions.Categorical(logits=post.logits).entropy().sum((-1, -2)).mean()
     assert metrics["post/entropy"] == pytest.approx(want.item(), rel=1e-5)
+
+
+def _task_map_by_hand(model, batch):
+    """``mean over the tasks with a row of |map(e(tokens)) - z_task|^2``, from the parameters."""
+    with torch.no_grad():
+        offsets = torch.tensor([0, *VOCAB[:-1]]).cumsum(0)
+        emb = model.token_embedding.weight[batch["tokens"] + offsets].flatten(-2)  # (B, m * token_dim)
+        err = ((model.task_map(emb) - model.task_embedding.weight[batch["task"].clamp(min=0)]) ** 2).sum(-1)
+        known = [i for i, task in enumerate(batch["task"].tolist()) if task >= 0]
+        return sum(err[i].item() for i in known) / max(len(known), 1)
+
+
+@pytest.mark.parametrize("tasks", [[0, 1], [0, -1], [-1, -1]])
+def test_task_map_loss_is_the_squared_error_averaged_over_the_tasks_with_a_row(monkeypatch, tasks):
+    """The zero-shot map regresses onto the table's rows: squared error summed over z's entries,
+    averaged over the batch's tasks that have a row (id >= 0, task 0 included); a task without one
+    (id -1, read through the map itself) adds nothing, and none at all gives 0."""
+    model = _model(task_map_scale=2.0)
+    post, prior = _states(model, torch.tensor([0.5, 0.5]))
+    monkeypatch.setattr(model, "observe", lambda *args, **kwargs: (post, prior))
+    batch = _batch(model)
+    batch["task"] = torch.tensor(tasks)
+    want = _task_map_by_hand(model, batch)
+    assert (want > 0.01) == (tasks != [-1, -1])
+    total, metrics, _ = model.loss(batch, step=0)
+    assert metrics["loss/task_map"] == pytest.approx(want, rel=1e-5)
+    others = metrics["loss/rep"] + metrics["loss/trans"] + metrics["loss/spar"]
+    assert total.item() == pytest.approx(others + 2.0 * want, rel=1e-5)
+
+
+def test_loss_reads_the_posterior_of_the_batchs_tokens():
+    """The real ``observe``: the loss's KL and entropy are those of ``observe`` run on the batch's
+    tokens (the same sampling seed), and other tokens give another posterior."""
+    model = _model()
+    batch = _batch(model)
+    args = batch["obs"], batch["prev_action"], batch["is_first"]
+
+    def kl_and_entropy(tokens, seed=3):
+        torch.manual_seed(seed)
+        with torch.no_grad():
+            post, prior = model.observe(*args, tokens)
+        kl = _kl(post.logits, prior.logits).mean((0, 1))  # per component, before free bits
+        entropy = torch.distributions.Categorical(logits=post.logits).entropy().sum((-1, -2)).mean().item()
+        return kl, entropy
+
+    kl, entropy = kl_and_entropy(batch["tokens"])
+    other_kl, other_entropy = kl_and_entropy(torch.tensor([[1, 2], [0, 1]]))
+    assert (other_kl - kl).abs().min() > 1e-4 and abs(other_entropy - entropy) > 1e-4
+    torch.manual_seed(3)
+    _, metrics, _ = model.loss(batch, step=0)
+    for i in range(model.m):
+        assert metrics[f"kl/component{i}"] == pytest.approx(kl[i].item(), rel=1e-5)
+    assert metrics["post/entropy"] == pytest.approx(entropy, rel=1e-5)
+
+
+@pytest.mark.parametrize("maximize_after, minimize_after", [(0, 100), (100, 0), (0, 2)])
+def test_mi_term_is_minus_the_max_bounds_plus_the_min_bounds_each_once_switched_on(
+    monkeypatch, maximize_after, minimize_after
+):
+    """At step 4: ``l_mi = -sum_i I_max_i`` once maximizing, ``+ sum_{i != j} I_min_ij`` once
+    minimizing (each switch alone, then both), the bounds recomputed by hand from the estimator's
+    inputs; the total carries ``mi_coef * l_mi``, ``mi_coef`` the cosine ramp from the first switch."""
+    model = _model(
+        mutual_information=True,
+        mine_maximize_after=maximize_after,
+        mine_minimize_after=minimize_after,
+        mi_anneal_steps=10,
+        mi_scale=5.0,
+    )
+    post, prior = _states(model, torch.tensor([1.0, 1.0]))
+    monkeypatch.setattr(model, "observe", lambda *args, **kwargs: (post, prior))
+    step, m = 4, model.m
+    total, metrics, extras = model.loss(_batch(model), step=step)
+    label, x, shared, perm = extras["mine_inputs"]
+    with torch.no_grad():
+        t_joint, t_marg = model.mine(label, x, shared, perm)
+    n = t_joint.shape[0]
+    bounds = (t_joint.mean(0) - (torch.logsumexp(t_marg, 0) - math.log(n))).reshape(m, m)
+    i_max = sum(bounds[i, i].item() for i in range(m))
+    i_min = sum(bounds[i, j].item() for i in range(m) for j in range(m) if i != j)
+    maximize, minimize = step >= maximize_after, step >= minimize_after
+    want = (-i_max if maximize else 0.0) + (i_min if minimize else 0.0)
+    assert abs(i_max) > 1e-3 and abs(i_min) > 1e-3
+    assert metrics["mi/max_sum"] == pytest.approx(i_max, rel=1e-4, abs=1e-6)
+    assert metrics["mi/min_sum"] == pytest.approx(i_min, rel=1e-4, abs=1e-6)
+    assert metrics["loss/mi"] == pytest.approx(want, rel=1e-4, abs=1e-6)
+    coef = 0.5 * 5.0 * (1.0 - math.cos(math.pi * (step - min(maximize_after, minimize_after)) / 10))
+    assert metrics["mi/coef"] == pytest.approx(coef)
+    others = metrics["loss/rep"] + metrics["loss/trans"] + metrics["loss/spar"] + metrics["loss/task_map"]
+    assert total.item() - others == pytest.approx(coef * want, abs=1e-4)
+    assert metrics["loss/total"] == pytest.approx(total.item())
+
+
+def test_posterior_entropy_term_adds_its_coefficient_times_the_entropy(monkeypatch):
+    model = _model()
+    post, prior = _states(model, torch.tensor([1.0, 1.0]))
+    entropy = torch.distributions.Categorical(logits=post.logits.detach()).entropy().sum((-1, -2)).mean().item()
+    without, _, _ = _loss(model, post, prior, monkeypatch)
+    model.cfg = model.cfg.replace(post_entropy=0.5)
+    with_term, metrics, _ = _loss(model, post, prior, monkeypatch)
+    assert (with_term - without).item() == pytest.approx(0.5 * entropy, rel=1e-4)
+    assert metrics["loss/total"] == pytest.approx(with_term.item())
