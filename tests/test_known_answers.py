@@ -308,6 +308,32 @@ def test_mine_inputs_pair_each_token_with_each_component():
     torch.testing.assert_close(shared, torch.tensor([[7.0, 8.0, 9.0]]))
 
 
+def test_mine_inputs_stay_on_the_device_of_their_inputs():
+    """On another device than the CPU (``meta`` here: like CUDA, it refuses a CPU operand that is not
+    a 0-dim scalar) every output is built there; a mask made on the CPU would fail."""
+    from agents.wm3c.mine import build_inputs
+
+    n, m, v = 4, 2, 3
+    dev = torch.device("meta")
+    label, x, shared = build_inputs(
+        torch.zeros(n, m, v, device=dev),
+        torch.zeros(n, m, 5, device=dev),
+        torch.zeros(n, 7, device=dev),
+        torch.zeros(n, 3, device=dev),
+    )
+    assert {label.device, x.device, shared.device} == {dev}
+    assert label.shape == (n, m * m, v) and x.shape == (n, m * m, 5 + v) and shared.shape == (n, 10)
+
+
+def test_token_onehot_has_the_vocabulary_width_even_when_its_largest_values_are_absent():
+    from agents.wm3c.mine import token_onehot
+
+    out = token_onehot(torch.tensor([[0, 1], [1, 0]]), 4)  # no token value 2 or 3 in the batch
+    want = torch.tensor([[[1.0, 0, 0, 0], [0, 1, 0, 0]], [[0, 1, 0, 0], [1, 0, 0, 0]]])
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, want)
+
+
 # ----------------------------------------------------------------------------- masks
 def test_mask_straight_through_gradient_is_the_sigmoid_slope():
     from agents.wm3c.masks import GatedMask

@@ -144,6 +144,16 @@ def test_wilson_interval_known_values():
     assert np.isnan(lo) and np.isnan(hi)
 
 
+def test_wilson_interval_holds_the_observed_rate_exactly_at_0_and_n():
+    """0/n and n/n lie inside their intervals: the bounds are exactly 0 and 1 there (the formula alone
+    gives 5.6e-17 for 0 of 3 and 0.9999999999999999 for 10 of 10)."""
+    for n in range(1, 41):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
+
+
 def test_per_task_ci_of_one_run_is_wilsons():
     report = _report({"door-open": ("train", 10), "door-close": ("train", 16)})
     rows = report.per_task()
