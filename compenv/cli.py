@@ -1,4 +1,4 @@
-"""The ``compenv`` command: list and show tasks, check splits, evaluate agents, report, render, demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, demo."""
 
 from __future__ import annotations
 
@@ -208,6 +208,37 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from compenv.experiment.spec import load_experiment
+
+    exp = load_experiment(args.config)
+    if args.dry_run:
+        from compenv.experiment.jobs import plan
+
+        for warning in exp.warnings:
+            print(f"warning: {warning}")
+        jobs = plan(exp, args.out)
+        for job in jobs:
+            state = "done" if job.done() else "to run"
+            print(f"{job.kind:5s} {job.name:48s} {job.cpus:g} CPU {job.gpus:g} GPU  {state}")
+        print(f"{len(jobs)} jobs ({sum(not j.done() for j in jobs)} to run); the file is valid")
+        return 0
+    if args.outputs_only:
+        from compenv.experiment.jobs import plan
+        from compenv.experiment.outputs import write_outputs
+
+        jobs = plan(exp, args.out)
+        missing = [j.name for j in jobs if not j.done()]
+        if missing:
+            raise ValueError(f"{len(missing)} jobs are not done (run without --outputs-only): {', '.join(missing[:5])}")
+        write_outputs(exp, jobs, args.out, force=True)
+        return 0
+    from compenv.experiment.runner import run_experiment
+
+    result = run_experiment(exp, args.out, address=args.address, num_cpus=args.cpus, num_gpus=args.gpus)
+    return 1 if result["failed"] else 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from compenv.demo import main as demo_main
 
@@ -311,6 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quality", choices=("fast", "standard"), default="fast")
     p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser(
+        "experiment", help="agents x seeds x test tasks on Ray: train, adapt, then merged reports, figures, tables"
+    )
+    p.add_argument("config", help="experiment YAML file, or the name of a shipped one (paper, cpu, ablation5, smoke)")
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="results folder (jobs keyed by config digest: a rerun resumes)"
+    )
+    p.add_argument("--address", help="join this Ray cluster (e.g. auto, or ray://HOST:10001) instead of a local Ray")
+    p.add_argument("--cpus", type=float, help="CPUs of the local Ray (default: all of this machine)")
+    p.add_argument("--gpus", type=float, help="GPUs of the local Ray (default: Ray's detection)")
+    p.add_argument("--dry-run", action="store_true", help="validate the file and list the jobs; run nothing")
+    p.add_argument("--outputs-only", action="store_true", help="rewrite the outputs of a finished experiment")
+    p.set_defaults(func=_cmd_experiment)
 
     p = sub.add_parser("demo", help="the README's main job: expert and random agents evaluated on wm3c, with reports")
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")

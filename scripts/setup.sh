@@ -40,6 +40,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
             .venv/bin/python -m pip install -q "torch==2.13.0"
         fi
     fi
-    .venv/bin/python -m pip install -q -e ".[test,agents]"
+    .venv/bin/python -m pip install -q -e ".[test,agents,experiments]"
     touch "$stamp"
 fi
