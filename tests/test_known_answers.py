@@ -189,6 +189,28 @@ def test_frames_up_to_the_renderers_size_and_no_larger(make_env):
         assert str(err.value) == f"frame {width}x{height} exceeds this renderer's {w}x{h}"
 
 
+def test_a_fast_frame_at_the_renderers_full_size_is_the_frame_a_larger_buffer_gives(make_env):
+    """In ``quality="fast"`` the offscreen buffer is exactly the largest frame, so a frame of that size
+    fills it to its last row and column; a second renderer of the same scene with a larger buffer
+    gives the same pixels (checked: identical), its frame well inside its buffer."""
+    from compenv.envs.rendering import Renderer
+
+    env = make_env("reach", size=64, camera="topview", render_quality="fast")
+    env.reset(seed=0)
+    renderer = env.unwrapped.renderer
+    w, h = renderer.max_width, renderer.max_height
+    frame = renderer.render("topview", w, h)
+    larger = Renderer(env.unwrapped._raw.model, env.unwrapped._raw.data, "fast", (w + 8, h + 8))
+    try:
+        want = larger.render("topview", w, h)
+    finally:
+        larger.close()
+    assert want[:, -1].std() > 1 and want[-1].std() > 1  # the last column and row show the scene
+    diff = np.abs(frame.astype(int) - want.astype(int)).max(axis=2)
+    rows, cols = np.nonzero(diff > 2)
+    assert diff.max() <= 2, f"pixels differ in rows {np.unique(rows)[:5]}..., columns {np.unique(cols)[:5]}..."
+
+
 # ----------------------------------------------------------------------------- MINE
 def test_dv_bound_by_hand():
     from agents.wm3c.mine import MINEGroup
