@@ -235,7 +235,10 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         return 0
     from compenv.experiment.runner import run_experiment
 
-    result = run_experiment(exp, args.out, address=args.address, num_cpus=args.cpus, num_gpus=args.gpus)
+    try:
+        result = run_experiment(exp, args.out, address=args.address, num_cpus=args.cpus, num_gpus=args.gpus)
+    except KeyboardInterrupt:
+        return 130
     return 1 if result["failed"] else 0
 
 

@@ -49,7 +49,6 @@ def start_ray(address: str | None, num_cpus: float | None, num_gpus: float | Non
     if ray.is_initialized():
         return ray, False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")  # no C++ info lines on the terminal
     quiet = {"logging_level": "ERROR", "log_to_driver": False}
     if address:
         ray.init(address=address, **quiet)
@@ -74,6 +73,12 @@ def _check_fits(ray: Any, jobs: list[Job], local: bool) -> None:
             _log("warning: " + text + " (it waits for an autoscaler to add them)")
 
 
+def _write_if_changed(path: Path, text: str) -> None:
+    """Write ``path`` unless it holds ``text`` already (a rerun that does no work writes nothing)."""
+    if not path.exists() or path.read_text() != text:
+        atomic_write_text(path, text)
+
+
 def run_experiment(
     exp: Experiment,
     out: str | os.PathLike,
@@ -90,8 +95,8 @@ def run_experiment(
     root = Path(out).resolve()
     root.mkdir(parents=True, exist_ok=True)
     jobs = plan(exp, root)
-    atomic_write_text(root / "experiment.yaml", yaml.safe_dump(exp.raw, sort_keys=False))
-    atomic_write_text(root / "plan.json", json.dumps([asdict(j) for j in jobs], indent=1) + "\n")
+    _write_if_changed(root / "experiment.yaml", yaml.safe_dump(exp.raw, sort_keys=False))
+    _write_if_changed(root / "plan.json", json.dumps([asdict(j) for j in jobs], indent=1) + "\n")
     for warning in exp.warnings:
         log(f"warning: {warning}")
     todo = [j for j in jobs if not j.done()]
@@ -104,7 +109,11 @@ def run_experiment(
     )
     failed: list[str] = []
     if todo:
-        failed = _run_on_ray(exp, todo, address, num_cpus, num_gpus, log)
+        try:
+            failed = _run_on_ray(exp, todo, address, num_cpus, num_gpus, log)
+        except KeyboardInterrupt:
+            log(f"interrupted: the running jobs were stopped; run the same command again to resume ({root})")
+            raise
     result: dict[str, Any] = {
         "jobs": len(jobs),
         "skipped": len(skipped),
