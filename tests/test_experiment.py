@@ -81,7 +81,11 @@ def smoke(tmp_path_factory):
             proc.kill()
         log.close()
     text = (root / "run.log").read_text()
-    assert rc == 0, text[-3000:]
+    if rc != 0:  # the log of every attempt of every job that did not finish, for the failure's message
+        for attempt in sorted(out.glob("jobs/*/*/attempt-*.log")):
+            if not (attempt.parent / "DONE.json").exists():
+                text += f"\n--- {attempt.relative_to(out)}:\n" + attempt.read_text(errors="replace")[-1500:]
+    assert rc == 0, text[-6000:]
     assert killed, "the wm3c seed-1 training job wrote no checkpoint while the experiment ran:\n" + text[-2000:]
     return {"root": root, "config": config, "out": out, "log": text, "killed": killed}
 
@@ -178,14 +182,14 @@ def _alive(pid: int) -> bool:
 
 def test_a_rerun_does_no_work(smoke):
     out = smoke["out"]
-    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.name != "plan.json"}
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     proc = subprocess.run(_command(smoke["config"], out), capture_output=True, text=True, env=ENV, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "8 done, 0 to run" in proc.stdout and "outputs: up to date" in proc.stdout
     assert "started" not in proc.stdout and "finished" not in proc.stdout
-    after = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.name != "plan.json"}
+    after = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     changed = sorted(str(p.relative_to(out)) for p in after if before.get(p) != after[p])
-    assert changed == ["experiment.yaml"] or changed == [], changed  # the copy of the file, rewritten as it is
+    assert changed == [], f"a rerun wrote {changed}"
     assert not list(out.glob("jobs/*/*/attempt-3.json")) and len(list(out.glob("jobs/*/*/attempt-2.json"))) == 1
 
 
