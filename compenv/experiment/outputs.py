@@ -417,7 +417,11 @@ def write_outputs(
     notes: list[str] = []
     # merged reports per agent: the final evaluations of all seeds, run-level statistics
     merged: dict[str, Report] = {}
-    for agent, reports in final_reports(exp, jobs).items():
+    finals = final_reports(exp, jobs)
+    for agent in exp.agents:
+        if agent not in finals:
+            notes.append(f"{agent}: its training runs hold no evaluation report (no merged report, no training curve)")
+    for agent, reports in finals.items():
         try:
             merged[agent] = Report.merge(reports)
         except ReportError as err:
@@ -483,7 +487,7 @@ def _results_markdown(exp: Experiment, final: dict, summary: dict, metric: str, 
     lines = [
         f"# {exp.name}: results",
         "",
-        f"Every number is a mean over seeds ± the standard deviation over seeds ({len(exp.seeds)} seeds: "
+        f"Every number is a mean over seeds ± the standard deviation over seeds ({len(exp.seeds)} seed(s): "
         f"{', '.join(map(str, exp.seeds))}); scores are {label}s. Training: the mean over tasks of the final "
         "evaluation, and the area under the training curve (AUC: the mean score over the evaluated steps, "
         "trapezoids, divided by the step range). Adaptation: the score after the last budget and the AUC over "

@@ -188,7 +188,8 @@ class WM3CDriver(Driver):
         t = exp.train
         return [
             *agent.overrides,
-            f"eval_every={t['eval_every']}",
+            # wm3c train evaluates only periodically: eval_every 0 ("at the end only") is one period of all steps
+            f"eval_every={t['eval_every'] or t['steps']}",
             f"eval_episodes_per_task={t['eval_episodes']}",
             f"eval_seed={t['eval_seed']}",
         ]
