@@ -249,7 +249,8 @@ def training_figures(exp: Experiment, data: dict[str, Any], out: Path) -> dict[s
         if data["metric"] == "success":
             ax.set_ylim(-0.02, 1.02)
         ax.legend(fontsize=7)
-    fig.suptitle(f"{exp.name}: training, mean and ±1 std over {len(exp.seeds)} seeds", fontsize=9)
+    fig.tight_layout()
+    fig.suptitle(f"{exp.name}: training, mean and ±1 std over {len(exp.seeds)} seeds", fontsize=9, y=1.02)
     files["training"] = write_png(fig, out / "training.png", bbox_inches="tight")
     tasks = sorted(
         {t for c in curves.values() for s in c.get("train", {}).values() for v in s.values() for t in v["tasks"]}
@@ -271,7 +272,8 @@ def training_figures(exp: Experiment, data: dict[str, Any], out: Path) -> dict[s
         for ax in list(axes.flat)[len(tasks) :]:
             ax.axis("off")
         axes.flat[0].legend(fontsize=6)
-        fig.suptitle(f"{exp.name}: training, per train task ({label}; bands: ±1 std over seeds)", fontsize=9)
+        fig.tight_layout()
+        fig.suptitle(f"{exp.name}: training, per train task ({label}; bands: ±1 std over seeds)", fontsize=9, y=1.02)
         files["training_per_task"] = write_png(fig, out / "training-per-task.png", bbox_inches="tight")
     return files
 
@@ -302,8 +304,9 @@ def adaptation_figures(exp: Experiment, summary: dict[str, Any], metric: str, ou
     axes.flat[0].legend(fontsize=6)
     fig.supxlabel("adaptation environment steps on the task", fontsize=8)
     fig.supylabel(label, fontsize=8)
+    fig.tight_layout()
     fig.suptitle(
-        f"{exp.name}: adaptation per test task (blue: recombination, red: novel; ±1 std over seeds)", fontsize=9
+        f"{exp.name}: adaptation per test task (blue: recombination, red: novel; ±1 std over seeds)", fontsize=9, y=1.02
     )
     files["adaptation"] = write_png(fig, out / "adaptation.png", bbox_inches="tight")
     kinds = [k for k in ("recombination", "novel") if any(k in s["per_kind"] for s in summary.values())]
