@@ -49,10 +49,8 @@ def _command(config: Path, out: Path) -> list[str]:
     return [str(BIN / "compenv"), "experiment", str(config), "--out", str(out), "--cpus", "2"]
 
 
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    """The smoke experiment, run once; one training job's Ray worker killed after its first checkpoint."""
-    root = tmp_path_factory.mktemp("experiment")
+def _run_smoke(root: Path) -> dict:
+    """Run the smoke experiment in ``root``, SIGKILLing one training job's Ray worker after its first checkpoint."""
     config = root / "smoke.yaml"
     config.write_text(yaml.safe_dump(SMOKE, sort_keys=False))
     out = root / "out"
@@ -67,7 +65,7 @@ def smoke(tmp_path_factory):
                 if ckpt.exists() and attempt.exists():
                     record = json.loads(attempt.read_text())
                     killed = {
-                        "folder": folder,
+                        "folder": str(folder),
                         "time": time.time(),
                         "created": json.loads((folder / "run" / "run.json").read_text())["created"],
                         "record": record,
@@ -85,9 +83,34 @@ def smoke(tmp_path_factory):
         for attempt in sorted(out.glob("jobs/*/*/attempt-*.log")):
             if not (attempt.parent / "DONE.json").exists():
                 text += f"\n--- {attempt.relative_to(out)}:\n" + attempt.read_text(errors="replace")[-1500:]
-    assert rc == 0, text[-6000:]
-    assert killed, "the wm3c seed-1 training job wrote no checkpoint while the experiment ran:\n" + text[-2000:]
-    return {"root": root, "config": config, "out": out, "log": text, "killed": killed}
+    return {"root": str(root), "config": str(config), "out": str(out), "log": text, "killed": killed, "rc": rc}
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """The smoke experiment, run once per test session (pytest-xdist's workers share it through a lock)."""
+    uid = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if uid is None:
+        result = _run_smoke(tmp_path_factory.mktemp("experiment"))
+    else:
+        from filelock import FileLock
+
+        root = tmp_path_factory.getbasetemp().parent / f"experiment-{uid}"
+        with FileLock(f"{root}.lock"):
+            if (root / "result.json").exists():
+                result = json.loads((root / "result.json").read_text())
+            else:
+                root.mkdir(exist_ok=True)
+                result = _run_smoke(root)
+                (root / "result.json").write_text(json.dumps(result))
+    assert result["rc"] == 0, result["log"][-6000:]
+    assert result["killed"], (
+        "the wm3c seed-1 training job wrote no checkpoint while the experiment ran:\n" + (result["log"][-2000:])
+    )
+    for key in ("root", "config", "out"):
+        result[key] = Path(result[key])
+    result["killed"]["folder"] = Path(result["killed"]["folder"])
+    return result
 
 
 def _episode_mean(path: Path, tasks: list[str]) -> float:
