@@ -33,13 +33,16 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
     flat = yaml.safe_load((DATA / "config.yaml").read_text())
     assert "model" not in flat and flat["deter"] == 32  # the old layout: every key at the top
     cfg = wm3c_config_from_dict(flat)
-    # the run was made with: --preset control --steps 36000 --seed 1 --set eval_every=6000
-    assert cfg == load_wm3c_config("control", ["steps=36000", "seed=1", "eval_every=6000"])
+    # the run was made with: --preset control --steps 36000 --seed 1 --set eval_every=6000, when the
+    # masks' gate keys did not exist: the config lacks them and loads their older behaviour
+    legacy = ["gate_init=1.0", "gate_lr=null"]
+    assert cfg == load_wm3c_config("control", ["steps=36000", "seed=1", "eval_every=6000", *legacy])
+    assert (cfg.sparsity.gate_init, cfg.sparsity.gate_lr) == (1.0, None)
     assert (cfg.model.deter, cfg.model.stoch, cfg.model.classes, cfg.model.encoder) == (32, 4, 8, "mlp")
     assert (cfg.run.steps, cfg.run.seed, cfg.run.eval_every, cfg.run.prefill) == (36000, 1, 6000, 2400)
     assert (cfg.behavior.actor_units, cfg.behavior.imag_starts, cfg.mine.mine_hidden) == (64, 256, 32)
-    # every value, in the old order; keys added since (offline.process_seed) take their defaults
-    new = {"process_seed": 0, "eval_seed": 0}
+    # every value, in the old order; keys added since (offline.process_seed, ...) take their defaults
+    new = {"process_seed": 0, "eval_seed": 0, "gate_init": 1.0, "gate_lr": None}
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new

@@ -28,7 +28,7 @@ from agents.common import load_checkpoint
 from agents.wm3c.acting import PolicyState, stream_seed
 from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
-from agents.wm3c.config import WM3CConfig, wm3c_config_from_dict
+from agents.wm3c.config import LEGACY_VALUES, WM3CConfig, wm3c_config_from_dict
 from agents.wm3c.loop import AGENT, build_agent_parts
 from agents.wm3c.world_model import WorldModel
 
@@ -94,7 +94,10 @@ class WM3CAgent:
         Keys by themselves (unique across the config's sections) in :data:`agents.wm3c.config.FLAT_KEYS` order, as
         before the config had sections, so that reports of older evaluations merge with new ones."""
         items = self.cfg.flat()
-        keys = ", ".join(f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED)
+        legacy = LEGACY_VALUES  # keys added since: listed only when they differ from the older behaviour
+        keys = ", ".join(
+            f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED and not (k in legacy and v == legacy[k])
+        )
         adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
         return f"{self.cfg.variant}({keys}{zero_shot}{adapted})"

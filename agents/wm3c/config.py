@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,7 @@ PRESETS_FILE = Path(__file__).with_name("presets.yaml")
 
 __all__ = [
     "FLAT_KEYS",
+    "LEGACY_VALUES",
     "PRESETS_FILE",
     "SECTIONS",
     "WM3CConfig",
@@ -139,11 +141,20 @@ class SparsityConfig:
     sparsity_rate: float = 0.25
     sparsity_warmup: int = 10000
     adapt_sparsity_rate: float = 0.35  # the adaptation table's sparsity threshold
+    # the gates' start b_gate and their own Adam learning rate (None: optim.lr). These defaults are
+    # the behaviour before the keys (configs of older runs lack them: they load, resume and stamp as
+    # they did), under which no gate ever closed; every preset sets 0.0 and 1e-3 (see masks.py).
+    gate_init: float = 1.0
+    gate_lr: float | None = None
 
     def __post_init__(self) -> None:
         require_at_least(self, 0, ("sparsity_warmup",), prefix="sparsity.")
         _require_in(self, "sparsity", "sparsity_rate", 0, 1, "[)")
         _require_in(self, "sparsity", "adapt_sparsity_rate", 0, 1, "[)")
+        if not math.isfinite(self.gate_init):
+            raise ConfigError(f"sparsity.gate_init must be a finite number, got {self.gate_init!r}")
+        if self.gate_lr is not None and not (math.isfinite(self.gate_lr) and self.gate_lr > 0):
+            raise ConfigError(f"sparsity.gate_lr must be > 0 (or null: optim.lr), got {self.gate_lr!r}")
 
 
 @dataclass
@@ -363,9 +374,15 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     discount return_lambda actor_entropy actor_lr critic_lr critic_ema critic_slow_reg return_norm_decay
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
-    eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed
+    eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
     """.split()
 )
+
+
+#: keys added since that change what is learned, each with the value that reproduces the behaviour
+#: before it existed (its dataclass default, so a config of an older run, which lacks the key, loads
+#: with it): the agent's stamp lists such a key only at another value, so older runs stamp as they did
+LEGACY_VALUES: dict[str, Any] = {"gate_init": 1.0, "gate_lr": None}
 
 
 def _suggest(key: str, candidates: list[str]) -> str:

@@ -20,6 +20,10 @@ paper:
     token_dim: 128
   sparsity:
     sparsity_rate: 0.25
+    # not in the paper: gates that start at the edge (|h| + 0 > 0, all open) and move at their own
+    # Adam lr, so that the closed fraction follows the threshold (masks.py; docs/wm3c.md, "Masks")
+    gate_init: 0.0
+    gate_lr: 1.0e-3
   mine:
     mine_optimize_after: 0
     mine_maximize_after: 10000

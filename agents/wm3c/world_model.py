@@ -166,7 +166,8 @@ class WorldModel(nn.Module):
         self.reward_head = TwoHotHead(feat, cfg.model.units, cfg.model.layers, cfg.model.reward_bins)
         self.cont_head = BernoulliHead(feat, cfg.model.units, cfg.model.layers)
         if cfg.sparsity.masks:
-            self.masks = nn.ModuleDict({name: GatedMask(g * d) for name in ("obs", "reward", "cont")})
+            gate = cfg.sparsity.gate_init
+            self.masks = nn.ModuleDict({name: GatedMask(g * d, gate) for name in ("obs", "reward", "cont")})
         if cfg.use_mi:
             vmax = max(self.token_vocab)
             comp = s * k + (d if cfg.mine.mine_features == "state" else 0)
@@ -189,9 +190,19 @@ class WorldModel(nn.Module):
 
     def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Adam for the world model (its parameters that require gradients) and, with MI on, a second
-        Adam for the estimators."""
+        Adam for the estimators.
+
+        With ``sparsity.gate_lr`` set, the masks' ``b_gate`` are a second parameter group of the model's
+        Adam at that learning rate (:mod:`agents.wm3c.masks`: the gates must move by about ``|h|``
+        within the sparsity warmup); ``None`` keeps the one group of older runs (their optimizer
+        states load)."""
         params = [p for p in self.world_model_parameters() if p.requires_grad]
-        opts = {"model": torch.optim.Adam(params, lr=self.cfg.optim.lr, eps=self.cfg.optim.eps)}
+        gate_lr = self.cfg.sparsity.gate_lr
+        gates = {id(m.b_gate) for m in self.masks.values()} if gate_lr is not None and hasattr(self, "masks") else set()
+        groups: list[dict[str, Any]] = [{"params": [p for p in params if id(p) not in gates]}]
+        if any(id(p) in gates for p in params):
+            groups.append({"params": [p for p in params if id(p) in gates], "lr": gate_lr})
+        opts = {"model": torch.optim.Adam(groups, lr=self.cfg.optim.lr, eps=self.cfg.optim.eps)}
         if hasattr(self, "mine"):
             opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine.mine_lr, eps=self.cfg.optim.eps)
         return opts
@@ -467,6 +478,7 @@ class WorldModel(nn.Module):
             l_spar = l_spar + sparsity_penalty(l1, ratio, sched["threshold"])
             metrics[f"mask/{name}_ratio"] = float(ratio)
             metrics[f"mask/{name}_l1"] = l1.item()
+            metrics[f"mask/{name}_gate"] = self.masks[name].b_gate.mean().item()  # mean b_gate
         metrics["mask/threshold"] = sched["threshold"]
         metrics["loss/spar"] = l_spar.item()
         # mutual information
