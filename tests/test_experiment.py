@@ -58,7 +58,7 @@ def _run_smoke(root: Path) -> dict:
     proc = subprocess.Popen(_command(config, out), stdout=log, stderr=subprocess.STDOUT, env=ENV, text=True)
     killed: dict = {}
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 1200  # about 1.5 minutes on 2 idle cores; 15 under a load of 10
         while time.monotonic() < deadline and proc.poll() is None and not killed:
             for folder in (out / "jobs" / "train").glob("wm3c-s1-*"):
                 ckpt, attempt = folder / "run" / "checkpoint.pt", folder / "attempt-1.json"
@@ -73,7 +73,7 @@ def _run_smoke(root: Path) -> dict:
                     os.kill(record["worker_pid"], signal.SIGKILL)
                     break
             time.sleep(0.02)
-        rc = proc.wait(timeout=300)
+        rc = proc.wait(timeout=1800)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -206,7 +206,7 @@ def _alive(pid: int) -> bool:
 def test_a_rerun_does_no_work(smoke):
     out = smoke["out"]
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
-    proc = subprocess.run(_command(smoke["config"], out), capture_output=True, text=True, env=ENV, timeout=120)
+    proc = subprocess.run(_command(smoke["config"], out), capture_output=True, text=True, env=ENV, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "8 done, 0 to run" in proc.stdout and "outputs: up to date" in proc.stdout
     assert "started" not in proc.stdout and "finished" not in proc.stdout
