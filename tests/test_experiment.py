@@ -274,6 +274,13 @@ def test_a_bad_override_fails_before_any_job_runs(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_bad_env_setting_fails_before_any_job_runs(tmp_path):
+    with pytest.raises(
+        ExperimentError, match=r"env \{'bogus_setting': 1\}: cannot make task 'synth-002'.*bogus_setting"
+    ):
+        load_experiment(_write(tmp_path, env={"bogus_setting": 1}))
+
+
 def test_shipped_experiments_are_valid_and_found_by_name():
     paper = load_experiment("paper", check_configs=False)
     assert paper.train["steps"] == 5_000_000 and paper.adapt["budgets"][-1] == 250_000

@@ -174,10 +174,19 @@ def _run_on_ray(
                     done = ray.get(ref)
                 except Exception as err:  # noqa: BLE001 - a failed job is reported, the others go on
                     failed.append(job.name)
-                    first = str(err).strip().splitlines()
-                    why = next(
-                        (line for line in first if "job " in line and "attempt" in line), first[-1] if first else ""
-                    )
+                    train = next((j for j in todo if j.digest == job.depends), None)
+                    if train is not None and train.name in failed:
+                        log(f"{job.kind} {job.name}: not run: its training job {train.name} failed")
+                        continue
+                    lines = str(err).strip().splitlines()
+                    # the JobFailed message and its log's last lines (a Ray error holds the traceback first)
+                    at = next((i for i, ln in enumerate(lines) if "JobFailed: " in ln), None)
+                    if at is None:
+                        why = lines[-1] if lines else type(err).__name__
+                    else:
+                        why = " | ".join(
+                            [lines[at].split("JobFailed: ", 1)[1], *(ln.strip() for ln in lines[at + 1 :])]
+                        )
                     log(f"{job.kind} {job.name}: FAILED: {why.strip()}")
                     continue
                 finished += 1

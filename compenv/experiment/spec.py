@@ -517,8 +517,21 @@ def load_experiment(name_or_path: str | os.PathLike, check_configs: bool = True)
     if adapt is not None:  # the kinds of the adapted test tasks must hold for the chosen train tasks
         exp.warnings = _coverage_warnings(split, list(train_tasks or split.train), exp.tested_tasks)
     if check_configs:
+        check_env_settings(exp)
         check_agent_configs(exp)
     return exp
+
+
+def check_env_settings(exp: Experiment) -> None:
+    """Make one environment of the first train task with the file's ``env`` settings: a bad setting is an
+    :class:`ExperimentError` now, not a failed job."""
+    from compenv.registration import make
+
+    task = (exp.train_tasks or list(exp.split.train))[0]
+    try:
+        make(task, **exp.env).close()
+    except Exception as err:  # noqa: BLE001 - any failure to make the env is the file's error
+        raise ExperimentError(f"{exp.source}: env {exp.env}: cannot make task {task!r} with it: {err}") from None
 
 
 _CHECK = """
