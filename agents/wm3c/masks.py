@@ -31,8 +31,9 @@ the 2,553 updates of the control runs, and the L1 term only shrank ``|h|`` (medi
   tracked (0.12) and ``|h|`` kept 0.24. 3e-3 tracks as well with a little more overshoot.
 
 Measured in ``runs/masks/explore/README.md`` (warmup 200 updates) and checked by
-``tests/test_wm3c_masks.py``. The ratio then settles 0.01-0.03 above the threshold (Adam's
-momentum carries the gates past it; nothing but the decoders' gradient reopens them). The
+``tests/test_wm3c_masks.py``; in a 24k-step control run (docs/wm3c.md, "Masks") the ratio rose
+with the threshold and settled 0.02-0.06 above 0.25 (Adam's momentum carries the gates past the
+threshold, and nothing but the decoders' gradient reopens them). The
 dataclass defaults (1.0, ``None``: the model's lr) are the behaviour before the keys, what configs
 of older runs load (and resume and stamp) with; every preset sets 0.0 and 1e-3.
 """
