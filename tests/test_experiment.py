@@ -281,6 +281,18 @@ def test_a_bad_env_setting_fails_before_any_job_runs(tmp_path):
         load_experiment(_write(tmp_path, env={"bogus_setting": 1}))
 
 
+def test_a_job_digest_covers_the_preset_values_not_only_its_name(tmp_path):
+    from compenv.experiment.jobs import plan
+    from compenv.experiment.spec import DRIVERS
+
+    presets = yaml.safe_load((Path(__file__).resolve().parents[1] / "agents" / "wm3c" / "presets.yaml").read_text())
+    assert presets["tiny"]["base"] == "paper"
+    assert DRIVERS["wm3c"].preset_chain("tiny") == [presets["tiny"], presets["paper"]]
+    jobs = plan(load_experiment(_write(tmp_path), check_configs=False), tmp_path / "out")
+    train = next(j for j in jobs if j.kind == "train")
+    assert train.config["preset_values"] == [presets["tiny"], presets["paper"]]
+
+
 def test_shipped_experiments_are_valid_and_found_by_name():
     paper = load_experiment("paper", check_configs=False)
     assert paper.train["steps"] == 5_000_000 and paper.adapt["budgets"][-1] == 250_000

@@ -113,6 +113,7 @@ def plan(exp: Experiment, out: str | os.PathLike) -> list[Job]:
                 "job": "train",
                 "kind": agent.kind,
                 "preset": agent.preset,
+                "preset_values": driver.preset_chain(agent.preset),
                 "overrides": driver.train_overrides(exp, agent, seed),
                 "seed": seed,
                 "split": split,

@@ -144,7 +144,7 @@ class Driver:
     #: config keys the experiment file sets (an agent's ``set:`` may not)
     reserved: tuple[str, ...] = ()
 
-    def presets(self) -> list[str]:
+    def _preset_file(self) -> dict[str, Any]:
         root = _agents_package()
         path = root / self.kind / "presets.yaml" if root else None
         if path is None or not path.exists():
@@ -152,7 +152,20 @@ class Driver:
                 f"agent kind {self.kind!r} is not installed (no agents/{self.kind}/presets.yaml); "
                 "install the agents: pip install -e '.[agents]'"
             )
-        return list(yaml.safe_load(path.read_text()) or {})
+        return yaml.safe_load(path.read_text()) or {}
+
+    def presets(self) -> list[str]:
+        return list(self._preset_file())
+
+    def preset_chain(self, preset: str) -> list[dict[str, Any]]:
+        """The preset's entry and those of its ``base:`` chain, as written: part of a job's config digest,
+        so that a changed preset makes new jobs (a run of the old values would not resume under the new)."""
+        presets, chain, name = self._preset_file(), [], preset
+        while name is not None and name in presets and len(chain) < 20:
+            entry = presets[name] or {}
+            chain.append(entry)
+            name = entry.get("base") if isinstance(entry, dict) else None
+        return chain
 
     def train_overrides(self, exp: Experiment, agent: AgentSpec, seed: int) -> list[str]:
         raise NotImplementedError
