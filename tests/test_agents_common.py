@@ -86,7 +86,11 @@ def test_run_dir_create_resume_and_refusals(tmp_path):
     assert run.config() == cfg and run.info()["agent"] == "mtsac"
     with pytest.raises(RunDirError, match="already holds a run; pass --resume"):
         RunDir.create(tmp_path / "r", agent="mtsac", config=cfg)
-    with pytest.raises(RunDirError, match="mismatched keys: model.width"):
+    with pytest.raises(
+        RunDirError,
+        match=r"mismatched keys: model.width \(model.width: the run's 4, now 8\)\. "
+        r"Resume with the run's own values \(--set model.width=4\) or choose another --out",
+    ):
         RunDir.create(tmp_path / "r", agent="mtsac", config={"lr": 0.1, "model": {"width": 8}}, resume=True)
     with pytest.raises(RunDirError, match="run of agent 'mtsac', not of 'wm3c'"):
         RunDir.open(tmp_path / "r", agent="wm3c")

@@ -17,7 +17,7 @@ from agents.common.config import (
     require_at_least,
 )
 from agents.common.plots import plot_curves
-from agents.common.run import MetricLogger, RunDir, RunDirError
+from agents.common.run import MetricLogger, RunDir, RunDirError, resume_mismatch
 
 __all__ = [
     "CheckpointError",
@@ -25,6 +25,7 @@ __all__ = [
     "MetricLogger",
     "RunDir",
     "RunDirError",
+    "resume_mismatch",
     "config_diff",
     "config_from_dict",
     "config_to_dict",

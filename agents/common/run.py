@@ -37,8 +37,36 @@ from compenv.io import atomic_write_text
 __all__ = ["MetricLogger", "RunDir", "RunDirError"]
 
 
+def _yaml_value(value: Any) -> str:
+    """``value`` as it is written after ``--set KEY=`` (YAML: ``null``, ``1.0``, ``[a, b]``)."""
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
+
+
+def _dotted(config: Mapping[str, Any], key: str) -> Any:
+    """The value at a dotted key of a nested config dict ("<missing>" where it has none)."""
+    value: Any = config
+    for part in key.split("."):
+        if not isinstance(value, Mapping) or part not in value:
+            return "<missing>"
+        value = value[part]
+    return value
+
+
 class RunDirError(ValueError):
     """A run folder that cannot be created, opened or resumed as asked."""
+
+
+def resume_mismatch(
+    path: str | os.PathLike, mismatched: list[str], stored: Mapping[str, Any], config: Mapping[str, Any]
+) -> RunDirError:
+    """The error for a resume whose config differs from the run's (nested dicts): each key with the
+    run's value and the new one, and the ``--set`` options that give the run's own values back."""
+    values = "; ".join(f"{k}: the run's {_dotted(stored, k)!r}, now {_dotted(config, k)!r}" for k in mismatched)
+    sets = " ".join(f"--set {k}={_yaml_value(_dotted(stored, k))}" for k in mismatched)
+    return RunDirError(
+        f"cannot resume {str(path)!r} with another config; mismatched keys: {', '.join(mismatched)} ({values}). "
+        f"Resume with the run's own values ({sets}) or choose another --out"
+    )
 
 
 class RunDir:
@@ -78,11 +106,10 @@ class RunDir:
             info = run.info()
             if info.get("agent") != agent:
                 raise RunDirError(f"{str(run.path)!r} is a run of agent {info.get('agent')!r}, not of {agent!r}")
-            mismatched = [k for k in config_diff(dict(config), run.config()) if k not in ignore_keys]
+            stored = run.config()
+            mismatched = [k for k in config_diff(dict(config), stored) if k not in ignore_keys]
             if mismatched:
-                raise RunDirError(
-                    f"cannot resume {str(run.path)!r} with another config; mismatched keys: {', '.join(mismatched)}"
-                )
+                raise resume_mismatch(run.path, mismatched, stored, config)
         run.path.mkdir(parents=True, exist_ok=True)
         info = {
             "agent": agent,

@@ -21,10 +21,10 @@ from agents.common import (
     CheckpointError,
     MetricLogger,
     RunDir,
-    RunDirError,
     config_to_dict,
     load_checkpoint,
     restore_rng_state,
+    resume_mismatch,
     save_checkpoint,
 )
 from agents.wm3c.config import SECTIONS, WM3CConfig, config_mismatch, nest_keys
@@ -56,9 +56,7 @@ def create_run(out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tupl
         if not set(saved) <= set(SECTIONS):  # the flat layout
             mismatched = config_mismatch(config_to_dict(cfg), saved, ignore_keys)
             if mismatched:
-                raise RunDirError(
-                    f"cannot resume {str(run.path)!r} with another config; mismatched keys: {', '.join(mismatched)}"
-                )
+                raise resume_mismatch(run.path, mismatched, nest_keys(saved), config_to_dict(cfg))
             atomic_write_text(run.config_path, yaml.safe_dump(nest_keys(saved), sort_keys=False))
     return RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys)
 
