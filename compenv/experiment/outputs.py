@@ -348,46 +348,46 @@ def aggregate_figure(merged: dict[str, Report], adapt: dict[str, Any], metric: s
     colours = {a: AGENT_COLOURS[i % len(AGENT_COLOURS)] for i, a in enumerate(agents)}
     aggs = {a: r.aggregates() for a, r in merged.items()}
     for ax, (title, key) in zip(axes[0], panels, strict=False):
-        ticks, labels = [], []
-        y = 0
-        for g in groups:
-            for a in agents:
-                if a not in aggs or g not in aggs[a]:
-                    continue
-                row = aggs[a][g]
-                lo, hi = row[f"{key}_ci"]
-                ax.plot([lo, hi], [y, y], color=colours[a], linewidth=6, alpha=0.5, solid_capstyle="butt")
-                ax.plot([row[key]], [y], "|", color="black", markersize=10)
-                ticks.append(y)
-                labels.append(f"{g}: {a}")
-                y += 1
-            y += 0.6
-        ax.set_yticks(ticks, labels, fontsize=7)
-        ax.margins(y=0.15)
-        ax.invert_yaxis()
-        ax.set_title(f"{title} after training (95% CI)", fontsize=9)
-        ax.set_xlabel(_metric_label(metric), fontsize=8)
+        rows = [
+            [
+                (f"{g}: {a}", colours[a], aggs[a][g][key], aggs[a][g][f"{key}_ci"])
+                for a in agents
+                if g in aggs.get(a, {})
+            ]
+            for g in groups
+        ]
+        _interval_panel(ax, rows, f"{title} after training (95% CI)", _metric_label(metric))
     if has_adapt:
-        ax = axes[0][-1]
-        ticks, labels, y = [], [], 0
-        for kind in ("recombination", "novel"):
-            for a in agents:
-                row = adapt.get(a, {}).get("per_kind", {}).get(kind)
-                if row is None:
-                    continue
-                lo, hi = row["iqm"]["ci"]
-                ax.plot([lo, hi], [y, y], color=colours[a], linewidth=6, alpha=0.5, solid_capstyle="butt")
-                ax.plot([row["iqm"]["iqm"]], [y], "|", color="black", markersize=10)
-                ticks.append(y)
-                labels.append(f"{kind}: {a}")
-                y += 1
-            y += 0.6
-        ax.set_yticks(ticks, labels, fontsize=7)
-        ax.margins(y=0.15)
-        ax.invert_yaxis()
-        ax.set_title("IQM after adaptation, final budget (95% CI)", fontsize=9)
-        ax.set_xlabel(_metric_label(metric), fontsize=8)
+        per_kind = {a: adapt.get(a, {}).get("per_kind", {}) for a in agents}
+        rows = [
+            [
+                (f"{kind}: {a}", colours[a], pk[kind]["iqm"]["iqm"], pk[kind]["iqm"]["ci"])
+                for a, pk in per_kind.items()
+                if pk.get(kind) is not None
+            ]
+            for kind in ("recombination", "novel")
+        ]
+        _interval_panel(axes[0][-1], rows, "IQM after adaptation, final budget (95% CI)", _metric_label(metric))
     return write_png(fig, out / "aggregates.png", bbox_inches="tight")
+
+
+def _interval_panel(ax, groups: list[list[tuple[str, Any, float, Any]]], title: str, xlabel: str) -> None:
+    """One panel of horizontal 95% intervals: ``groups`` of ``(label, colour, estimate, (lo, hi))`` rows,
+    top to bottom, a gap between groups."""
+    ticks, labels, y = [], [], 0.0
+    for rows in groups:
+        for label, colour, estimate, (lo, hi) in rows:
+            ax.plot([lo, hi], [y, y], color=colour, linewidth=6, alpha=0.5, solid_capstyle="butt")
+            ax.plot([estimate], [y], "|", color="black", markersize=10)
+            ticks.append(y)
+            labels.append(label)
+            y += 1
+        y += 0.6
+    ax.set_yticks(ticks, labels, fontsize=7)
+    ax.margins(y=0.15)
+    ax.invert_yaxis()
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(xlabel, fontsize=8)
 
 
 # ---------------------------------------------------------------------------------- writing

@@ -22,7 +22,6 @@ its run folder keeps its reports. The suite never imports an agent: jobs run its
 
 from __future__ import annotations
 
-import difflib
 import importlib.util
 import json
 import os
@@ -35,7 +34,7 @@ from typing import Any
 
 import yaml
 
-from compenv.tasks.catalog import get_task
+from compenv.tasks.catalog import closest, get_task
 from compenv.tasks.splits import Split, SplitError, available_splits, load_split
 
 #: where ``compenv experiment NAME`` looks for NAME.yaml (the repository's experiments/ folder)
@@ -66,7 +65,7 @@ class ExperimentError(ValueError):
 
 
 def _hint(word: str, allowed: Any) -> str:
-    near = difflib.get_close_matches(str(word), [str(a) for a in allowed], n=1, cutoff=0.5)
+    near = closest(str(word), [str(a) for a in allowed], n=1)
     return f" (did you mean {near[0]!r}?)" if near else ""
 
 
