@@ -187,7 +187,10 @@ def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
     fit(first, data, cfg10, run, progress=False)
     _flatten_run(run)
     other, cfg_other = model("steps=20", "deter=8")
-    with pytest.raises(RunDirError, match=r"mismatched keys: model\.deter \(model\.deter: the run's"):
+    with pytest.raises(
+        RunDirError,
+        match=r"mismatched keys: model\.deter \(model\.deter: the run's 16, now 8\).*--set model\.deter=16\)",
+    ):
         create_run(tmp_path / "r", cfg_other, True, RESUMABLE_KEYS)
     with pytest.raises(CheckpointError, match=r"mismatched keys: model\.deter$"):
         load_model(run.checkpoint_path, other, cfg_other)
