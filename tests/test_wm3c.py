@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import yaml
 import torch.nn.functional as F
 
 from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
@@ -400,8 +401,20 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     summary = json.loads((out / "identification.json").read_text())
     assert summary["process_seed"] == 1
     # the same run on the default draw trains on other data: another result, to the last digit
-    assert main([*args[:-2], "--out", str(tmp_path / "p0"), "--no-progress"]) == 0
-    assert json.loads((tmp_path / "p0" / "identification.json").read_text())["block_r2"] != summary["block_r2"]
+    # (with weight snapshots every 8 updates, which change nothing of the training)
+    p0 = tmp_path / "p0"
+    assert main([*args[:-2], "--set", "snapshot_every=8", "--out", str(p0), "--no-progress"]) == 0
+    other = json.loads((p0 / "identification.json").read_text())
+    assert other["block_r2"] != summary["block_r2"]
+    # the identification-over-training curve: the untrained model, each snapshot, the last update
+    curve = json.loads((p0 / "identification_curve.json").read_text())
+    assert curve == other["curve"] and curve["steps"] == [0, 8, 16, 20]
+    assert [p.name for p in sorted((p0 / "snapshots").iterdir())] == ["step-0000000.pt", "step-0000008.pt", "step-0000016.pt"]
+    assert curve["diagonal"][-1] == other["diagonal"] and curve["off_diagonal_mean"][-1] == other["off_diagonal_mean"]
+    assert curve["diagonal_mean"][-1] == pytest.approx(np.mean(other["diagonal"]))
+    assert len(set(map(tuple, curve["diagonal"]))) == 4  # each point scores its own weights
+    assert (p0 / "identification_curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert "curve" not in summary and not (out / "snapshots").exists()
     assert np.asarray(summary["block_r2"]).shape == (3, 3)
     assert summary["block_features"] == "state" and summary["imagination_features"] == "state"
     assert sorted(summary["by_features"]) == ["mode", "probs", "state"]
@@ -418,7 +431,12 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
         "obs_normalizer.npz",
     ):
         assert (out / name).exists(), name
-    assert main(["summarize", str(out), "--out", str(tmp_path / "summary.json")]) == 0
+    fig3 = tmp_path / "fig3.png"
+    assert main(["summarize", str(out), str(p0), "--out", str(tmp_path / "summary.json"), "--figure", str(fig3)]) == 0
+    assert fig3.read_bytes()[:4] == b"\x89PNG"
+    groups = json.loads((tmp_path / "summary.json").read_text())
+    assert "curve" not in groups["factorized, process 1"]  # its run kept no snapshots
+    assert groups["factorized"]["curve"]["diagonal_mean"]["mean"] == pytest.approx(curve["diagonal_mean"])
     table = (tmp_path / "summary.md").read_text()
     assert "| factorized, process 1 | state | 0 |" in table and "With probs features instead, factorized" in table
     # the same folder again without --resume is refused
@@ -445,6 +463,40 @@ def test_summaries_never_pool_runs_of_different_process_draws():
     assert out["factorized, process 2"]["off_diagonal_mean"]["mean"] == pytest.approx(0.6)
 
 
+def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tmp_path):
+    from agents.wm3c.summarize import load_runs, summarize
+
+    def run(folder, seed, off, **keys):
+        cfg = load_wm3c_config("synthetic", {"seed": seed, **keys})
+        r = {"run": folder, "factorized": True, "seed": seed, "process_seed": 0, "steps": 10, "block_features": "state",
+             "block_r2": np.eye(3).tolist(), "diagonal": [1.0, 1.0, 1.0], "diagonal_min": 1.0,
+             "off_diagonal_mean": off, "off_diagonal_max": off, "imagination_r2_mean": [0.5, 0.4],
+             "target_met": True}  # fmt: skip
+        path = tmp_path / folder
+        path.mkdir()
+        (path / "identification.json").write_text(json.dumps(r))  # a run from before the summary kept its config
+        (path / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cfg)))
+        return path
+
+    paths = [run("a", 0, 0.1), run("b", 1, 0.3), run("c", 0, 0.5, gate_init=1.0), run("d", 1, 0.7, gate_init=1.0)]
+    for path, diag in ((paths[0], [0.1, 0.5]), (paths[1], [0.3, 0.9])):  # two runs with curves at the same steps
+        r = json.loads((path / "identification.json").read_text())
+        r["curve"] = {"steps": [0, 5], "diagonal_mean": diag, "off_diagonal_mean": [0.0, 0.1]}
+        (path / "identification.json").write_text(json.dumps(r))
+    paths.append(run("e", 2, 0.2, log_every=7))  # how often a run logs does not set it apart
+    out = summarize(load_runs(paths))
+    assert sorted(out) == ["factorized, gate_init=0.0", "factorized, gate_init=1.0"]
+    assert out["factorized, gate_init=0.0"]["seeds"] == [0, 1, 2]
+    assert out["factorized, gate_init=0.0"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)
+    assert out["factorized, gate_init=1.0"]["off_diagonal_mean"]["mean"] == pytest.approx(0.6)
+    assert "curve" not in out["factorized, gate_init=0.0"]  # run e kept no snapshots: no curve for its group
+    two = summarize(load_runs(paths[:2]))["factorized"]["curve"]
+    assert two["steps"] == [0, 5] and two["diagonal_mean"]["mean"] == pytest.approx([0.2, 0.7])
+    assert two["diagonal_mean"]["std"] == pytest.approx([0.1, 0.2])
+    # one configuration: the variant's name alone
+    assert sorted(summarize(load_runs(paths[:2]))) == ["factorized"]
+
+
 def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):
     from agents.wm3c.cli import main
 
@@ -458,3 +510,69 @@ def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):
     assert main(["intervene", str(out), "box-close", "bin-picking", "--out", str(grid), "--context", "3"]) == 0
     assert grid.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["intervene", str(out), "box-close", "no-such-task"]) == 2
+
+
+def test_mine_group_masks_hide_inputs_from_their_groups_only():
+    torch.manual_seed(0)
+    groups, dl, dx, r, n = 3, 2, 4, 5, 16
+    x_mask, shared_mask = torch.ones(groups, dx), torch.ones(groups, r)
+    x_mask[1, :2] = 0.0  # group 1 never sees x[..., :2]
+    shared_mask[2, 3:] = 0.0  # group 2 never sees shared[:, 3:]
+    plain = MINEGroup(groups, dl, dx, r, 8)
+    masked = MINEGroup(groups, dl, dx, r, 8, x_mask=x_mask, shared_mask=shared_mask)
+    masked.load_state_dict(plain.state_dict())  # the masks are not parameters: the same weights load
+    label, x, shared, perm = torch.randn(n, groups, dl), torch.randn(n, groups, dx), torch.randn(n, r), torch.randperm(n)
+    base = masked(label, x, shared, perm)[0]
+    x2 = x.clone()
+    x2[..., :2] += 1.0
+    moved = masked(label, x2, shared, perm)[0] != base
+    assert moved[:, [0, 2]].all() and not moved[:, 1].any()
+    shared2 = shared.clone()
+    shared2[:, 3:] += 1.0
+    moved = masked(label, x, shared2, perm)[0] != base
+    assert moved[:, [0, 1]].all() and not moved[:, 2].any()
+    # where nothing is masked, the masked module computes what the plain one does
+    ones = MINEGroup(groups, dl, dx, r, 8, x_mask=torch.ones(groups, dx), shared_mask=torch.ones(groups, r))
+    ones.load_state_dict(plain.state_dict())
+    for got, want in zip(ones(label, x, shared, perm), plain(label, x, shared, perm), strict=True):
+        torch.testing.assert_close(got, want)
+    with pytest.raises(ValueError, match=r"x_mask must have shape \(3, 4\), got \(3, 5\)"):
+        MINEGroup(groups, dl, dx, r, 8, x_mask=torch.ones(groups, dx + 1))
+
+
+@pytest.mark.parametrize("past", [True, False])
+def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators(past):
+    model, cfg = _model("tiny", encoder="mlp", mine_features="state", mine_max_input="stoch", mine_past=past)
+    _, _, extras = model.loss(_batch(model, b=4, t=6), step=0)
+    label, x, shared, perm = extras["mine_inputs"]
+    m, d = model.m, cfg.model.deter
+    comp = d + model.stoch_dim * cfg.model.classes
+    diag = [i * m + i for i in range(m)]
+    off = [g for g in range(m * m) if g not in diag]
+    base = model.mine(label, x, shared, perm)[0]
+    x2 = x.clone()
+    x2[..., :d] += 1.0  # every group's h_k
+    moved = model.mine(label, x2, shared, perm)[0] != base
+    assert not moved[:, diag].any() and moved[:, off].all()  # the min estimators still read h_j
+    x3 = x.clone()
+    x3[..., d:comp] += 1.0  # the one-hot codes
+    assert (model.mine(label, x3, shared, perm)[0] != base)[:, diag].all()
+    if past:
+        shared2 = shared.clone()
+        for j in range(m):
+            shared2[:, j * comp : j * comp + d] += 1.0  # h_{t-1} of every component
+        moved = model.mine(label, x, shared2, perm)[0] != base
+        assert not moved[:, diag].any() and moved[:, off].all()
+    # the default reads the same features in every estimator
+    plain, _ = _model("tiny", encoder="mlp", mine_features="state", mine_past=past)
+    _, _, extras = plain.loss(_batch(plain, b=4, t=6), step=0)
+    label, x, shared, perm = extras["mine_inputs"]
+    x2 = x.clone()
+    x2[..., :d] += 1.0
+    assert (plain.mine(label, x2, shared, perm)[0] != plain.mine(label, x, shared, perm)[0]).all()
+
+
+@pytest.mark.parametrize("features", ["probs", "sample"])
+def test_stoch_max_input_needs_state_features(features):
+    with pytest.raises(ConfigError, match=f"mine_max_input='stoch'.*mine_features='{features}'"):
+        load_wm3c_config("tiny", {"mine_features": features, "mine_max_input": "stoch"})

@@ -53,6 +53,7 @@ NOT_DESCRIBED = frozenset(
         "eval_size",
         "block_features",
         "imagine_horizon",
+        "snapshot_every",
     }
 )
 

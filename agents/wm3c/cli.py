@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("summarize", help="mean and spread of several identify runs (JSON + markdown)")
     p.add_argument("runs", nargs="+", help="identify run folders")
     p.add_argument("--out", required=True, help="JSON file (a .md file of the same name is written too)")
+    p.add_argument("--figure", help="also draw the paper's figure 3 (block R^2, identification over training, imagination) as this PNG")
     args = parser.parse_args(argv)
     if args.command == "plot":
         from agents.wm3c.curves import plot_runs
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("adapt", "adapt-all"):
         return _adapt(args)
     if args.command == "summarize":
-        from agents.wm3c.summarize import load_runs, markdown, summarize, write
+        from agents.wm3c.summarize import figure, load_runs, markdown, summarize, write
 
         try:
             summary = summarize(load_runs(args.runs))
@@ -129,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         write(summary, args.out)
         print(markdown(summary))
+        if args.figure:
+            print(f"wrote {figure(summary, args.figure)}")
         return 0
 
     import torch

@@ -169,6 +169,11 @@ class MineConfig:
     # small probability changes that the decoders never see, or "state": the component's
     # deterministic state followed by that sample
     mine_features: Literal["probs", "sample", "state"] = "probs"
+    # what the max estimators I(l_i; c_i,t, s_{t-1}, a_{t-1}) read under mine_features "state":
+    # "features", the same as the min estimators; "stoch", the stochastic one-hots only (of c_i and
+    # of s_{t-1}), the part the token must be recovered from: h_i receives l_i's embedding directly,
+    # so from the state the bound reaches H(l_i) = log |V| within a few estimator steps and says nothing
+    mine_max_input: Literal["features", "stoch"] = "features"
     mine_updates: int = 1  # estimator steps per world-model update (they must keep up with the latents)
     mine_samples: int = 512  # (batch, time) samples per update fed to the estimators
     mine_lr: float = 1e-4
@@ -184,6 +189,12 @@ class MineConfig:
         require_at_least(self, 0, after, prefix="mine.")
         _require_in(self, "mine", "mine_ma_rate", 0, 1, "(]")
         _require_positive(self, "mine", ("mine_lr",))
+        if self.mine_max_input == "stoch" and self.mine_features != "state":
+            raise ConfigError(
+                f"mine.mine_max_input='stoch' drops the deterministic part of mine_features='state'; with "
+                f"mine_features={self.mine_features!r} every estimator reads only the stochastic part already "
+                "(set mine_max_input: features, or mine_features: state)"
+            )
 
 
 @dataclass
@@ -281,11 +292,15 @@ class OfflineConfig:
     # stochastic variables), "mode" (those one-hots alone) or "probs" (the posterior class
     # probabilities); the other kinds are scored too and reported beside it
     block_features: Literal["state", "mode", "probs"] = "state"
+    # identify: keep the world model's weights every N updates (snapshots/step-N.pt) and score each
+    # after training with block R^2 (block_features): the identification-over-training curve
+    # (identification_curve.json); 0: no snapshots
+    snapshot_every: int = 0
 
     def __post_init__(self) -> None:
         positive = ("episodes", "eval_episodes", "episode_length", "imagine_horizon", "fit_size", "eval_size")
         require_at_least(self, 1, positive, prefix="offline.")
-        require_at_least(self, 0, ("process_seed",), prefix="offline.")
+        require_at_least(self, 0, ("process_seed", "snapshot_every"), prefix="offline.")
 
 
 #: the sections of :class:`WM3CConfig`, by name
@@ -375,6 +390,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
     eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
+    mine_max_input snapshot_every
     """.split()
 )
 
@@ -382,7 +398,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
 #: keys added since that change what is learned, each with the value that reproduces the behaviour
 #: before it existed (its dataclass default, so a config of an older run, which lacks the key, loads
 #: with it): the agent's stamp lists such a key only at another value, so older runs stamp as they did
-LEGACY_VALUES: dict[str, Any] = {"gate_init": 1.0, "gate_lr": None}
+LEGACY_VALUES: dict[str, Any] = {"gate_init": 1.0, "gate_lr": None, "mine_max_input": "features"}
 
 
 def _suggest(key: str, candidates: list[str]) -> str:

@@ -33,7 +33,7 @@ from compenv.io import atomic_write_text
 
 AGENT = "wm3c"
 #: keys a resumed run may change (a longer budget, how often it logs)
-RESUMABLE_KEYS = ("run.steps", "run.log_every", "run.checkpoint_every", "run.eval_every")
+RESUMABLE_KEYS = ("run.steps", "run.log_every", "run.checkpoint_every", "run.eval_every", "offline.snapshot_every")
 
 __all__ = [
     "AGENT",
@@ -44,6 +44,8 @@ __all__ = [
     "load_model",
     "load_wm3c_checkpoint",
     "sample_batch",
+    "snapshot_path",
+    "snapshots",
 ]
 
 
@@ -127,7 +129,8 @@ def fit(
 ) -> dict[str, Any]:
     """Train ``model`` for ``cfg.run.steps`` updates (continuing from ``run``'s checkpoint with ``resume``).
 
-    Logs every ``log_every`` updates, checkpoints every ``checkpoint_every`` and at the end, and calls
+    Logs every ``log_every`` updates, checkpoints every ``checkpoint_every`` and at the end, keeps the
+    weights every ``offline.snapshot_every`` updates (0: never; :func:`snapshots`), and calls
     ``on_eval(step)`` every ``eval_every`` updates (0: never) when given. Returns the last metrics.
     """
     optimizers = model.make_optimizers()
@@ -157,6 +160,8 @@ def fit(
 
     metrics: dict[str, float] = {}
     start = int(model.step)
+    if cfg.offline.snapshot_every and start == 0:  # the curve starts at the untrained model
+        save_checkpoint(snapshot_path(run.path, 0), agent=AGENT, config=config, step=0, modules={"world_model": model})
     bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
     try:
         while int(model.step) < cfg.run.steps:
@@ -171,12 +176,26 @@ def fit(
                 logger.log(step, on_eval(step))
             if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
                 checkpoint()
+            if cfg.offline.snapshot_every and step % cfg.offline.snapshot_every == 0:
+                save_checkpoint(  # the weights alone, for scoring the model as it was at this step
+                    snapshot_path(run.path, step), agent=AGENT, config=config, step=step, modules={"world_model": model}
+                )
         if int(model.step) == start:  # nothing to do (already trained): still leave a checkpoint
             checkpoint()
     finally:
         bar.close()
         logger.close()
     return metrics
+
+
+def snapshot_path(run_dir: str | Path, step: int) -> Path:
+    """Where :func:`fit` keeps the weights of update ``step`` (``offline.snapshot_every``)."""
+    return Path(run_dir) / "snapshots" / f"step-{step:07d}.pt"
+
+
+def snapshots(run_dir: str | Path) -> list[Path]:
+    """The run's weight snapshots, in update order."""
+    return sorted((Path(run_dir) / "snapshots").glob("step-*.pt"))
 
 
 def load_model(path: str | Path, model: WorldModel, cfg: WM3CConfig) -> int:

@@ -27,11 +27,14 @@
 Outputs in the run folder: ``block_r2.json/.png`` (the chosen features) and
 ``block_r2_<other kind>.json/.png``, ``imagination_r2.json/.png``, ``identification.json``
 (summary), ``plots/losses.png``, the metric logs, the checkpoint and ``obs_normalizer.npz``, the
-map the model's observations went through (:func:`load_observation_normalizer`).
+map the model's observations went through (:func:`load_observation_normalizer`); with
+``offline.snapshot_every``, ``snapshots/`` and ``identification_curve.json/.png``
+(:func:`identification_curve`).
 """
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 from pathlib import Path
@@ -44,9 +47,9 @@ import torch.nn.functional as F
 import compenv
 from agents.common import plot_curves
 from agents.wm3c.config import WM3CConfig
-from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit
+from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit, load_model, snapshots
 from agents.wm3c.world_model import WorldModel
-from compenv.io import atomic_write_bytes, atomic_write_text
+from compenv.io import atomic_write_bytes, atomic_write_text, pyplot, write_png
 
 SPLIT = "synthetic"
 
@@ -269,6 +272,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "process_seed": cfg.offline.process_seed,
         "steps": int(model.step),
         "block_features": cfg.offline.block_features,
+        "config": cfg.flat(),  # what `wm3c summarize` groups runs by
         "block_r2": block.matrix.tolist(),
         "diagonal": block.diagonal.tolist(),
         "diagonal_min": float(block.diagonal.min()),
@@ -287,5 +291,53 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},
     }
+    curve = identification_curve(model, cfg, run.path, eval_data, names, true, episodes, block)
+    if curve is not None:
+        summary["curve"] = curve
     atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
     return {"summary": summary, "block": block, "imagination": imagination}
+
+
+def identification_curve(
+    model: WorldModel, cfg: WM3CConfig, run_dir: Path, data: Sequences, names, true, episodes, final
+) -> dict[str, Any] | None:
+    """Block R^2 (``block_features``) of every weight snapshot of the run (``offline.snapshot_every``) on
+    the same held-out episodes, fit / eval samples and folds as the final score ``final`` (the result
+    of the last update, added when no snapshot holds it): ``identification_curve.json`` and ``.png``.
+    None for a run without snapshots."""
+    paths = snapshots(run_dir)
+    if not paths:
+        return None
+    kind = cfg.offline.block_features
+    probe = copy.deepcopy(model)
+    rows = []
+    for path in paths:
+        step = load_model(path, probe, cfg)
+        est = posterior_blocks(probe, data, names, kinds=(kind,))[kind]
+        result = compenv.block_r2(
+            est, true, fit_size=cfg.offline.fit_size, eval_size=cfg.offline.eval_size, seed=cfg.run.seed, groups=episodes
+        )
+        rows.append((step, result))
+    if rows[-1][0] != int(model.step):
+        rows.append((int(model.step), final))
+    curve = {
+        "block_features": kind,
+        "steps": [step for step, _ in rows],
+        "diagonal": [r.diagonal.tolist() for _, r in rows],
+        "diagonal_mean": [float(np.mean(r.diagonal)) for _, r in rows],
+        "off_diagonal_mean": [float(r.off_diagonal_mean) for _, r in rows],
+    }
+    atomic_write_text(run_dir / "identification_curve.json", json.dumps(curve, indent=2) + "\n")
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    diag = np.asarray(curve["diagonal"])
+    for k, name in enumerate(names):
+        ax.plot(curve["steps"], diag[:, k], lw=1, alpha=0.6, label=f"diagonal {name}")
+    ax.plot(curve["steps"], curve["diagonal_mean"], color="k", lw=2, label="diagonal mean")
+    ax.plot(curve["steps"], curve["off_diagonal_mean"], color="tab:red", lw=2, ls="--", label="off-diagonal mean")
+    ax.set(xlabel="world-model updates", ylabel="block R^2", ylim=(-0.05, 1.05), title=f"identification over training ({kind})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    write_png(fig, run_dir / "identification_curve.png")
+    return curve

@@ -34,12 +34,29 @@ class MINEGroup(nn.Module):
     joint and the marginal (everything but the label) are computed once.
     """
 
-    def __init__(self, groups: int, label_dim: int, x_dim: int, shared_dim: int, hidden: int, ma_rate: float = 0.01):
+    def __init__(
+        self,
+        groups: int,
+        label_dim: int,
+        x_dim: int,
+        shared_dim: int,
+        hidden: int,
+        ma_rate: float = 0.01,
+        x_mask: torch.Tensor | None = None,
+        shared_mask: torch.Tensor | None = None,
+    ):
         super().__init__()
         self.groups, self.hidden = groups, hidden
         self.w_label = GroupLinear(groups, label_dim, hidden, bias=False)
         self.w_x = GroupLinear(groups, x_dim, hidden)
         self.w_shared = nn.Linear(shared_dim, groups * hidden, bias=False) if shared_dim else None
+        # optional 0/1 masks of what each group reads: ``x_mask`` (G, x_dim) of its own inputs,
+        # ``shared_mask`` (G, shared_dim) of the shared ones (a group never sees a masked input);
+        # built from the config, so not saved with the parameters
+        for name, mask, dim in (("x_mask", x_mask, x_dim), ("shared_mask", shared_mask, shared_dim)):
+            if mask is not None and tuple(mask.shape) != (groups, dim):
+                raise ValueError(f"{name} must have shape {(groups, dim)}, got {tuple(mask.shape)}")
+            self.register_buffer(name, None if mask is None else mask.float(), persistent=False)
         self.norm = GroupLayerNorm(groups, hidden)
         self.mid = GroupDense(groups, hidden, hidden)
         self.out = GroupLinear(groups, hidden, 1)
@@ -52,9 +69,15 @@ class MINEGroup(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``T`` on joint samples and on marginal samples (``label`` permuted by ``perm``): two ``(N, G)``."""
         n = x.shape[0]
+        if self.x_mask is not None:
+            x = x * self.x_mask
         base = self.w_x(x)
         if self.w_shared is not None:
-            base = base + self.w_shared(shared).reshape(n, self.groups, self.hidden)
+            if self.shared_mask is None:
+                base = base + self.w_shared(shared).reshape(n, self.groups, self.hidden)
+            else:  # each group's weights with its masked inputs' columns zeroed
+                weight = self.w_shared.weight.reshape(self.groups, self.hidden, -1) * self.shared_mask.unsqueeze(1)
+                base = base + torch.einsum("nr,ghr->ngh", shared, weight)
         lab = self.w_label(label)
         outs = []
         for pre in (base + lab, base + lab[perm]):

@@ -2,8 +2,11 @@
 
     wm3c summarize RUN_DIR [RUN_DIR ...] --out results.json
 
-Runs are grouped by variant (factorized or not); for each group the block R^2 matrix, its diagonal
-minimum, off-diagonal mean and the imagination R^2 (mean over blocks) at steps 1, 5 and the last are
+Runs are grouped by variant (factorized or not), process draw and configuration: runs that differ in
+anything but their seed (and the keys that only say where and how often a run reports) never share
+a group, and such a group's name lists the keys where it differs from its variant's other groups
+(``factorized, gate_init=1.0``). For each group the block R^2 matrix, its diagonal minimum,
+off-diagonal mean and the imagination R^2 (mean over blocks) at steps 1, 5 and the last are
 reported as mean +- standard deviation over the runs (population std, ``ddof=0``) with min and max.
 """
 
@@ -15,19 +18,56 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from compenv.io import atomic_write_text
 
 
+#: keys that do not change what a run learns or how it is scored: runs that differ only in these pool
+RUN_KEYS = frozenset({"seed", "device", "log_every", "eval_every", "checkpoint_every", "snapshot_every"})
+
+
 def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """The ``identification.json`` summary of each run folder (a clear error for a folder without one)."""
+    """The ``identification.json`` summary of each run folder (a clear error for a folder without one),
+    with the run's flat ``config`` (read from its ``config.yaml`` for runs from before the summary kept it;
+    keys added since take the values that reproduce those runs)."""
+    from agents.wm3c.config import wm3c_config_from_dict
+
     out = []
     for path in paths:
         file = Path(path) / "identification.json"
         if not file.exists():
             raise ValueError(f"{str(path)!r} holds no identification.json (not a finished `wm3c identify` run)")
-        out.append(json.loads(file.read_text()))
+        run = json.loads(file.read_text())
+        config_file = Path(path) / "config.yaml"
+        if "config" not in run and config_file.exists():
+            run["config"] = wm3c_config_from_dict(yaml.safe_load(config_file.read_text())).flat()
+        out.append(run)
     return out
+
+
+def _config_key(run: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    config = run.get("config", {})
+    return tuple(sorted((k, repr(v)) for k, v in config.items() if k not in RUN_KEYS | {"process_seed", "factorized"}))
+
+
+def _group_names(runs: Sequence[dict[str, Any]]) -> list[str]:
+    """Each run's group: variant, process draw (when not 0) and the config keys that set it apart."""
+    base = []
+    for run in runs:
+        name = "factorized" if run["factorized"] else "unfactorized"
+        draw = int(run.get("process_seed", 0))  # runs from before the key trained on draw 0
+        base.append(name if draw == 0 else f"{name}, process {draw}")
+    names = []
+    for name, run in zip(base, runs, strict=True):
+        configs = {_config_key(r) for b, r in zip(base, runs, strict=True) if b == name}
+        if len(configs) > 1:  # say where this run's configuration differs from the others of its variant
+            mine = dict(_config_key(run))
+            keys = sorted({k for c in configs for k, _ in c})
+            differ = [k for k in keys if len({dict(c).get(k) for c in configs}) > 1]
+            name += "".join(f", {k}={mine.get(k, 'missing')}" for k in differ)
+        names.append(name)
+    return names
 
 
 def _stat(values: Sequence[float]) -> dict[str, float]:
@@ -41,13 +81,11 @@ def _stat_rows(rows: Sequence[Sequence[float]]) -> dict[str, list[float]]:
 
 
 def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Per variant (and process draw, when not the default 0): seeds, matrix mean/std, and the scalar
-    statistics. Runs of different process draws never share a group."""
+    """Per variant, process draw and configuration (see the module's docstring): seeds, matrix mean/std,
+    and the scalar statistics. Runs of different process draws or configurations never share a group."""
     groups: dict[str, list[dict[str, Any]]] = {}
-    for run in runs:
-        name = "factorized" if run["factorized"] else "unfactorized"
-        draw = int(run.get("process_seed", 0))  # runs from before the key trained on draw 0
-        groups.setdefault(name if draw == 0 else f"{name}, process {draw}", []).append(run)
+    for name, run in zip(_group_names(runs), runs, strict=True):
+        groups.setdefault(name, []).append(run)
     out: dict[str, Any] = {}
     for name, group in groups.items():
         # runs from before the choice of block features scored the probabilities
@@ -75,7 +113,15 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "imagination_step5": _stat(ima[:, min(4, ima.shape[1] - 1)]),
             "imagination_last": _stat(ima[:, -1]),
             "target_met": [bool(r["target_met"]) for r in group],
+            "imagination_by_step": _stat_rows(ima),
         }
+        curves = [r.get("curve") for r in group]
+        if all(c is not None and c["steps"] == curves[0]["steps"] for c in curves):  # every run scored the same steps
+            out[name]["curve"] = {
+                "steps": curves[0]["steps"],
+                "diagonal_mean": _stat_rows([c["diagonal_mean"] for c in curves]),
+                "off_diagonal_mean": _stat_rows([c["off_diagonal_mean"] for c in curves]),
+            }
         out[name]["other_features"] = {  # the same runs scored with the other kinds of block features
             kind: {
                 "diagonal_min": _stat([min(r["by_features"][kind]["diagonal"]) for r in group]),
@@ -133,3 +179,47 @@ def write(summary: dict[str, Any], out: str | Path) -> None:
     out = Path(out)
     atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
     atomic_write_text(out.with_suffix(".md"), markdown(summary))
+
+
+def figure(summary: dict[str, Any], out: str | Path) -> Path:
+    """The paper's figure 3 in one PNG: the first group's block R^2 matrix (mean over seeds), the mean
+    diagonal R^2 against updates per group (groups whose runs kept snapshots; band: +-1 std over
+    seeds), and imagination R^2 on the unseen tasks per step per group (band likewise)."""
+    from compenv.io import pyplot, write_png
+
+    if not summary:
+        raise ValueError("nothing to draw: the summary has no groups")
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    first = next(iter(summary))
+    mat = np.asarray(summary[first]["matrix_mean"])
+    names = [f"c{i + 1}" for i in range(mat.shape[0])]
+    axes[0].imshow(mat, vmin=0, vmax=1, cmap="viridis")
+    for i in range(mat.shape[0]):
+        for j in range(mat.shape[1]):
+            axes[0].text(j, i, f"{mat[i, j]:.2f}", ha="center", va="center", color="w" if mat[i, j] < 0.6 else "k")
+    axes[0].set(xticks=range(len(names)), yticks=range(len(names)), xticklabels=names, yticklabels=names)
+    axes[0].set(xlabel="true component", ylabel="estimated block", title=f"block R^2, {first} ({len(summary[first]['seeds'])} seeds)")
+    drawn = 0
+    for name, s in summary.items():
+        if "curve" in s:
+            c = s["curve"]
+            mean, std = np.asarray(c["diagonal_mean"]["mean"]), np.asarray(c["diagonal_mean"]["std"])
+            (line,) = axes[1].plot(c["steps"], mean, label=name)
+            axes[1].fill_between(c["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            drawn += 1
+        ima = s["imagination_by_step"]
+        mean, std = np.asarray(ima["mean"]), np.asarray(ima["std"])
+        steps = np.arange(1, len(mean) + 1)
+        (line,) = axes[2].plot(steps, mean, marker="o", ms=3, label=name)
+        axes[2].fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    axes[1].set(xlabel="world-model updates", ylabel="mean diagonal R^2", title="identification over training")
+    if not drawn:
+        axes[1].text(0.5, 0.5, "no run kept snapshots\n(offline.snapshot_every)", ha="center", va="center", transform=axes[1].transAxes)
+    axes[2].set(xlabel="imagination step", ylabel="R^2 (mean over components)", title="imagination on unseen tasks")
+    for ax in axes[1:]:
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return write_png(fig, out)

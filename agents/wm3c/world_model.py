@@ -172,7 +172,18 @@ class WorldModel(nn.Module):
             vmax = max(self.token_vocab)
             comp = s * k + (d if cfg.mine.mine_features == "state" else 0)
             past = g * comp + self.action_dim if cfg.mine.mine_past else 0
-            self.mine = MINEGroup(m * m, vmax, comp + vmax, past, cfg.mine.mine_hidden, cfg.mine.mine_ma_rate)
+            x_mask = shared_mask = None
+            if cfg.mine.mine_max_input == "stoch":  # the max estimators (group i * m + i) skip every h
+                x_mask = torch.ones(m * m, comp + vmax)
+                shared_mask = torch.ones(m * m, past)
+                for i in range(m):
+                    x_mask[i * m + i, :d] = 0.0  # c_i is [h_i, one-hots]
+                    if cfg.mine.mine_past:
+                        for j in range(g):  # s_{t-1} is [c_0, ..., c_{m-1}, a_{t-1}]
+                            shared_mask[i * m + i, j * comp : j * comp + d] = 0.0
+            self.mine = MINEGroup(
+                m * m, vmax, comp + vmax, past, cfg.mine.mine_hidden, cfg.mine.mine_ma_rate, x_mask, shared_mask
+            )
         if cfg.use_task_embedding:
             # the zero-shot rule for a task without a row: a map from its token embeddings to z,
             # regressed onto the table's rows during training (beyond the paper, which adapts only).
