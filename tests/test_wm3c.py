@@ -576,3 +576,24 @@ def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators
 def test_stoch_max_input_needs_state_features(features):
     with pytest.raises(ConfigError, match=f"mine_max_input='stoch'.*mine_features='{features}'"):
         load_wm3c_config("tiny", {"mine_features": features, "mine_max_input": "stoch"})
+
+
+def test_reference_floors_of_the_true_process_match_a_direct_computation():
+    from agents.wm3c.identify import reference_scores
+    from compenv import synthetic
+
+    eval_ro = synthetic.rollouts("synthetic", "train", 48, 12, seed=1)
+    test_ro = synthetic.rollouts("synthetic", "test", 48, 12, seed=2)
+    process = synthetic.get_process(0)
+    refs = reference_scores(process, eval_ro, test_ro, 4, fit_size=400, eval_size=200, seed=0)
+    assert min(refs["true_vs_true"]["diagonal"]) > 0.98  # each true component predicts itself
+    # step 1 of the oracle: the noise-free mean from the true start, whose R^2 computed directly is
+    # 1 - (residual variance) / (variance of s_1), averaged over dims and then components
+    pred = process.transition_mean(test_ro.latents[:, 0], test_ro.actions[:, 0], test_ro.token_ids)
+    truth = test_ro.latents[:, 1]
+    per_dim = 1 - ((truth - pred) ** 2).sum(0) / ((truth - truth.mean(0)) ** 2).sum(0)
+    direct = per_dim.reshape(3, 2).mean(1).mean()
+    assert refs["oracle_imagination"][0] == pytest.approx(direct, abs=0.05)
+    assert len(refs["oracle_imagination"]) == len(refs["action_only_imagination"]) == 4
+    # without the start state the true model explains less, most of all at the first step
+    assert refs["action_only_imagination"][0] < refs["oracle_imagination"][0] - 0.2

@@ -54,6 +54,7 @@ NOT_DESCRIBED = frozenset(
         "block_features",
         "imagine_horizon",
         "snapshot_every",
+        "process_config",  # identify's process settings, likewise
     }
 )
 

@@ -282,6 +282,9 @@ class OfflineConfig:
     # identify: the draw of CompSynth's process trained and scored on (the env's process_seed):
     # tuning and held-out draws are told apart by it
     process_seed: int = 0
+    # identify: settings of CompSynth's process beside the draw (the env's process_config, e.g.
+    # {cross_coupling: 0.4} for components whose dynamics read each other); {}: the suite's process
+    process_config: dict = field(default_factory=dict)
     # identify: a fixed linear normalization of the observations, fitted on the train rollouts and
     # applied to every split before the encoder (and symlog, if on): "none", "standardize" (each dim
     # by its mean and std) or "whiten" (ZCA: zero mean, identity covariance), for observations whose
@@ -390,7 +393,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
     eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
-    mine_max_input snapshot_every
+    mine_max_input snapshot_every process_config
     """.split()
 )
 

@@ -186,7 +186,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     train_tasks = [t.name for t in split.tasks("train")]
     task_index = {name: i for i, name in enumerate(train_tasks)}
     # what the model's shapes need, read from the env: its action count, observation shape, latent components
-    process = {"process_seed": cfg.offline.process_seed}
+    process = {"process_seed": cfg.offline.process_seed, "process_config": dict(cfg.offline.process_config)}
     probe = compenv.make(train_tasks[0], **process)
     try:
         n_actions, obs_shape = int(probe.action_space.n), tuple(probe.observation_space.shape)
@@ -241,6 +241,15 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         label=f"{kind}, unseen test tasks",
         fit_groups=episodes,
     )
+    references = reference_scores(
+        synthetic.get_process(process["process_seed"], process["process_config"]),
+        eval_ro,
+        test_ro,
+        h,
+        cfg.offline.fit_size,
+        cfg.offline.eval_size,
+        cfg.run.seed,
+    )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
     for features, result in blocks.items():
@@ -270,6 +279,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         "factorized": cfg.model.factorized,
         "seed": cfg.run.seed,
         "process_seed": cfg.offline.process_seed,
+        "process_config": dict(cfg.offline.process_config),
         "steps": int(model.step),
         "block_features": cfg.offline.block_features,
         "config": cfg.flat(),  # what `wm3c summarize` groups runs by
@@ -288,6 +298,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
             }
             for features, result in blocks.items()
         },
+        "references": references,
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},
     }
@@ -296,6 +307,44 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         summary["curve"] = curve
     atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
     return {"summary": summary, "block": block, "imagination": imagination}
+
+
+def reference_scores(process, eval_ro, test_ro, horizon: int, fit_size: int, eval_size: int, seed: int) -> dict[str, Any]:
+    """What the scores are compared with, from the true process alone (no model):
+
+    - ``true_vs_true``: block R^2 of the true components against themselves on the evaluation
+      episodes: the off-diagonal that the process's own dependence between components gives (near 0
+      when they barely interact, higher with ``cross_coupling``), the floor of any model's;
+    - ``oracle_imagination``: imagination R^2 per step on the unseen tasks of the true model's
+      noise-free rollout from the true start state under the episode's actions: the most any
+      imagination can explain, the transition noise being unpredictable;
+    - ``action_only_imagination``: the same rollout from the train latents' mean instead of the
+      true start: what the tokens and actions explain without the start state.
+
+    Both imaginations are scored like the model's (``compenv.imagination_r2``, regressors fitted
+    on the evaluation episodes' true latents)."""
+    from compenv import synthetic
+
+    true = eval_ro.blocks()
+    groups = eval_ro.episode_ids()
+    self_r2 = compenv.block_r2(true, true, fit_size=fit_size, eval_size=eval_size, seed=seed, groups=groups)
+    imagined_true = {c: b[:, 1 : horizon + 1] for c, b in synthetic.latent_blocks(test_ro.latents).items()}
+    out: dict[str, Any] = {
+        "true_vs_true": {"diagonal": self_r2.diagonal.tolist(), "off_diagonal_mean": self_r2.off_diagonal_mean}
+    }
+    mean_start = eval_ro.latents.reshape(-1, eval_ro.latents.shape[-1]).mean(0)
+    for name, start in (
+        ("oracle_imagination", test_ro.latents[:, 0]),
+        ("action_only_imagination", np.broadcast_to(mean_start, test_ro.latents[:, 0].shape)),
+    ):
+        latents, steps = np.asarray(start, dtype=float), []
+        for t in range(horizon):
+            latents = process.transition_mean(latents, test_ro.actions[:, t], test_ro.token_ids)
+            steps.append(latents)
+        rolled = synthetic.latent_blocks(np.stack(steps, 1))
+        result = compenv.imagination_r2(true, true, rolled, imagined_true, fit_size=fit_size, seed=seed, fit_groups=groups)
+        out[name] = result.mean.tolist()
+    return out
 
 
 def identification_curve(

@@ -115,6 +115,13 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "target_met": [bool(r["target_met"]) for r in group],
             "imagination_by_step": _stat_rows(ima),
         }
+        refs = [r.get("references") for r in group]
+        if all(ref is not None for ref in refs):  # the true process's floors, on each run's episodes
+            out[name]["references"] = {
+                "true_vs_true_off_diagonal": _stat([ref["true_vs_true"]["off_diagonal_mean"] for ref in refs]),
+                "oracle_imagination": _stat_rows([ref["oracle_imagination"] for ref in refs]),
+                "action_only_imagination": _stat_rows([ref["action_only_imagination"] for ref in refs]),
+            }
         curves = [r.get("curve") for r in group]
         if all(c is not None and c["steps"] == curves[0]["steps"] for c in curves):  # every run scored the same steps
             out[name]["curve"] = {
@@ -159,6 +166,16 @@ def markdown(summary: dict[str, Any]) -> str:
                 f"\nWith {kind} features instead, {name}: diagonal {diag} (min "
                 f"{o['diagonal_min']['mean']:.3f} +- {o['diagonal_min']['std']:.3f}), off-diagonal mean "
                 f"{o['off_diagonal_mean']['mean']:.3f} +- {o['off_diagonal_mean']['std']:.3f}."
+            )
+    for name, s in summary.items():
+        if "references" in s:
+            ref = s["references"]
+            oracle, action = ref["oracle_imagination"]["mean"], ref["action_only_imagination"]["mean"]
+            lines.append(
+                f"\nFloors of the true process ({name}'s episodes): true-vs-true off-diagonal "
+                f"{ref['true_vs_true_off_diagonal']['mean']:.3f}; imagination R^2 of the true model from the true "
+                f"start {oracle[0]:.3f} at step 1, {oracle[-1]:.3f} at the last; from the mean start (actions "
+                f"only) {action[0]:.3f} / {action[-1]:.3f}."
             )
     for name, s in summary.items():
         lines += [
@@ -213,6 +230,11 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
         steps = np.arange(1, len(mean) + 1)
         (line,) = axes[2].plot(steps, mean, marker="o", ms=3, label=name)
         axes[2].fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    ref = summary[first].get("references")
+    if ref is not None:
+        for key, label in (("oracle_imagination", "true model, true start"), ("action_only_imagination", "true model, mean start")):
+            mean = np.asarray(ref[key]["mean"])
+            axes[2].plot(np.arange(1, len(mean) + 1), mean, color="0.4", ls="--" if "oracle" in key else ":", label=label)
     axes[1].set(xlabel="world-model updates", ylabel="mean diagonal R^2", title="identification over training")
     if not drawn:
         axes[1].text(0.5, 0.5, "no run kept snapshots\n(offline.snapshot_every)", ha="center", va="center", transform=axes[1].transAxes)
