@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 import torch
-import yaml
 import torch.nn.functional as F
+import yaml
 
 from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
 from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
@@ -409,7 +410,11 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     # the identification-over-training curve: the untrained model, each snapshot, the last update
     curve = json.loads((p0 / "identification_curve.json").read_text())
     assert curve == other["curve"] and curve["steps"] == [0, 8, 16, 20]
-    assert [p.name for p in sorted((p0 / "snapshots").iterdir())] == ["step-0000000.pt", "step-0000008.pt", "step-0000016.pt"]
+    assert [p.name for p in sorted((p0 / "snapshots").iterdir())] == [
+        "step-0000000.pt",
+        "step-0000008.pt",
+        "step-0000016.pt",
+    ]
     assert curve["diagonal"][-1] == other["diagonal"] and curve["off_diagonal_mean"][-1] == other["off_diagonal_mean"]
     assert curve["diagonal_mean"][-1] == pytest.approx(np.mean(other["diagonal"]))
     assert len(set(map(tuple, curve["diagonal"]))) == 4  # each point scores its own weights
@@ -521,7 +526,12 @@ def test_mine_group_masks_hide_inputs_from_their_groups_only():
     plain = MINEGroup(groups, dl, dx, r, 8)
     masked = MINEGroup(groups, dl, dx, r, 8, x_mask=x_mask, shared_mask=shared_mask)
     masked.load_state_dict(plain.state_dict())  # the masks are not parameters: the same weights load
-    label, x, shared, perm = torch.randn(n, groups, dl), torch.randn(n, groups, dx), torch.randn(n, r), torch.randperm(n)
+    label, x, shared, perm = (
+        torch.randn(n, groups, dl),
+        torch.randn(n, groups, dx),
+        torch.randn(n, r),
+        torch.randperm(n),
+    )
     base = masked(label, x, shared, perm)[0]
     x2 = x.clone()
     x2[..., :2] += 1.0
@@ -597,3 +607,32 @@ def test_reference_floors_of_the_true_process_match_a_direct_computation():
     assert len(refs["oracle_imagination"]) == len(refs["action_only_imagination"]) == 4
     # without the start state the true model explains less, most of all at the first step
     assert refs["action_only_imagination"][0] < refs["oracle_imagination"][0] - 0.2
+
+
+def test_heldout_identification_script_runs_its_grid_once_and_refuses_a_draw_without_assumption5(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parent.parent / "scripts" / "identify_heldout.sh"
+    env = {**os.environ, "PRESET": "tiny", "DRAWS": "101", "SEEDS": "0", "VARIANTS": "wm3c", "PYTHON": sys.executable}
+    out = tmp_path / "grid"
+    done = subprocess.run(
+        ["bash", str(script), str(out), "--set", "encoder=mlp"], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert "1 runs to do" in done.stdout
+    run = json.loads((out / "wm3c-p101-s0" / "identification.json").read_text())
+    assert run["process_seed"] == 101 and run["curve"]["steps"] == [0, 20]  # snapshots: step 0, then the last update
+    assert (out / "figure3-p101.png").exists() and "factorized, process 101" in json.loads(
+        (out / "summary.json").read_text()
+    )
+    again = subprocess.run(
+        ["bash", str(script), str(out), "--set", "encoder=mlp"], env=env, capture_output=True, text=True
+    )
+    assert again.returncode == 0 and "0 runs to do" in again.stdout  # a finished run is not run again
+    bad = subprocess.run(
+        ["bash", str(script), str(tmp_path / "bad")], env={**env, "DRAWS": "1"}, capture_output=True, text=True
+    )
+    assert bad.returncode != 0 and "process draw 1 fails assumption 5" in bad.stderr
+    assert not (tmp_path / "bad" / "jobs.txt").exists()

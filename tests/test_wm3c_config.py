@@ -42,7 +42,15 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
     assert (cfg.run.steps, cfg.run.seed, cfg.run.eval_every, cfg.run.prefill) == (36000, 1, 6000, 2400)
     assert (cfg.behavior.actor_units, cfg.behavior.imag_starts, cfg.mine.mine_hidden) == (64, 256, 32)
     # every value, in the old order; keys added since (offline.process_seed, ...) take their defaults
-    new = {"process_seed": 0, "eval_seed": 0, "gate_init": 1.0, "gate_lr": None, "mine_max_input": "features", "snapshot_every": 0, "process_config": {}}
+    new = {
+        "process_seed": 0,
+        "eval_seed": 0,
+        "gate_init": 1.0,
+        "gate_lr": None,
+        "mine_max_input": "features",
+        "snapshot_every": 0,
+        "process_config": {},
+    }
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new

@@ -106,7 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("summarize", help="mean and spread of several identify runs (JSON + markdown)")
     p.add_argument("runs", nargs="+", help="identify run folders")
     p.add_argument("--out", required=True, help="JSON file (a .md file of the same name is written too)")
-    p.add_argument("--figure", help="also draw the paper's figure 3 (block R^2, identification over training, imagination) as this PNG")
+    p.add_argument(
+        "--figure",
+        help="also draw the paper's figure 3 (block R^2, identification over training, imagination) as this PNG",
+    )
     args = parser.parse_args(argv)
     if args.command == "plot":
         from agents.wm3c.curves import plot_runs

@@ -309,7 +309,9 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
     return {"summary": summary, "block": block, "imagination": imagination}
 
 
-def reference_scores(process, eval_ro, test_ro, horizon: int, fit_size: int, eval_size: int, seed: int) -> dict[str, Any]:
+def reference_scores(
+    process, eval_ro, test_ro, horizon: int, fit_size: int, eval_size: int, seed: int
+) -> dict[str, Any]:
     """What the scores are compared with, from the true process alone (no model):
 
     - ``true_vs_true``: block R^2 of the true components against themselves on the evaluation
@@ -342,7 +344,9 @@ def reference_scores(process, eval_ro, test_ro, horizon: int, fit_size: int, eva
             latents = process.transition_mean(latents, test_ro.actions[:, t], test_ro.token_ids)
             steps.append(latents)
         rolled = synthetic.latent_blocks(np.stack(steps, 1))
-        result = compenv.imagination_r2(true, true, rolled, imagined_true, fit_size=fit_size, seed=seed, fit_groups=groups)
+        result = compenv.imagination_r2(
+            true, true, rolled, imagined_true, fit_size=fit_size, seed=seed, fit_groups=groups
+        )
         out[name] = result.mean.tolist()
     return out
 
@@ -364,7 +368,12 @@ def identification_curve(
         step = load_model(path, probe, cfg)
         est = posterior_blocks(probe, data, names, kinds=(kind,))[kind]
         result = compenv.block_r2(
-            est, true, fit_size=cfg.offline.fit_size, eval_size=cfg.offline.eval_size, seed=cfg.run.seed, groups=episodes
+            est,
+            true,
+            fit_size=cfg.offline.fit_size,
+            eval_size=cfg.offline.eval_size,
+            seed=cfg.run.seed,
+            groups=episodes,
         )
         rows.append((step, result))
     if rows[-1][0] != int(model.step):
@@ -384,7 +393,12 @@ def identification_curve(
         ax.plot(curve["steps"], diag[:, k], lw=1, alpha=0.6, label=f"diagonal {name}")
     ax.plot(curve["steps"], curve["diagonal_mean"], color="k", lw=2, label="diagonal mean")
     ax.plot(curve["steps"], curve["off_diagonal_mean"], color="tab:red", lw=2, ls="--", label="off-diagonal mean")
-    ax.set(xlabel="world-model updates", ylabel="block R^2", ylim=(-0.05, 1.05), title=f"identification over training ({kind})")
+    ax.set(
+        xlabel="world-model updates",
+        ylabel="block R^2",
+        ylim=(-0.05, 1.05),
+        title=f"identification over training ({kind})",
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()

@@ -22,7 +22,6 @@ import yaml
 
 from compenv.io import atomic_write_text
 
-
 #: keys that do not change what a run learns or how it is scored: runs that differ only in these pool
 RUN_KEYS = frozenset({"seed", "device", "log_every", "eval_every", "checkpoint_every", "snapshot_every"})
 
@@ -56,6 +55,8 @@ def _group_names(runs: Sequence[dict[str, Any]]) -> list[str]:
     base = []
     for run in runs:
         name = "factorized" if run["factorized"] else "unfactorized"
+        if not run["factorized"] and run.get("config", {}).get("baseline_tokens"):
+            name += " with tokens"  # the token-conditioned baseline
         draw = int(run.get("process_seed", 0))  # runs from before the key trained on draw 0
         base.append(name if draw == 0 else f"{name}, process {draw}")
     names = []
@@ -199,7 +200,7 @@ def write(summary: dict[str, Any], out: str | Path) -> None:
 
 
 def figure(summary: dict[str, Any], out: str | Path) -> Path:
-    """The paper's figure 3 in one PNG: the first group's block R^2 matrix (mean over seeds), the mean
+    """The paper's figure 3 in one PNG: the first factorized group's block R^2 matrix (mean over seeds), the mean
     diagonal R^2 against updates per group (groups whose runs kept snapshots; band: +-1 std over
     seeds), and imagination R^2 on the unseen tasks per step per group (band likewise)."""
     from compenv.io import pyplot, write_png
@@ -208,7 +209,7 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
         raise ValueError("nothing to draw: the summary has no groups")
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    first = next(iter(summary))
+    first = next((name for name in summary if name.startswith("factorized")), next(iter(summary)))
     mat = np.asarray(summary[first]["matrix_mean"])
     names = [f"c{i + 1}" for i in range(mat.shape[0])]
     axes[0].imshow(mat, vmin=0, vmax=1, cmap="viridis")
@@ -216,7 +217,11 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
         for j in range(mat.shape[1]):
             axes[0].text(j, i, f"{mat[i, j]:.2f}", ha="center", va="center", color="w" if mat[i, j] < 0.6 else "k")
     axes[0].set(xticks=range(len(names)), yticks=range(len(names)), xticklabels=names, yticklabels=names)
-    axes[0].set(xlabel="true component", ylabel="estimated block", title=f"block R^2, {first} ({len(summary[first]['seeds'])} seeds)")
+    axes[0].set(
+        xlabel="true component",
+        ylabel="estimated block",
+        title=f"block R^2, {first} ({len(summary[first]['seeds'])} seeds)",
+    )
     drawn = 0
     for name, s in summary.items():
         if "curve" in s:
@@ -232,12 +237,24 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
         axes[2].fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     ref = summary[first].get("references")
     if ref is not None:
-        for key, label in (("oracle_imagination", "true model, true start"), ("action_only_imagination", "true model, mean start")):
+        for key, label in (
+            ("oracle_imagination", "true model, true start"),
+            ("action_only_imagination", "true model, mean start"),
+        ):
             mean = np.asarray(ref[key]["mean"])
-            axes[2].plot(np.arange(1, len(mean) + 1), mean, color="0.4", ls="--" if "oracle" in key else ":", label=label)
+            axes[2].plot(
+                np.arange(1, len(mean) + 1), mean, color="0.4", ls="--" if "oracle" in key else ":", label=label
+            )
     axes[1].set(xlabel="world-model updates", ylabel="mean diagonal R^2", title="identification over training")
     if not drawn:
-        axes[1].text(0.5, 0.5, "no run kept snapshots\n(offline.snapshot_every)", ha="center", va="center", transform=axes[1].transAxes)
+        axes[1].text(
+            0.5,
+            0.5,
+            "no run kept snapshots\n(offline.snapshot_every)",
+            ha="center",
+            va="center",
+            transform=axes[1].transAxes,
+        )
     axes[2].set(xlabel="imagination step", ylabel="R^2 (mean over components)", title="imagination on unseen tasks")
     for ax in axes[1:]:
         ax.grid(alpha=0.3)
