@@ -163,6 +163,25 @@ def test_resume_continues_and_refuses_another_config(run_dir, tmp_path):
         train(cfg, run_dir)
 
 
+def test_a_run_stopped_before_its_final_evaluation_resumes_into_that_evaluation_only(run_dir, tmp_path):
+    run_dir = shutil.copytree(run_dir, tmp_path / "stopped")
+    before = json.loads((run_dir / "eval" / "test.json").read_text())
+    checkpoint = (run_dir / "checkpoint.pt").read_bytes()
+    (run_dir / "eval" / "test.json").unlink()  # as if killed during the final evaluation
+    args = ["train", "--split", "wm3c", "--preset", "tiny", "--steps", "160", "--out", str(run_dir), "--resume"]
+    args += [a for s in TINY for a in ("--set", s)]
+    assert cli.main(args) == 0
+    after = json.loads((run_dir / "eval" / "test.json").read_text())
+    assert after["episodes"] == before["episodes"]  # the same policy on the same episodes: the same results
+    assert (run_dir / "checkpoint.pt").read_bytes() == checkpoint  # no training step was taken
+    # with its final evaluation in place, the run is finished: resuming it again says so
+    from agents.mtsac.train import train
+
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", [*TINY, "steps=160", "split=wm3c"])
+    with pytest.raises(ValueError, match=r"already at step 160 >= --steps 160 and has its final evaluation"):
+        train(cfg, run_dir, resume=True)
+
+
 def _state(policy) -> dict[str, th.Tensor]:
     return {k: v.clone() for k, v in policy.state_dict().items()}
 

@@ -150,7 +150,8 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
 
     Each periodic evaluation's report goes to ``evals/stepNNNNNNNNN-train.json``; the run ends with a
     checkpoint, the final evaluation reports on the train and test tasks (``eval/train.json|md``,
-    ``eval/test.json|md``) and learning curves (``plots/``).
+    ``eval/test.json|md``) and learning curves (``plots/``). Resuming a run that reached ``steps``
+    but was stopped before its final evaluation was written runs that evaluation only.
     """
     if cfg.torch_threads > 0:
         th.set_num_threads(cfg.torch_threads)
@@ -159,10 +160,16 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
     cfg_dict = config_to_dict(cfg)
     run = RunDir.create(out, agent=AGENT, config=cfg_dict, resume=resume, ignore_keys=RESUMABLE_KEYS)
     payload = None
+    trained = False  # a run killed after its last checkpoint, before its final evaluation was written
     if resume:
         payload = load_checkpoint(run.checkpoint_path, agent=AGENT, config=cfg_dict, ignore_keys=RESUMABLE_KEYS)
         if payload["step"] >= cfg.steps:
-            raise ValueError(f"{str(run.path)!r} is already at step {payload['step']} >= --steps {cfg.steps}")
+            if all((run.path / "eval" / f"{phase}.json").exists() for phase in ("train", "test")):
+                raise ValueError(
+                    f"{str(run.path)!r} is already at step {payload['step']} >= --steps {cfg.steps} and has its final "
+                    "evaluation (eval/train.json, eval/test.json); give a larger --steps to train it further"
+                )
+            trained = True  # only the final evaluation is left to do
     env = make_train_env(tasks, cfg.size, cfg.action_repeat, cfg.vectorization_mode, cfg.obs_mode)
     model = build_model(cfg, env, n_temperatures=len(tasks) if cfg.per_task_temperature else 1)
     if payload is not None:
@@ -170,14 +177,15 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
     metrics = MetricLogger(run, resume_step=payload["step"] if payload else None)
     callback = _RunCallback(cfg, run, metrics, tasks, cfg.steps)
     try:
-        model.learn(
-            total_timesteps=cfg.steps - model.num_timesteps,
-            callback=callback,
-            reset_num_timesteps=payload is None,
-            log_interval=None,
-        )
-        callback.log_row()
-        save(model, cfg, run, tasks)
+        if not trained:
+            model.learn(
+                total_timesteps=cfg.steps - model.num_timesteps,
+                callback=callback,
+                reset_num_timesteps=payload is None,
+                log_interval=None,
+            )
+            callback.log_row()
+            save(model, cfg, run, tasks)
         final = {}
         for phase, names in (("train", tasks), ("test", test_tasks)):
             report = evaluate_policy_model(model, cfg, names, phase, cfg.final_eval_episodes, progress=True)
