@@ -160,8 +160,14 @@ def fit(
 
     metrics: dict[str, float] = {}
     start = int(model.step)
+
+    def snapshot(step: int) -> None:  # the weights alone, for scoring the model as it was at this step
+        save_checkpoint(
+            snapshot_path(run.path, step), agent=AGENT, config=config, step=step, modules={"world_model": model}
+        )
+
     if cfg.offline.snapshot_every and start == 0:  # the curve starts at the untrained model
-        save_checkpoint(snapshot_path(run.path, 0), agent=AGENT, config=config, step=0, modules={"world_model": model})
+        snapshot(0)
     bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
     try:
         while int(model.step) < cfg.run.steps:
@@ -177,9 +183,7 @@ def fit(
             if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
                 checkpoint()
             if cfg.offline.snapshot_every and step % cfg.offline.snapshot_every == 0:
-                save_checkpoint(  # the weights alone, for scoring the model as it was at this step
-                    snapshot_path(run.path, step), agent=AGENT, config=config, step=step, modules={"world_model": model}
-                )
+                snapshot(step)
         if int(model.step) == start:  # nothing to do (already trained): still leave a checkpoint
             checkpoint()
     finally:
