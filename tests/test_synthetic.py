@@ -171,9 +171,20 @@ def test_with_bound_actions_the_best_constant_action_depends_on_the_task():
     def best_constant_actions(binding):
         env_kwargs = {"process_seed": 5, "process_config": {"action_strength": 2.0, "action_binding": binding}}
         returns = [
-            [v["mean_return"] for v in compenv.evaluate(
-                lambda obs, info, a=a: a, "synthetic", phase="all", episodes=2, seed=1000, progress=False, **env_kwargs
-            ).per_task().values()]
+            [
+                v["mean_return"]
+                for v in compenv.evaluate(
+                    lambda obs, info, a=a: a,
+                    "synthetic",
+                    phase="all",
+                    episodes=2,
+                    seed=1000,
+                    progress=False,
+                    **env_kwargs,
+                )
+                .per_task()
+                .values()
+            ]
             for a in range(3)
         ]
         return np.bincount(np.argmax(returns, axis=0), minlength=3)

@@ -14,11 +14,15 @@ import pytest
 import torch
 
 import compenv
+from agents.common import ConfigError
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
 from agents.wm3c.config import load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
+from agents.wm3c.world_model import State
+
+FIELDS = ("deter", "stoch", "logits")
 
 TINY = ["encoder=mlp", "eval_every=0", "log_every=50", "checkpoint_every=100"]
 TWO = "synth-000,synth-111"
@@ -141,6 +145,75 @@ def test_imagination_and_acting_shapes_discrete_and_continuous():
     policy = PolicyState(model, behavior, n)
     act = policy.act(np.zeros((n, 39), np.float32), np.zeros(n, int), np.zeros((n, 2), int))
     assert act.shape == (n, 4) and np.abs(act).max() <= 1.0
+
+
+def _behaviour_batch(model, b=3, t=4, seed=0):
+    """Posterior-like start states ``(b, t, ...)`` and the batch fields a behaviour update reads."""
+    gen = torch.Generator().manual_seed(seed)
+    state = model.initial(b * t)
+    state.deter.copy_(torch.randn(state.deter.shape, generator=gen))
+    idx = torch.randint(state.stoch.shape[-1], state.stoch.shape[:-1], generator=gen)
+    state.stoch.copy_(torch.nn.functional.one_hot(idx, state.stoch.shape[-1]).float())
+    post = State(*(getattr(state, f).reshape(b, t, *getattr(state, f).shape[1:]) for f in FIELDS))
+    batch = {
+        "task": torch.tensor([0, 0, 0][:b]),
+        "tokens": torch.zeros(b, 2, dtype=torch.long),
+        "cont": torch.ones(b, t),
+    }
+    return post, batch
+
+
+def test_dynamics_actor_gradient_is_the_imagined_return_backpropagated_and_nothing_else_moves():
+    overrides = ["actor_grad=dynamics", "actor_entropy=0", "imag_starts=0"]
+    cfg, model, behavior = _parts(overrides, n_tasks=1, task="button-press", obs_mode="state")
+    post, batch = _behaviour_batch(model)
+    with torch.no_grad():  # the heads' output layers start at zero: give the return a slope
+        for p in [*model.reward_head.parameters(), *behavior.critic.parameters()]:
+            p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    opts = behavior.make_optimizers()
+    frozen = {k: v.clone() for k, v in model.state_dict().items()}
+    actor0 = [p.detach().clone() for p in behavior.actor.parameters()]
+    # the reference gradient, from the model's own steps: imagine with reparameterized actions
+    # under the same random numbers, then d(-mean(weight * R) / scale) / d(actor)
+    flat = State(*(getattr(post, f).flatten(0, 1) for f in FIELDS))
+    task, tokens = batch["task"].repeat_interleave(4), batch["tokens"].repeat_interleave(4, 0)
+    torch.manual_seed(7)
+    ctx, z = model.context(tokens, 12), model.task_vector(task, tokens)
+    state, feats, conts = flat, [], []
+    for step in range(cfg.behavior.horizon + 1):
+        heads, _ = model.features(state, task, tokens, heads=("reward", "cont"), z=z, penalties=False)
+        feats.append(heads["reward"])
+        conts.append(heads["cont"])
+        if step < cfg.behavior.horizon:
+            action = behavior.actor.dist(feats[-1]).rsample().clamp(-1, 1)
+            state = model.img_step(state, action, ctx)
+    feat = torch.stack(feats)
+    reward = model.reward_head.mean(model.reward_head(feat))
+    cont = torch.sigmoid(model.cont_head(torch.stack(conts))).detach()
+    cont[0] = 1.0
+    value = behavior.critic.mean(behavior.critic(feat))
+    ret = lambda_returns(reward, value, cont, cfg.behavior.discount, cfg.behavior.return_lambda)
+    weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]]), 0)
+    scale = float(torch.quantile(ret.detach().flatten(), torch.tensor([0.05, 0.95])).diff().clamp(min=1.0))
+    expected = torch.autograd.grad(-(weight * ret).mean() / scale, list(behavior.actor.parameters()))
+    assert sum(float(g.abs().sum()) for g in expected) > 0  # the return depends on the actions
+    torch.manual_seed(7)
+    behavior.update(model, post, batch, opts)
+    got = [p.grad for p in behavior.actor.parameters()]
+    for e, g in zip(expected, got, strict=True):
+        torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
+    assert all(p.grad is None for p in model.parameters())  # the world model is not pushed by the actor
+    assert all(torch.equal(frozen[k], v) for k, v in model.state_dict().items())
+    assert any(not torch.equal(a, p) for a, p in zip(actor0, behavior.actor.parameters(), strict=True))
+
+
+def test_reinforce_actor_gradient_does_not_reach_through_the_model_and_dynamics_needs_box_actions():
+    cfg, model, behavior = _parts(["actor_entropy=0"], n_tasks=1, task="button-press", obs_mode="state")
+    post, batch = _behaviour_batch(model)
+    behavior.update(model, post, batch, behavior.make_optimizers())
+    assert all(p.grad is None for p in model.parameters())
+    with pytest.raises(ConfigError, match="actor_grad='dynamics' needs continuous"):
+        _parts(["actor_grad=dynamics"])  # CompSynth: Discrete(3)
 
 
 def test_actor_and_critic_read_only_the_reward_masked_deterministic_units():

@@ -50,6 +50,7 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         "mine_max_input": "features",
         "snapshot_every": 0,
         "process_config": {},
+        "actor_grad": "reinforce",
     }
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)

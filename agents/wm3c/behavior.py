@@ -6,14 +6,18 @@ embedding ``z``, i.e. the reward head's input (:meth:`WorldModel.features`); wit
 is the full state. One behaviour update (:meth:`Behavior.update`):
 
 1. start from every replayed posterior state of the world model's batch (detached);
-2. imagine ``horizon`` steps with the actor sampling actions and the prior transition, without
-   gradients (the actor is trained with REINFORCE, as DreamerV3 does for discrete and continuous
-   actions alike, so nothing backpropagates through the world model);
+2. imagine ``horizon`` steps with the actor sampling actions and the prior transition. With
+   ``actor_grad: reinforce`` (the default; DreamerV3's published recipe for discrete and
+   continuous actions alike) this runs without gradients; with ``actor_grad: dynamics`` (the
+   original DreamerV3 code's choice for continuous actions, and Dreamer v1/v2's) the actions are
+   reparameterized samples and the actor's gradient flows back through the world model's
+   transition, reward head and the critic (the world model and critic are not changed by it);
 3. rewards and continuation flags from the world model's heads, values from the critic, and
    lambda-returns (:func:`lambda_returns`) weighted by the cumulative discounted continuation;
 4. critic: two-hot symexp cross-entropy towards the returns, plus a regularizer towards the slow
-   (EMA) critic's predictions; actor: ``-log pi(a) * sg((R - v) / max(1, S))`` minus the entropy
-   bonus, with ``S`` the EMA of the 95th minus the 5th return percentile.
+   (EMA) critic's predictions; actor: ``-log pi(a) * sg((R - v) / max(1, S))`` (``reinforce``) or
+   ``-R / sg(max(1, S))`` (``dynamics``) minus the entropy bonus, with ``S`` the EMA of the 95th
+   minus the 5th return percentile.
 
 The actor is a bounded normal for ``Box`` actions (mean ``tanh``, std in ``[min_std, max_std]``;
 actions are clipped to [-1, 1] when acting) and a categorical with 1% unimix for ``Discrete``.
@@ -28,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import ConfigError, WM3CConfig
 from agents.wm3c.networks import TwoHotHead, mlp
 from agents.wm3c.world_model import State, WorldModel
 
@@ -125,6 +129,11 @@ class Behavior(nn.Module):
         self.feat_dim = model.groups * model.deter_dim + model.groups * model.stoch_dim * cfg.model.classes
         if cfg.use_task_embedding:
             self.feat_dim += cfg.model.task_dim
+        if discrete and cfg.behavior.actor_grad == "dynamics":
+            raise ConfigError(
+                "behavior.actor_grad='dynamics' needs continuous (Box) actions; this action space is "
+                "Discrete: use actor_grad='reinforce'"
+            )
         self.actor = Actor(self.feat_dim, model.action_dim, discrete, cfg)
         self.critic = TwoHotHead(
             self.feat_dim, cfg.behavior.actor_units, cfg.behavior.actor_layers, cfg.model.reward_bins
@@ -145,10 +154,16 @@ class Behavior(nn.Module):
         feats, _ = model.features(state, task, token_ids, heads=("reward",), z=z, penalties=False)
         return feats["reward"]
 
-    @torch.no_grad()
-    def imagine(self, model: WorldModel, start: State, task: torch.Tensor, token_ids: torch.Tensor):
+    def imagine(self, model: WorldModel, start: State, task: torch.Tensor, token_ids: torch.Tensor, grad: bool = False):
         """``horizon`` imagined steps from ``start`` (flat batch): features ``(H+1, N, F)``, actions ``(H, N, ...)``,
-        and the predicted rewards and continuation probabilities ``(H+1, N)`` (index 0 unused)."""
+        and the predicted rewards and continuation probabilities ``(H+1, N)`` (index 0 unused).
+
+        ``grad``: keep the graph, with reparameterized actions, so that the actor's loss can
+        backpropagate through the imagined trajectory (``actor_grad: dynamics``)."""
+        with torch.set_grad_enabled(grad):
+            return self._imagine(model, start, task, token_ids, grad)
+
+    def _imagine(self, model: WorldModel, start: State, task: torch.Tensor, token_ids: torch.Tensor, grad: bool):
         ctx = model.context(token_ids, start.deter.shape[0])
         z = model.task_vector(task, token_ids) if self.cfg.use_task_embedding else None  # fixed along the rollout
         state, feats, conts, actions = start, [], [], []
@@ -158,7 +173,8 @@ class Behavior(nn.Module):
             conts.append(heads["cont"])
             if t == self.cfg.behavior.horizon:
                 break
-            sample = self.actor.dist(feats[-1]).sample()
+            dist = self.actor.dist(feats[-1])
+            sample = dist.rsample() if grad else dist.sample()
             actions.append(sample)
             state = model.img_step(state, self.actor.encode(sample), ctx)
         feat = torch.stack(feats, 0)
@@ -184,32 +200,37 @@ class Behavior(nn.Module):
             pick = torch.randperm(b * t_len, device=task.device)[: cfg.behavior.imag_starts]
             flat = State(flat.deter[pick], flat.stoch[pick], flat.logits[pick])
             task, tokens, cont0 = task[pick], tokens[pick], cont0[pick]
+        dynamics = cfg.behavior.actor_grad == "dynamics"
         was_training = model.training
         model.eval()
-        feats, actions, reward, cont = self.imagine(model, flat, task, tokens)
+        feats, actions, reward, cont = self.imagine(model, flat, task, tokens, grad=dynamics)
         model.train(was_training)
         # the start state is real: its continuation is the replayed one
-        cont = torch.cat([cont0.unsqueeze(0), cont[1:]], 0)
+        cont = torch.cat([cont0.unsqueeze(0), cont[1:].detach()], 0)
+        with torch.set_grad_enabled(dynamics):  # the returns carry the actor's gradient only with dynamics
+            value_g = self.critic.mean(self.critic(feats))
+            ret_g = lambda_returns(reward, value_g, cont, cfg.behavior.discount, cfg.behavior.return_lambda)
         with torch.no_grad():
-            value = self.critic.mean(self.critic(feats))
+            value, ret = value_g.detach(), ret_g.detach()
             slow = self.slow_critic.mean(self.slow_critic(feats))
-            ret = lambda_returns(reward, value, cont, cfg.behavior.discount, cfg.behavior.return_lambda)
             weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]], 0), 0)
             scale = self.returns.update(ret)
             adv = (ret - value[:-1]) / scale
-        # critic: returns and the slow critic's predictions as two-hot targets
-        logits = self.critic(feats[:-1])
+        # critic: returns and the slow critic's predictions as two-hot targets, on detached states
+        logits = self.critic(feats[:-1].detach())
         critic_loss = self.critic.loss(logits, ret) + cfg.behavior.critic_slow_reg * self.critic.loss(logits, slow[:-1])
         critic_loss = (critic_loss * weight).mean()
-        # actor: REINFORCE with normalized advantages and an entropy bonus
-        dist = self.actor.dist(feats[:-1])
+        # actor: REINFORCE with normalized advantages, or the normalized return backpropagated through
+        # the imagined dynamics; plus an entropy bonus
+        dist = self.actor.dist(feats[:-1].detach())
         entropy = dist.entropy()
-        actor_loss = (-(dist.log_prob(actions) * adv + cfg.behavior.actor_entropy * entropy) * weight).mean()
+        objective = ret_g / scale if dynamics else dist.log_prob(actions.detach()) * adv
+        actor_loss = (-(objective + cfg.behavior.actor_entropy * entropy) * weight).mean()
         metrics: dict[str, Any] = {}
         for name, loss, module in (("actor", actor_loss, self.actor), ("critic", critic_loss, self.critic)):
             opt = optimizers[name]
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.backward(inputs=list(module.parameters()))  # nothing else (world model, critic) accumulates
             metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), cfg.optim.grad_clip))
             opt.step()
         with torch.no_grad():  # the slow critic follows the critic

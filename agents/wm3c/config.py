@@ -230,6 +230,9 @@ class BehaviorConfig:
     return_norm_decay: float = 0.99  # EMA decay of the 5th and 95th return percentiles
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
+    # how the actor's gradient is estimated: "reinforce" (score function, DreamerV3's published
+    # recipe) or "dynamics" (backpropagation through the imagined trajectory; continuous actions only)
+    actor_grad: Literal["reinforce", "dynamics"] = "reinforce"
 
     def __post_init__(self) -> None:
         require_at_least(self, 1, ("actor_layers", "actor_units", "horizon"), prefix="behavior.")
@@ -393,7 +396,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
     eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
-    mine_max_input snapshot_every process_config
+    mine_max_input snapshot_every process_config actor_grad
     """.split()
 )
 
@@ -401,7 +404,12 @@ FLAT_KEYS: tuple[str, ...] = tuple(
 #: keys added since that change what is learned, each with the value that reproduces the behaviour
 #: before it existed (its dataclass default, so a config of an older run, which lacks the key, loads
 #: with it): the agent's stamp lists such a key only at another value, so older runs stamp as they did
-LEGACY_VALUES: dict[str, Any] = {"gate_init": 1.0, "gate_lr": None, "mine_max_input": "features"}
+LEGACY_VALUES: dict[str, Any] = {
+    "gate_init": 1.0,
+    "gate_lr": None,
+    "mine_max_input": "features",
+    "actor_grad": "reinforce",
+}
 
 
 def _suggest(key: str, candidates: list[str]) -> str:
