@@ -28,6 +28,18 @@ def run_dir(tmp_path_factory):
     return out
 
 
+def test_wm3c_plot_reads_an_mtsac_run_from_its_evaluation_reports(run_dir, tmp_path):
+    from agents.wm3c.curves import load_curves, plot_runs
+
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    evals = {r["step"]: r["eval/train_success"] for r in rows if "eval/train_success" in r}
+    curves = load_curves([str(run_dir)], "success")
+    assert list(curves) == ["mtsac"] and evals
+    assert curves["mtsac"]["train"] == {s: [pytest.approx(v)] for s, v in evals.items()}
+    written = plot_runs([f"sac={run_dir}"], tmp_path / "c.png")  # auto: success on Meta-World
+    assert [p.name for p in written] == ["c.png", "c-tasks.png"]
+
+
 def test_presets_load_and_reject_unknown_keys():
     for preset in PRESETS:
         cfg = load_config(MTSACConfig, PRESETS_FILE, preset)

@@ -286,7 +286,7 @@ def test_plot_draws_the_evaluated_returns_of_runs_grouped_by_label(tiny_run, tmp
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     evals = {r["step"]: r["eval/train_return"] for r in rows if "eval/train_return" in r}
     curves = load_curves([f"a={tiny_run}", f"a={tiny_run}"], "return")
-    assert {s: v for s, v in curves["a"]["train"].items()} == {s: [v, v] for s, v in evals.items()}
+    assert curves["a"]["train"] == {s: [pytest.approx(v)] * 2 for s, v in evals.items()}  # from evals/*.json
     assert set(curves["a"]) >= {"train", "test", "task/synth-000"}
     written = plot_runs([str(tiny_run)], tmp_path / "c.png")  # auto: return on CompSynth
     assert [p.name for p in written] == ["c.png", "c-tasks.png"]

@@ -8,8 +8,8 @@ is the full state. One behaviour update (:meth:`Behavior.update`):
 1. start from every replayed posterior state of the world model's batch (detached);
 2. imagine ``horizon`` steps with the actor sampling actions and the prior transition. With
    ``actor_grad: reinforce`` (the default; DreamerV3's published recipe for discrete and
-   continuous actions alike) this runs without gradients; with ``actor_grad: dynamics`` (the
-   original DreamerV3 code's choice for continuous actions, and Dreamer v1/v2's) the actions are
+   continuous actions alike) this runs without gradients; with ``actor_grad: dynamics`` (Dreamer
+   v1's, and the default of the NM512/dreamerv3-torch port for DMC) the actions are
    reparameterized samples and the actor's gradient flows back through the world model's
    transition, reward head and the critic (the world model and critic are not changed by it);
 3. rewards and continuation flags from the world model's heads, values from the critic, and

@@ -94,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
         p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p = sub.add_parser("plot", help="learning curves of `wm3c train` runs (train and test, per task)")
+    p = sub.add_parser(
+        "plot", help="learning curves of training runs (`wm3c train`, `mtsac train`; train and test, per task)"
+    )
     p.add_argument("runs", nargs="+", help="run folders; LABEL=RUN groups runs under a label (seeds of one agent)")
     p.add_argument("--out", required=True, help="PNG path (a per-task figure is written beside it)")
     p.add_argument(

@@ -1,4 +1,5 @@
-"""Learning curves of ``wm3c train`` runs: mean success (or return) on train and test tasks, per task.
+"""Learning curves of training runs (``wm3c train``, ``mtsac train``): mean success (or return) on
+train and test tasks, per task, from the runs' periodic evaluation reports.
 
 Runs are grouped by label (``LABEL=RUN``; without a label, the run's variant from its config, e.g.
 ``wm3c`` or ``dreamerv3``); a group's curve is the mean over its runs at each evaluated step with a
@@ -15,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-import compenv
 from agents.common import RunDir
 from agents.wm3c.config import wm3c_config_from_dict
 from compenv.io import pyplot, write_png
@@ -27,29 +27,46 @@ def _label(spec: str) -> tuple[str, Path]:
     label, sep, path = spec.partition("=")
     if sep and not Path(spec).exists():
         return label, Path(path)
-    run = RunDir.open(spec, agent="wm3c")
-    return wm3c_config_from_dict(run.config()).variant, Path(spec)
+    run = RunDir.open(spec)
+    if run.info().get("agent") == "wm3c":
+        return wm3c_config_from_dict(run.config()).variant, Path(spec)
+    return str(run.info().get("agent")), Path(spec)
+
+
+def _evaluations(path: Path) -> list[tuple[int, str, dict]]:
+    """``(env steps, phase, report)`` of every periodic evaluation report under ``path/evals``."""
+    out = []
+    for file in sorted((path / "evals").glob("step*-*.json")):
+        step, _, phase = file.stem[4:].partition("-")
+        if step.isdigit() and phase in ("train", "test"):
+            out.append((int(step), phase, json.loads(file.read_text())))
+    return out
 
 
 def load_curves(specs: list[str], metric: str) -> dict[str, dict[str, dict[int, list[float]]]]:
-    """``{label: {key: {step: [value per run]}}}`` for keys ``train``, ``test`` and ``task/NAME``."""
+    """``{label: {key: {step: [value per run]}}}`` for keys ``train``, ``test`` and ``task/NAME``.
+
+    Read from the runs' periodic evaluation reports (``evals/stepN-{train,test}.json``, written by
+    ``compenv.evaluate``), so that runs of any agent of the project (``wm3c``, ``mtsac``) overlay: a
+    phase's value is the mean over its tasks of the per-task success rate or mean return."""
+    field = {"success": "success", "return": "mean_return"}[metric]
     out: dict[str, dict[str, dict[int, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for spec in specs:
         label, path = _label(spec)
-        rows = RunDir.open(path, agent="wm3c").metrics()
+        RunDir.open(path)
         found = False
-        for row in rows:
-            for phase in ("train", "test"):
-                value = row.get(f"eval/{phase}_{metric}")
-                if value is not None:
-                    out[label][phase][row["step"]].append(value)
-                    found = True
-            for key, value in row.items():
-                if key.startswith("eval_task/") and key.endswith(f"/{metric}") and value is not None:
-                    out[label]["task/" + key.split("/")[1]][row["step"]].append(value)
+        for step, phase, report in _evaluations(path):
+            per_task = {t: v.get(field) for t, v in report["summary"]["per_task"].items()}
+            if not per_task or any(v is None for v in per_task.values()):
+                continue
+            out[label][phase][step].append(float(np.mean(list(per_task.values()))))
+            for task, value in per_task.items():
+                out[label]["task/" + task][step].append(float(value))
+            found = True
         if not found:
             raise ValueError(
-                f"run {str(path)!r} has no evaluations of {metric!r} (was it trained with eval_every > 0?)"
+                f"run {str(path)!r} has no evaluation reports with {metric!r} under evals/ "
+                "(was it trained with eval_every > 0?)"
             )
     return out
 
@@ -59,8 +76,12 @@ def _metric(specs: list[str], metric: str) -> str:
     if metric != "auto":
         return metric
     _, path = _label(specs[0])
-    meta = json.loads((path / "train.json").read_text())
-    return "return" if compenv.load_split(meta["split"]).family == "synthetic" else "success"
+    reports = _evaluations(path)
+    if not reports:
+        raise ValueError(
+            f"run {str(path)!r} has no evaluation reports under evals/ (was it trained with eval_every > 0?)"
+        )
+    return "return" if reports[0][2]["split"]["family"] == "synthetic" else "success"
 
 
 def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") -> list[Path]:
