@@ -212,3 +212,18 @@ def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
     assert int(resumed.step) == 20
     for (name, a), (_, b) in zip(straight.state_dict().items(), resumed.state_dict().items(), strict=True):
         assert torch.equal(a, b), name  # resumed from the flat checkpoint as if never stopped
+
+
+def test_a_run_saved_before_a_key_existed_resumes_at_that_keys_legacy_value():
+    from agents.common import config_to_dict
+    from agents.wm3c.config import config_mismatch
+
+    saved = config_to_dict(load_wm3c_config("tiny"))
+    del saved["behavior"]["actor_grad"], saved["mine"]["mine_max_input"]  # as written before these keys
+    kept = {name: dict(values) for name, values in saved.items()}
+    assert config_mismatch(config_to_dict(load_wm3c_config("tiny")), saved) == []
+    assert saved == kept  # the saved config is not filled in place
+    now = config_to_dict(
+        load_wm3c_config("tiny", ["actor_grad=dynamics", "mine_max_input=stoch", "mine_features=state"])
+    )
+    assert config_mismatch(now, saved) == ["behavior.actor_grad", "mine.mine_features", "mine.mine_max_input"]

@@ -485,8 +485,12 @@ def wm3c_config_from_dict(data: Mapping[str, Any]) -> WM3CConfig:
 
 def config_mismatch(expected: Mapping[str, Any], saved: Mapping[str, Any], ignore_keys=()) -> list[str]:
     """Dotted keys whose values differ between config dict ``expected`` and a ``saved`` one (flat or by
-    sections), except ``ignore_keys`` (dotted)."""
-    return [k for k in config_diff(dict(expected), nest_keys(saved)) if k not in ignore_keys]
+    sections), except ``ignore_keys`` (dotted). A key of :data:`LEGACY_VALUES` that ``saved`` lacks
+    (a run from before the key existed) counts at its legacy value, the behaviour that run had."""
+    saved = {name: dict(values) for name, values in nest_keys(saved).items()}  # the caller's dict stays as it was
+    for key, value in LEGACY_VALUES.items():
+        saved.setdefault(_SECTION_OF[key], {}).setdefault(key, value)
+    return [k for k in config_diff(dict(expected), saved) if k not in ignore_keys]
 
 
 def load_wm3c_config(preset: str = "tiny", overrides=None) -> WM3CConfig:
