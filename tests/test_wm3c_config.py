@@ -227,3 +227,17 @@ def test_a_run_saved_before_a_key_existed_resumes_at_that_keys_legacy_value():
         load_wm3c_config("tiny", ["actor_grad=dynamics", "mine_max_input=stoch", "mine_features=state"])
     )
     assert config_mismatch(now, saved) == ["behavior.actor_grad", "mine.mine_features", "mine.mine_max_input"]
+
+
+def test_a_run_folder_written_before_a_key_existed_resumes_and_a_changed_key_is_refused(tmp_path):
+    from agents.common import RunDir, RunDirError, config_to_dict
+    from agents.wm3c.fit import create_run
+
+    cfg = load_wm3c_config("tiny")
+    old = config_to_dict(cfg)
+    del old["behavior"]["actor_grad"]  # the run's config.yaml, as written before the key existed
+    RunDir.create(tmp_path / "run", agent="wm3c", config=old)
+    with pytest.raises(RunDirError, match="actor_grad"):
+        create_run(tmp_path / "run", load_wm3c_config("tiny", ["actor_grad=dynamics"]), True, ())
+    run = create_run(tmp_path / "run", cfg, True, ())
+    assert run.config()["behavior"]["actor_grad"] == "reinforce"  # rewritten at the behaviour it had

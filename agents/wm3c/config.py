@@ -48,6 +48,7 @@ __all__ = [
     "load_wm3c_config",
     "nest_keys",
     "wm3c_config_from_dict",
+    "with_legacy_keys",
 ]
 
 
@@ -487,10 +488,16 @@ def config_mismatch(expected: Mapping[str, Any], saved: Mapping[str, Any], ignor
     """Dotted keys whose values differ between config dict ``expected`` and a ``saved`` one (flat or by
     sections), except ``ignore_keys`` (dotted). A key of :data:`LEGACY_VALUES` that ``saved`` lacks
     (a run from before the key existed) counts at its legacy value, the behaviour that run had."""
-    saved = {name: dict(values) for name, values in nest_keys(saved).items()}  # the caller's dict stays as it was
+    return [k for k in config_diff(dict(expected), with_legacy_keys(saved)) if k not in ignore_keys]
+
+
+def with_legacy_keys(saved: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """A saved config (flat or by sections) by sections, with each key of :data:`LEGACY_VALUES` that
+    it lacks at its legacy value (a new dict: ``saved`` stays as it was)."""
+    nested = {name: dict(values) for name, values in nest_keys(saved).items()}
     for key, value in LEGACY_VALUES.items():
-        saved.setdefault(_SECTION_OF[key], {}).setdefault(key, value)
-    return [k for k in config_diff(dict(expected), saved) if k not in ignore_keys]
+        nested.setdefault(_SECTION_OF[key], {}).setdefault(key, value)
+    return nested
 
 
 def load_wm3c_config(preset: str = "tiny", overrides=None) -> WM3CConfig:

@@ -27,7 +27,7 @@ from agents.common import (
     resume_mismatch,
     save_checkpoint,
 )
-from agents.wm3c.config import SECTIONS, WM3CConfig, config_mismatch, nest_keys
+from agents.wm3c.config import WM3CConfig, config_mismatch, nest_keys, with_legacy_keys
 from agents.wm3c.world_model import WorldModel
 from compenv.io import atomic_write_text
 
@@ -51,15 +51,17 @@ __all__ = [
 
 def create_run(out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tuple[str, ...]) -> RunDir:
     """:meth:`RunDir.create` for ``cfg``. A run folder written before the config had sections (a flat
-    ``config.yaml``) resumes too: its config is compared by sections, and rewritten so when it matches."""
+    ``config.yaml``) or before a key of :data:`LEGACY_VALUES` existed resumes too: its config is
+    compared by sections with such keys at their legacy values, and rewritten so when it matches."""
     run = RunDir(out)
     if resume and run.info_path.exists() and run.config_path.exists():
         saved = run.config()
-        if not set(saved) <= set(SECTIONS):  # the flat layout
+        nested = with_legacy_keys(saved)
+        if nested != saved:  # the flat layout, or keys added since the run was written
             mismatched = config_mismatch(config_to_dict(cfg), saved, ignore_keys)
             if mismatched:
                 raise resume_mismatch(run.path, mismatched, nest_keys(saved), config_to_dict(cfg))
-            atomic_write_text(run.config_path, yaml.safe_dump(nest_keys(saved), sort_keys=False))
+            atomic_write_text(run.config_path, yaml.safe_dump(nested, sort_keys=False))
     return RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys)
 
 
