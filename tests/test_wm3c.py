@@ -489,6 +489,9 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
         r["curve"] = {"steps": [0, 5], "diagonal_mean": diag, "off_diagonal_mean": [0.0, 0.1]}
         (path / "identification.json").write_text(json.dumps(r))
     paths.append(run("e", 2, 0.2, log_every=7))  # how often a run logs does not set it apart
+    old = json.loads((paths[1] / "identification.json").read_text())  # a summary that kept its config,
+    old["config"] = {k: v for k, v in load_wm3c_config("synthetic", {"seed": 1}).flat().items() if k != "actor_grad"}
+    (paths[1] / "identification.json").write_text(json.dumps(old))  # from before actor_grad existed
     out = summarize(load_runs(paths))
     assert sorted(out) == ["factorized, gate_init=0.0", "factorized, gate_init=1.0"]
     assert out["factorized, gate_init=0.0"]["seeds"] == [0, 1, 2]

@@ -30,7 +30,7 @@ def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
     """The ``identification.json`` summary of each run folder (a clear error for a folder without one),
     with the run's flat ``config`` (read from its ``config.yaml`` for runs from before the summary kept it;
     keys added since take the values that reproduce those runs)."""
-    from agents.wm3c.config import wm3c_config_from_dict
+    from agents.wm3c.config import LEGACY_VALUES, wm3c_config_from_dict
 
     out = []
     for path in paths:
@@ -41,6 +41,8 @@ def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
         config_file = Path(path) / "config.yaml"
         if "config" not in run and config_file.exists():
             run["config"] = wm3c_config_from_dict(yaml.safe_load(config_file.read_text())).flat()
+        if "config" in run:  # a summary written before a key existed: the run had its legacy value
+            run["config"] = {**LEGACY_VALUES, **run["config"]}
         out.append(run)
     return out
 
