@@ -20,6 +20,8 @@ the MLP encoder, ``pixels`` 64x64x3 uint8 frames with the CNN) and a replay of r
   wm3c-nomi  the same without the MI estimators (for attribution)
   dreamerv3  factorized=false, masks=false, mutual_information=false: one latent of the same
              total size, no tokens or task embedding, the full state to the actor and critic
+  wm3c-blockdiag  wm3c with every grouped layer as one block-diagonal matmul (the layout before
+             ``networks.BATCHED_MIN``), so that the layout's gain is measured in the same run
 The variants' updates are interleaved (wm3c, wm3c-nomi, dreamerv3, wm3c, ...) so that a change in
 the machine's load hits all alike; min and median seconds per update are reported. Target: wm3c
 at most 1.2x dreamerv3's time per update.
@@ -32,18 +34,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
 import time
 from types import SimpleNamespace
+from unittest import mock
 
 import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from agents.wm3c import WorldModel, load_wm3c_config
+from agents.wm3c import WorldModel, load_wm3c_config, networks
 from agents.wm3c.loop import OnlineLoop, build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
 
@@ -100,7 +104,10 @@ AGENT_VARIANTS = {
     "wm3c": {},
     "wm3c-nomi": {"mutual_information": False},
     "dreamerv3": {"factorized": False, "masks": False, "mutual_information": False},
+    "wm3c-blockdiag": {},
 }
+#: variants that differ only in the grouped layers' layout: networks.BATCHED_MIN during their updates
+LAYOUT_VARIANTS = {"wm3c-blockdiag": math.inf}
 #: Meta-World through CompMW: the wm3c split's 18 train tasks, language components of 20 and 22 tokens
 MW_TASKS, MW_NVEC, MW_ACTION_DIM, MW_STATE_DIM, MW_EPISODE = 18, [20, 22], 4, 39, 251
 
@@ -148,21 +155,23 @@ def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[in
     extra = {"batch_size": batch[0], "batch_length": batch[1]} if batch else {}
     loops = {name: agent_loop(preset, obs, ov, device, extra) for name, ov in AGENT_VARIANTS.items()}
 
-    def one(loop) -> tuple[float, float]:
+    def one(loop, name: str) -> tuple[float, float]:
         if device != "cpu":
             torch.cuda.synchronize()
+        layout = LAYOUT_VARIANTS.get(name, networks.BATCHED_MIN)
         wall, cpu = time.perf_counter(), time.process_time()
-        loop.update()
+        with mock.patch.object(networks, "BATCHED_MIN", layout):
+            loop.update()
         if device != "cpu":
             torch.cuda.synchronize()
         return time.perf_counter() - wall, time.process_time() - cpu
 
-    for loop, _ in loops.values():  # warm-up
-        one(loop)
+    for name, (loop, _) in loops.items():  # warm-up
+        one(loop, name)
     times: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": []} for name in loops}
     for _ in range(repeats):
         for name, (loop, _) in loops.items():
-            wall, cpu = one(loop)
+            wall, cpu = one(loop, name)
             times[name]["wall"].append(wall)
             times[name]["cpu"].append(cpu)
     cfg = loops["wm3c"][0].cfg

@@ -17,7 +17,7 @@ from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
 from agents.wm3c.fit import Sequences, fit
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup
-from agents.wm3c.networks import TwoHotHead, VectorDecoder, VectorEncoder, symlog
+from agents.wm3c.networks import BATCHED_MIN, GroupLinear, TwoHotHead, VectorDecoder, VectorEncoder, symlog
 
 VOCAB = [3, 3, 3]
 
@@ -237,6 +237,29 @@ def test_gate_passes_and_blocks_and_l1_is_switched_by_the_ratio():
     # straight-through: the gate's parameter gets a gradient although the gate is a step function
     out.sum().backward()
     assert mask.b_gate.grad is not None and torch.all(mask.b_gate.grad != 0)
+
+
+@pytest.mark.parametrize("in_dim,out_dim", [(8, 12), (64, 128)])
+def test_grouped_layer_flat_form_is_each_groups_own_map(in_dim, out_dim):
+    # both forms of block(): block-diagonal below BATCHED_MIN weights per group, batched above it
+    torch.manual_seed(0)
+    layer = GroupLinear(3, in_dim, out_dim)
+    bias = torch.randn(3, out_dim)
+    with torch.no_grad():
+        layer.bias.copy_(bias)
+    block = layer.block()
+    assert block.dim() == (3 if in_dim * out_dim >= BATCHED_MIN else 2)
+    x = torch.randn(5, 4, 3 * in_dim)
+    out = layer.flat(x, block)
+    xs = x.reshape(5, 4, 3, in_dim)
+    expected = torch.cat([xs[..., g, :] @ layer.weight[g] + bias[g] for g in range(3)], -1)  # group by group
+    torch.testing.assert_close(out, expected)
+    out.square().sum().backward()
+    grad = layer.weight.grad.clone()
+    layer.weight.grad = None
+    expected_w = layer.weight.detach().clone().requires_grad_()
+    sum((xs[..., g, :] @ expected_w[g] + bias[g]).square().sum() for g in range(3)).backward()
+    torch.testing.assert_close(grad, expected_w.grad)
 
 
 def test_cosine_schedule_hits_its_endpoints():

@@ -24,6 +24,12 @@ def symexp(x: torch.Tensor) -> torch.Tensor:
     return torch.sign(x) * torch.expm1(torch.abs(x))
 
 
+#: per-group weights from which :meth:`GroupLinear.block` keeps the groups apart (a batched matmul)
+#: rather than building the block-diagonal matrix; the crossover measured on this CPU
+#: (benchmarks/README.md, "Grouped layers: block-diagonal or batched")
+BATCHED_MIN = 8192
+
+
 class GroupLinear(nn.Module):
     """``G`` independent linear maps applied at once: ``(..., G, in) -> (..., G, out)``."""
 
@@ -43,16 +49,28 @@ class GroupLinear(nn.Module):
         return out + self.bias if self.bias is not None else out
 
     def block(self) -> torch.Tensor:
-        """The ``G`` maps as one block-diagonal ``(G * in, G * out)`` matrix (for flat inputs).
+        """The ``G`` maps in the form :meth:`flat` applies them to flat inputs, built once per sequence.
 
-        Inside a recurrent loop one dense matmul per step is far cheaper on CPU than a batched
-        one (fewer, larger kernels); build the block once per sequence and reuse it.
+        Inside a recurrent loop the per-step cost is the kernels': small maps (fewer than
+        :data:`BATCHED_MIN` weights per group) run fastest on CPU as one block-diagonal
+        ``(G * in, G * out)`` matmul (one kernel instead of a batched one); larger maps as one
+        batched matmul over the groups (``(G, in, out)`` as is), since the block-diagonal form
+        multiplies the ``G * (G - 1)`` zero blocks too (benchmarks/README.md, "Grouped layers").
         """
-        return torch.block_diag(*self.weight) if self.groups > 1 else self.weight[0]
+        if self.groups == 1:
+            return self.weight[0]
+        if self.in_dim * self.out_dim >= BATCHED_MIN:
+            return self.weight
+        return torch.block_diag(*self.weight)
 
     def flat(self, x: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
-        """``(..., G * in) -> (..., G * out)`` with a :meth:`block` matrix."""
-        out = x @ block
+        """``(..., G * in) -> (..., G * out)`` with the weights of :meth:`block`."""
+        if block.dim() == 3:  # (G, in, out): a batched matmul over the groups
+            lead = x.shape[:-1]
+            grouped = x.reshape(-1, self.groups, self.in_dim).transpose(0, 1)  # (G, N, in)
+            out = torch.bmm(grouped, block).transpose(0, 1).reshape(*lead, self.groups * self.out_dim)
+        else:
+            out = x @ block
         return out + self.bias.reshape(-1) if self.bias is not None else out
 
 

@@ -282,7 +282,8 @@ class WorldModel(nn.Module):
         """Transition: the prior state at ``t`` from ``s_{t-1}`` and ``a_{t-1}`` (and ``e_i`` via ``ctx``)."""
         b, g, d = prev_action.shape[0], self.groups, self.deter_dim
         if "img_own" in ctx:
-            x = self.img_shared(prev_action) + prev.stoch.reshape(b, -1) @ ctx["img_own"] + ctx["img_tok"]
+            own = self.img_own.flat(prev.stoch.reshape(b, -1), ctx["img_own"])
+            x = self.img_shared(prev_action) + own + ctx["img_tok"]
         else:
             x = self.img_shared(torch.cat([prev.stoch.reshape(b, -1), prev_action], -1)) + ctx["img_tok"]
         x = self._norm_silu(self.img_norm, x)  # (B, G, H)
@@ -300,7 +301,7 @@ class WorldModel(nn.Module):
     def obs_step(self, prior: State, embed_proj: torch.Tensor, ctx: dict[str, Any], sample: bool = True) -> State:
         """Representation: the posterior at ``t`` from the prior's ``h_t`` and the projected observation embedding."""
         b, g = embed_proj.shape[0], self.groups
-        x = prior.deter.reshape(b, -1) @ ctx["post_deter"] + embed_proj + ctx["post_tok"]
+        x = self.post_deter.flat(prior.deter.reshape(b, -1), ctx["post_deter"]) + embed_proj + ctx["post_tok"]
         hidden = self._norm_silu(self.post_norm, x)
         logits = self._logits(self.post_out.flat(hidden.reshape(b, -1), ctx["post_out"]).reshape(b, g, -1))
         return State(prior.deter, self._sample(logits, sample), logits)
