@@ -262,6 +262,25 @@ def test_grouped_layer_flat_form_is_each_groups_own_map(in_dim, out_dim):
     torch.testing.assert_close(grad, expected_w.grad)
 
 
+def test_latent_sampler_draws_each_class_at_its_probability_and_passes_gradients_straight_through():
+    probs = torch.tensor([[0.0, 0.5, 0.2, 0.3], [0.05, 0.0, 0.0, 0.95], [1.0, 0.0, 0.0, 0.0]])
+    logits = torch.log(probs.clamp(min=1e-30)).expand(100_000, 3, 4).clone().requires_grad_()
+    torch.manual_seed(0)
+    sample = WorldModel._sample(logits)
+    onehot = sample.detach().round()
+    torch.testing.assert_close(sample.detach(), onehot)  # one-hot values (the straight-through terms cancel)
+    assert torch.all(onehot.sum(-1) == 1)
+    freq = onehot.mean(0)
+    assert torch.all(freq[probs == 0] == 0)  # a class of probability 0 is never drawn
+    torch.testing.assert_close(freq, probs, atol=0.006, rtol=0)  # 4 binomial std at n = 1e5
+    (sample * torch.arange(4.0)).sum().backward()  # straight through: d sample / d probs is the identity
+    p = logits.softmax(-1).detach()
+    expected = p * (torch.arange(4.0) - (p * torch.arange(4.0)).sum(-1, keepdim=True))
+    torch.testing.assert_close(logits.grad, expected)
+    mode = WorldModel._sample(logits[:1], sample=False)
+    assert mode.argmax(-1).tolist() == [[1, 3, 0]]
+
+
 def test_cosine_schedule_hits_its_endpoints():
     assert cosine_schedule(0, 100, 0.0, 0.25) == 0.0
     assert cosine_schedule(100, 100, 0.0, 0.25) == pytest.approx(0.25)

@@ -246,7 +246,11 @@ class WorldModel(nn.Module):
     def _sample(logits: torch.Tensor, sample: bool = True) -> torch.Tensor:
         probs = logits.softmax(-1)
         if sample:
-            index = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1).reshape(probs.shape[:-1])
+            # inverse-CDF sampling: the distribution of torch.multinomial at 7-10x less CPU time for
+            # these many small categoricals (benchmarks/README.md, "Sampling the categorical latents")
+            cdf = probs.detach().cumsum(-1)
+            u = torch.rand((*probs.shape[:-1], 1), device=probs.device, dtype=probs.dtype)
+            index = (cdf <= u).sum(-1).clamp_(max=probs.shape[-1] - 1)  # the first class whose cdf exceeds u
         else:
             index = probs.argmax(-1)
         onehot = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
