@@ -97,6 +97,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         args.agent,
         args.split,
         phase=args.phase,
+        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None,
         episodes=args.episodes,
         seed=args.seed,
         vectorization_mode=args.mode,
@@ -279,6 +280,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))
+    p.add_argument(
+        "--tasks",
+        metavar="A,B",
+        help="only these tasks of the phase, comma-separated (e.g. the tasks a run was trained on)",
+    )
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes (default 0)")
     p.add_argument("--run", help="id of the training run the agent comes from (runs on the same episodes merge)")

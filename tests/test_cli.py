@@ -64,6 +64,19 @@ def test_eval_errors_are_clear(tiny_split, capsys):
     assert "--env expects KEY=VALUE, got 'obs_mode'" in capsys.readouterr().err
 
 
+def test_eval_tasks_restricts_the_phase_and_names_a_task_outside_it(tiny_split, tmp_path, capsys):
+    import json
+
+    out = tmp_path / "one.json"
+    args = ["eval", "--agent", "random", "--split", str(tiny_split), "--phase", "train", "--episodes", "1"]
+    assert main([*args, "--tasks", "window-open", "--env", "obs_mode=state", "--out", str(out)]) == 0
+    assert {e["task"] for e in json.loads(out.read_text())["episodes"]} == {"window-open"}
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main([*args, "--tasks", "window-open,door-open", "--env", "obs_mode=state"])
+    assert "not train tasks of split 'tiny': ['door-open']" in capsys.readouterr().err
+
+
 def test_report_refuses_mixed_splits(tiny_split, tmp_path, capsys):
     import compenv
 
