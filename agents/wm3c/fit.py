@@ -8,6 +8,7 @@ of ``batch_length`` steps at random episodes and offsets; the state is reset at 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,6 +172,8 @@ def fit(
     if cfg.offline.snapshot_every and start == 0:  # the curve starts at the untrained model
         snapshot(0)
     bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
+    # updates per second over each logging window (the first includes start-up and warm-up)
+    window_step, window_time = start, time.perf_counter()
     try:
         while int(model.step) < cfg.run.steps:
             batch = sample_batch(data, cfg.optim.batch_size, cfg.optim.batch_length, rng, cfg.run.device)
@@ -178,8 +181,15 @@ def fit(
             step = int(model.step)
             bar.update(1)
             if step % cfg.run.log_every == 0 or step == cfg.run.steps:
+                now = time.perf_counter()
+                metrics["speed/updates_per_s"] = (step - window_step) / max(now - window_time, 1e-9)
+                window_step, window_time = step, now
                 logger.log(step, metrics)
-                bar.set_postfix(rep=f"{metrics['loss/rep']:.3f}", kl=f"{metrics['loss/kl_dyn']:.2f}")
+                bar.set_postfix(
+                    rep=f"{metrics['loss/rep']:.3f}",
+                    kl=f"{metrics['loss/kl_dyn']:.2f}",
+                    ups=f"{metrics['speed/updates_per_s']:.2f}",
+                )
             if on_eval is not None and cfg.run.eval_every and step % cfg.run.eval_every == 0:
                 logger.log(step, on_eval(step))
             if step % cfg.run.checkpoint_every == 0 or step == cfg.run.steps:
