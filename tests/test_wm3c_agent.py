@@ -487,4 +487,16 @@ def test_intervene_on_a_trained_pixel_run(tmp_path):
     result = intervene(str(out), "button-press", "door-close", str(tmp_path / "grid.png"))
     change = result["mean_abs_pixel_change"]
     assert change["original"] == 0.0 and change["object swapped"] > 0 and change["verb swapped"] > 0
+    assert set(result["gap_left"]) == {"object swapped", "verb swapped"}
     assert (tmp_path / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_gap_left_measures_how_far_a_swap_moved_toward_the_other_task():
+    from agents.wm3c.intervene import gap_left
+
+    rng = np.random.default_rng(0)
+    original = rng.uniform(0, 1, (2, 4, 4, 3))
+    assert gap_left(original, original) == {"column 0": 1.0, "column 1": 1.0}  # nothing moved
+    assert gap_left(original[::-1], original) == {"column 0": 0.0, "column 1": 0.0}  # each drew the other
+    half = np.stack([(original[0] + original[1]) / 2, original[1]])  # column 0 halfway, column 1 unmoved
+    assert gap_left(half, original) == pytest.approx({"column 0": 0.5, "column 1": 1.0})

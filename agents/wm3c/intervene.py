@@ -24,7 +24,7 @@ from agents.wm3c.pretrain import model_for
 from agents.wm3c.world_model import State
 from compenv.io import pyplot, write_png
 
-__all__ = ["intervene"]
+__all__ = ["gap_left", "intervene"]
 
 
 @torch.no_grad()
@@ -107,4 +107,18 @@ def intervene(run_dir: str, task_a: str, task_b: str, out: str | None = None, co
         label: float(np.abs(images[i].astype(float) - images[0].astype(float)).mean())
         for i, (label, _) in enumerate(rows)
     }
-    return {"png": str(path), "mean_abs_pixel_change": swapped}
+    toward = {label: gap_left(images[i], images[0]) for i, (label, _) in enumerate(rows) if i}
+    return {"png": str(path), "mean_abs_pixel_change": swapped, "gap_left": toward}
+
+
+def gap_left(swapped: np.ndarray, original: np.ndarray) -> dict[str, float]:
+    """How far each column's decode after a swap is from the *other* column's original decode, as a
+    fraction of how far its own original decode was (mean absolute pixel difference): 1 when the swap
+    moved nothing, 0 when it drew the other task's picture, between when it moved part of the way.
+    ``swapped`` and ``original``: the two columns' decodes, shape (2, H, W, C)."""
+    swapped, original = swapped.astype(float), original.astype(float)
+    out = {}
+    for j, other in ((0, 1), (1, 0)):
+        base = np.abs(original[j] - original[other]).mean()
+        out[f"column {j}"] = float(np.abs(swapped[j] - original[other]).mean() / base) if base > 0 else float("nan")
+    return out
