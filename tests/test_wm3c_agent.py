@@ -396,6 +396,23 @@ def test_adaptation_trains_only_the_dynamics_part(tiny_run):
     assert adaptation.cfg.sparsity.sparsity_rate == 0.35 and adaptation.cfg.mine.mine_maximize_after == 0
 
 
+def test_an_adaptation_repeats_whatever_the_callers_torch_state(tiny_run):
+    from agents.wm3c.agent import load_agent
+
+    adapted = []
+    for caller_seed in (1, 2):  # the caller's global stream differs; the adaptation must not
+        agent = load_agent(tiny_run)
+        env = compenv.make("synth-012")
+        env.reset(seed=0)
+        torch.manual_seed(caller_seed)
+        caller_state = torch.get_rng_state()
+        agent.adapt("synth-012", env, 120)
+        assert torch.equal(torch.get_rng_state(), caller_state)  # and leaves it as it was
+        adapted.append(agent.model.state_dict())
+    for name, value in adapted[0].items():
+        assert torch.equal(value, adapted[1][name]), name
+
+
 def test_full_adaptation_trains_the_encoder_and_decoders_too(tiny_run):
     from agents.wm3c.agent import load_agent
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 import compenv
+from agents.wm3c.acting import PrivateRNG, stream_seed
 from agents.wm3c.loop import OnlineLoop
 from agents.wm3c.replay import EpisodeReplay
 from agents.wm3c.world_model import WorldModel
@@ -101,6 +102,10 @@ class Adaptation:
         self.model, self.behavior = model, behavior
         self.replay = EpisodeReplay(cfg.run.replay_capacity)
         self.loop: OnlineLoop | None = None
+        # the updates' random stream (latent samples, imagination, MINE's shuffles): its own, seeded from
+        # the first adaptation env's seed, so that an adaptation repeats whatever the caller's torch
+        # global state is, and leaves that state as it was
+        self.rng: PrivateRNG | None = None
         self.env_steps = 0
 
     def run(self, env: gym.Env, steps: int) -> None:
@@ -108,18 +113,21 @@ class Adaptation:
         seed = int(env.unwrapped.np_random.integers(2**31 - 1))
         vec = gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         tokens = np.asarray(self.task.token_ids, dtype=np.int64)[None]
-        if self.loop is None:
-            self.loop = OnlineLoop(
-                self.cfg, self.model, self.behavior, self.replay, vec, [self.row], tokens, seed, prefill=0
-            )
-        else:
-            self.loop.vec = vec
-        self.loop.start(seed)
-        target = self.loop.state.env_steps + steps
-        while self.loop.state.env_steps < target:
-            self.loop.env_step()
-            for _ in range(self.loop.due_updates()):
-                self.loop.update()
+        if self.rng is None:
+            self.rng = PrivateRNG(stream_seed("adapt", self.task.name, seed), self.model.step.device)
+        with self.rng:
+            if self.loop is None:
+                self.loop = OnlineLoop(
+                    self.cfg, self.model, self.behavior, self.replay, vec, [self.row], tokens, seed, prefill=0
+                )
+            else:
+                self.loop.vec = vec
+            self.loop.start(seed)
+            target = self.loop.state.env_steps + steps
+            while self.loop.state.env_steps < target:
+                self.loop.env_step()
+                for _ in range(self.loop.due_updates()):
+                    self.loop.update()
         self.env_steps = self.loop.state.env_steps
 
     def acting_parts(self):

@@ -360,8 +360,8 @@ class WorldModel(nn.Module):
         old = self.task_embedding
         with torch.no_grad():
             start = self.task_vector(torch.tensor([-1], device=old.weight.device), token_ids.reshape(1, -1).long())
-            table = nn.Embedding(old.num_embeddings + 1, old.embedding_dim).to(old.weight.device)
-            table.weight.copy_(torch.cat([old.weight, start], 0))
+            # from the rows themselves: no random init (it would draw from the caller's torch stream)
+            table = nn.Embedding.from_pretrained(torch.cat([old.weight, start], 0), freeze=False)
         self.task_embedding = table
         self.n_tasks += 1
         return self.n_tasks - 1
