@@ -429,7 +429,7 @@ def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp
         assert torch.equal(a, b), name
     steps = [r["step"] for r in run.metrics()]
     assert steps == sorted(steps) and steps[-1] == 20
-    # every logged row says how fast its window ran, the resumed ones too
+    # every logged row says how fast the updates ran, the resumed ones too
     assert all(0 < r["speed/updates_per_s"] < float("inf") for r in run.metrics())
     # a checkpoint from another config is refused, naming the key
     other, cfg_other = _model("tiny", encoder="mlp", steps=20, deter=8)

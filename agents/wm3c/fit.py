@@ -172,8 +172,7 @@ def fit(
     if cfg.offline.snapshot_every and start == 0:  # the curve starts at the untrained model
         snapshot(0)
     bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
-    # updates per second over each logging window (the first includes start-up and warm-up)
-    window_step, window_time = start, time.perf_counter()
+    t0 = time.perf_counter()  # updates per second since this process began, as the online loop logs it
     try:
         while int(model.step) < cfg.run.steps:
             batch = sample_batch(data, cfg.optim.batch_size, cfg.optim.batch_length, rng, cfg.run.device)
@@ -181,9 +180,7 @@ def fit(
             step = int(model.step)
             bar.update(1)
             if step % cfg.run.log_every == 0 or step == cfg.run.steps:
-                now = time.perf_counter()
-                metrics["speed/updates_per_s"] = (step - window_step) / max(now - window_time, 1e-9)
-                window_step, window_time = step, now
+                metrics["speed/updates_per_s"] = (step - start) / max(time.perf_counter() - t0, 1e-9)
                 logger.log(step, metrics)
                 bar.set_postfix(
                     rep=f"{metrics['loss/rep']:.3f}",
