@@ -213,6 +213,7 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     first = next((name for name in summary if name.startswith("factorized")), next(iter(summary)))
     mat = np.asarray(summary[first]["matrix_mean"])
+    n_seeds = len(summary[first]["seeds"])
     names = [f"c{i + 1}" for i in range(mat.shape[0])]
     axes[0].imshow(mat, vmin=0, vmax=1, cmap="viridis")
     for i in range(mat.shape[0]):
@@ -222,7 +223,7 @@ def figure(summary: dict[str, Any], out: str | Path) -> Path:
     axes[0].set(
         xlabel="true component",
         ylabel="estimated block",
-        title=f"block R^2, {first} ({len(summary[first]['seeds'])} seeds)",
+        title=f"block R^2, {first} ({n_seeds} seed{'' if n_seeds == 1 else 's'})",
     )
     drawn = 0
     for name, s in summary.items():
