@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 import yaml
 
+import compenv.io
 from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
 from agents.wm3c import WorldModel, categorical_kl, load_wm3c_config
 from agents.wm3c.fit import Sequences, fit
@@ -437,7 +438,7 @@ def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp
         fit(other, data, cfg_other, run, resume=True, progress=False)
 
 
-def test_identify_on_tiny_sizes_completes(tmp_path):
+def test_identify_on_tiny_sizes_completes(tmp_path, monkeypatch):
     from agents.wm3c.cli import main
 
     out = tmp_path / "ident"
@@ -481,8 +482,16 @@ def test_identify_on_tiny_sizes_completes(tmp_path):
     ):
         assert (out / name).exists(), name
     fig3 = tmp_path / "fig3.png"
+    titles, write_png = [], compenv.io.write_png
+
+    def keep_title(fig, path):
+        titles.append(fig.axes[0].get_title())
+        return write_png(fig, path)
+
+    monkeypatch.setattr(compenv.io, "write_png", keep_title)
     assert main(["summarize", str(out), str(p0), "--out", str(tmp_path / "summary.json"), "--figure", str(fig3)]) == 0
     assert fig3.read_bytes()[:4] == b"\x89PNG"
+    assert titles == ["block R^2, factorized, process 1 (1 seed)"]  # its first factorized group has one run
     groups = json.loads((tmp_path / "summary.json").read_text())
     assert "curve" not in groups["factorized, process 1"]  # its run kept no snapshots
     assert groups["factorized"]["curve"]["diagonal_mean"]["mean"] == pytest.approx(curve["diagonal_mean"])
