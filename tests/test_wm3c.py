@@ -606,9 +606,17 @@ def test_mine_group_masks_hide_inputs_from_their_groups_only():
         MINEGroup(groups, dl, dx, r, 8, x_mask=torch.ones(groups, dx + 1))
 
 
-@pytest.mark.parametrize("past", [True, False])
-def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators(past):
-    model, cfg = _model("tiny", encoder="mlp", mine_features="state", mine_max_input="stoch", mine_past=past)
+STOCH_MAX = {"encoder": "mlp", "mine_features": "state", "mine_max_input": "stoch"}
+
+
+@pytest.mark.parametrize(
+    "preset, overrides",
+    [("tiny", {**STOCH_MAX, "mine_past": True}), ("tiny", {**STOCH_MAX, "mine_past": False}), ("synthetic", {})],
+    ids=["tiny-past", "tiny-no-past", "synthetic-as-is"],  # the synthetic preset reads the codes by itself
+)
+def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators(preset, overrides):
+    model, cfg = _model(preset, **overrides)
+    past = cfg.mine.mine_past
     _, _, extras = model.loss(_batch(model, b=4, t=6), step=0)
     label, x, shared, perm = extras["mine_inputs"]
     m, d = model.m, cfg.model.deter
@@ -630,7 +638,7 @@ def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators
         moved = model.mine(label, x, shared2, perm)[0] != base
         assert not moved[:, diag].any() and moved[:, off].all()
     # the default reads the same features in every estimator
-    plain, _ = _model("tiny", encoder="mlp", mine_features="state", mine_past=past)
+    plain, _ = _model(preset, **{**overrides, "mine_features": "state", "mine_max_input": "features"})
     _, _, extras = plain.loss(_batch(plain, b=4, t=6), step=0)
     label, x, shared, perm = extras["mine_inputs"]
     x2 = x.clone()

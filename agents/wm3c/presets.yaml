@@ -149,6 +149,7 @@ synthetic:
     mine_updates: 3
     mine_past: false
     mine_features: state
+    mine_max_input: stoch  # the max estimators read the codes, not h_i (which holds the token): docs/results.md
     mine_maximize_after: 500
     mine_minimize_after: 500
     mi_anneal_steps: 1000
