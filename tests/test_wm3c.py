@@ -637,7 +637,7 @@ def test_stoch_max_input_keeps_every_deterministic_state_from_the_max_estimators
             shared2[:, j * comp : j * comp + d] += 1.0  # h_{t-1} of every component
         moved = model.mine(label, x, shared2, perm)[0] != base
         assert not moved[:, diag].any() and moved[:, off].all()
-    # the default reads the same features in every estimator
+    # with `features`, every estimator reads the same features
     plain, _ = _model(preset, **{**overrides, "mine_features": "state", "mine_max_input": "features"})
     _, _, extras = plain.loss(_batch(plain, b=4, t=6), step=0)
     label, x, shared, perm = extras["mine_inputs"]
