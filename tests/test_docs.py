@@ -11,7 +11,7 @@
   Lines are read as a shell reads them: continuations joined, comments dropped, ``&&``, ``;``,
   ``|`` and ``&`` separating commands, leading ``VAR=value`` assignments skipped; in console
   blocks only ``$ `` lines are commands.
-- Relative links and pictures resolve (files, and ``#anchors`` of markdown headings); the README
+- Relative links and pictures resolve (files, and ``#anchors`` of markdown headings), in docs/notebook/ too; the README
   fits in 8 KB and shows at least one picture.
 """
 
@@ -31,6 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent  # the venv's console scripts (compenv, wm3c, mtsac)
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 COMMAND_DOCS = [*DOCS, ROOT / "benchmarks" / "README.md"]
+# the dated history: its links must resolve, but its commands are the ones of their day
+NOTEBOOK = sorted((ROOT / "docs" / "notebook").glob("*.md"))
 README_LIMIT = 8 * 1024  # bytes
 NOT_RUN = re.compile(r"^#\s*docs:\s*not run\s*\((?P<reason>[^)]*)\)")
 CLIS = ("compenv", "wm3c", "mtsac")
@@ -380,7 +382,7 @@ LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 
 def test_relative_links_and_pictures_resolve():
     problems = []
-    for path in COMMAND_DOCS:
+    for path in [*COMMAND_DOCS, *NOTEBOOK]:
         for line in prose_lines(path):
             for target in LINK.findall(re.sub(r"`[^`]*`", "", line)):
                 if re.match(r"^[a-z]+:", target):
