@@ -16,8 +16,9 @@ from __future__ import annotations
 from typing import Any
 
 from compenv.envs.vector import make_split_vec, make_task_vec
+from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.evaluation import evaluate, evaluate_adaptation
-from compenv.eval.report import AdaptationReport, Report
+from compenv.eval.report import Report
 from compenv.registration import ENTRY_POINTS, make, register_envs  # noqa: F401 - ENTRY_POINTS: read by tests and tools
 from compenv.tasks.catalog import TaskSpec, UnknownTaskError, get_family, get_task
 from compenv.tasks.filters import tasks

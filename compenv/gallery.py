@@ -76,7 +76,7 @@ def record_video(
     import imageio.v2 as imageio
 
     from compenv.eval.adapters import as_agent, start_episode
-    from compenv.eval.evaluation import family_env_kwargs, is_privileged
+    from compenv.eval.stamp import family_env_kwargs, is_privileged
     from compenv.io import atomic_path
 
     path = Path(path)

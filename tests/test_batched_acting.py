@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import compenv
-from compenv.eval.evaluation import AgentActionError, acts_batched
+from compenv.eval.loop import AgentActionError, acts_batched
 from compenv.reference import PlannerAgent
 
 STATE = {"obs_mode": "state"}
@@ -65,7 +65,7 @@ def test_batched_and_per_env_planner_give_identical_episodes():
 def test_actions_of_envs_whose_episode_ended_are_ignored():
     import gymnasium as gym
 
-    from compenv.eval.evaluation import _batch_actions
+    from compenv.eval.loop import _batch_actions
 
     class Garbage:
         def act_batch(self, obs, infos):
@@ -74,10 +74,11 @@ def test_actions_of_envs_whose_episode_ended_are_ignored():
     specs = [compenv.get_task(t) for t in SYNTH]
     done = np.array([False, True, False])
     info = {"task": np.array(SYNTH), "_task": np.ones(3, dtype=bool)}
-    actions = _batch_actions(Garbage(), np.zeros((3, 6)), info, 3, done, gym.spaces.Discrete(3), specs, np.zeros(3), 0)
+    where = {"space": gym.spaces.Discrete(3), "specs": specs, "lengths": np.zeros(3), "episode": 0}
+    actions = _batch_actions(Garbage(), np.zeros((3, 6)), info, done, **where)
     assert actions.tolist() == [2, 0, 1]
     with pytest.raises(AgentActionError, match="task 'synth-012'"):
-        _batch_actions(Garbage(), np.zeros((3, 6)), info, 3, ~done, gym.spaces.Discrete(3), specs, np.zeros(3), 0)
+        _batch_actions(Garbage(), np.zeros((3, 6)), info, ~done, **where)
 
 
 def test_bad_batches_name_the_tasks():

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import compenv
+from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.adapters import AgentSpecError
-from compenv.eval.evaluation import AgentActionError, episode_seed
+from compenv.eval.loop import AgentActionError, episode_seed
 from compenv.eval.plots import write_report
-from compenv.eval.report import AdaptationReport, EpisodeRecord, Report, ReportError, interquartile_mean
+from compenv.eval.report import EpisodeRecord, Report, ReportError
+from compenv.eval.stats import interquartile_mean
 from compenv.io import atomic_write_text
 
 STATE = {"obs_mode": "state"}  # no rendering: the protocol's logic is what these tests check

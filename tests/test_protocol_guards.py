@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import compenv
-from compenv.eval import evaluation
+from compenv.eval import loop
 
 STATE = {"obs_mode": "state"}
 
@@ -75,7 +75,7 @@ def test_bad_arguments_fail_before_any_env_or_worker_starts(tiny_split, monkeypa
     def no_vec(*args, **kwargs):
         raise AssertionError("a vector env was started")
 
-    monkeypatch.setattr(evaluation, "make_task_vec", no_vec)
+    monkeypatch.setattr(loop, "make_task_vec", no_vec)
     with pytest.raises(ValueError, match="episodes must be a positive int, got 1.5"):
         compenv.evaluate("random", tiny_split, episodes=1.5, progress=False)
     with pytest.raises(ValueError, match="num_envs must be a positive int"):

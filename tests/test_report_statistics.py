@@ -1,8 +1,8 @@
 """Known answers for the statistics a report prints, against independent computations.
 
-Written against ``compenv.eval.report`` as of issue 16's statistics: per-task Wilson intervals
+The statistics of ``compenv.eval.stats`` as a report applies them: per-task Wilson intervals
 for a success rate of one run (``wilson_interval``), else percentile bootstraps
-(``stratified_bootstrap``, ``_bootstrap_task_rates`` + ``_ci``: runs resampled within each task,
+(``stratified_bootstrap``, ``bootstrap_means`` + ``percentile_ci``: runs resampled within each task,
 then episodes within each run); group means and IQMs whose CIs resample every task of the group
 independently; the compositional gap per test kind. Intervals are compared with
 ``scipy.stats.bootstrap`` (percentile method; several samples resampled independently) or
@@ -16,17 +16,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from compenv.eval.report import (
-    N_BOOTSTRAP,
-    AdaptationReport,
-    EpisodeRecord,
-    Report,
-    _bootstrap_task_rates,
-    _ci,
-    interquartile_mean,
-    stratified_bootstrap,
-    wilson_interval,
-)
+from compenv.eval.adaptation import AdaptationReport
+from compenv.eval.report import EpisodeRecord, Report
+from compenv.eval.stats import N_BOOTSTRAP, interquartile_mean, stratified_bootstrap, wilson_interval
+from compenv.eval.stats import bootstrap_means as _bootstrap_task_rates
+from compenv.eval.stats import percentile_ci as _ci
 
 
 def _scipy_ci(samples, statistic, seed=0):

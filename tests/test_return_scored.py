@@ -9,9 +9,10 @@ import pytest
 
 import compenv
 from compenv.cli import main
+from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.adapters import AgentSpecError
 from compenv.eval.plots import write_report
-from compenv.eval.report import AdaptationReport, Report, ReportError
+from compenv.eval.report import Report, ReportError
 from compenv.reference import PlannerAgent
 
 SYNTH_TASKS = ["synth-000", "synth-111", "synth-012"]  # two train tasks, one recombination

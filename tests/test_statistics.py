@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import compenv
-from compenv.eval.report import EpisodeRecord, Report, ReportError, interquartile_mean, wilson_interval
+from compenv.eval.report import EpisodeRecord, Report, ReportError
+from compenv.eval.stats import interquartile_mean, wilson_interval
 
 
 def _report(scores: dict[str, dict[str | None, list[float]]], kinds: dict[str, str], agent="a") -> Report:

@@ -17,19 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import N_BOOTSTRAP, Report, ReportError, percentile_ci, stratified_bootstrap
+from compenv.eval.report import Report, ReportError, check_compatible
+from compenv.eval.stats import N_BOOTSTRAP, percentile_ci, stratified_bootstrap
 
 
 def _check(x: Report, y: Report) -> list[str]:
-    if x.split["digest"] != y.split["digest"]:
-        raise ReportError(f"cannot compare reports of different splits: {x.split['name']!r} and {y.split['name']!r}")
-    if x.stamp.get("env_kwargs") != y.stamp.get("env_kwargs"):
-        raise ReportError(
-            f"cannot compare reports of different environment settings: {x.stamp.get('env_kwargs')} vs "
-            f"{y.stamp.get('env_kwargs')}"
-        )
-    if x.metric != y.metric:
-        raise ReportError(f"cannot compare a report scored by {x.metric} with one scored by {y.metric}")
+    check_compatible(x, y, "compare")
     tasks = [t for t in x.tasks if t in set(y.tasks)]
     if not tasks:
         raise ReportError("the two reports share no task")

@@ -27,16 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.compare import compare, comparison_markdown, profile_plot
 from compenv.eval.plots import KIND_COLOURS, write_report
-from compenv.eval.report import (
-    AdaptationReport,
-    Report,
-    ReportError,
-    interquartile_mean,
-    percentile_ci,
-    stratified_bootstrap,
-)
+from compenv.eval.report import Report, ReportError
+from compenv.eval.stats import interquartile_mean, percentile_ci, stratified_bootstrap
 from compenv.eval.tables import markdown_table
 from compenv.experiment.jobs import DONE, Job
 from compenv.experiment.spec import Experiment
