@@ -369,3 +369,61 @@ def test_gap_of_returns_has_a_difference_and_no_ratio():
     assert row["difference"] == pytest.approx(4.0)
     assert row["ratio"] is None and row["ratio_undefined_fraction"] == 1.0  # a return's sign is arbitrary
     assert np.isnan(row["ratio_ci"][0]) and np.isnan(row["ratio_ci"][1])
+
+
+def _report_numbers_variants():
+    """The report of ``tests/data/report-numbers/input.json`` (27 tasks, 2 runs) as three variants:
+    both runs (bootstrap over runs), one run (Wilson intervals), scored by return (bootstrap over episodes)."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    data = json.loads((Path(__file__).parent / "data" / "report-numbers" / "input.json").read_text())
+    report = Report.from_dict(data)
+    one = Report(report.split, [e for e in report.episodes if e.run == "run0"], report.stamp)
+    scored_by_return = [dataclasses.replace(e, success=None, first_success_step=None) for e in report.episodes]
+    return {"runs": report, "one-run": one, "return": Report(report.split, scored_by_return, report.stamp)}
+
+
+def test_written_report_numbers_are_those_of_the_code_before_the_summaries_were_kept():
+    """Summary, markdown, table and half-widths equal, to the last digit, what the report wrote before it
+    computed each summary once (``expected.json``, written by that code from the same input)."""
+    import json
+    from pathlib import Path
+
+    from compenv.eval.plots import markdown
+
+    expected = json.loads((Path(__file__).parent / "data" / "report-numbers" / "expected.json").read_text())
+    for name, report in _report_numbers_variants().items():
+        d = report.to_dict()
+        got = {
+            "summary": d["summary"],
+            "metric": d["metric"],
+            "markdown": markdown(report, {"tasks": "tasks.png"}),
+            "table": report.table(),
+            "halfwidths": report.halfwidths(0.05),
+        }
+        got = json.loads(json.dumps(got))
+        for key, value in got.items():
+            assert value == expected[name][key], (name, key)
+
+
+def test_write_report_bootstraps_each_summary_once(tmp_path, monkeypatch):
+    """Writing a report (markdown, JSON, three plots) runs the per-task and the group bootstrap once each."""
+    from compenv.eval import plots, summary
+
+    calls = []
+
+    def counted(cells, salt):
+        calls.append(salt)
+        return stratified_bootstrap(cells, salt)
+
+    monkeypatch.setattr(summary, "stratified_bootstrap", counted)
+    report = _report_numbers_variants()["runs"]
+    plots.write_report(report, tmp_path)
+    assert sorted(calls) == [0, 1]
+    report.per_task(), report.aggregates(), report.table()
+    assert sorted(calls) == [0, 1]  # kept
+    report.episodes.pop()
+    report.per_task()
+    assert sorted(calls) == [0, 0, 1]  # the records changed: computed again

@@ -44,12 +44,16 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
     fig, ax = plt.subplots(figsize=(0.55 * len(cols) + 2.5, 0.45 * len(rows) + 1.8))
     ax.set_facecolor("white")
     vmin, vmax = (0, 1) if report.metric == "success" else (np.nanmin(grid), np.nanmax(grid))
-    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto")
+    # one hatched rectangle under the whole grid shows through the cells the image leaves out (NaN):
+    # the combinations the split does not evaluate (a patch per cell costs as much as the rest of the plot)
+    ax.add_patch(
+        plt.Rectangle((-0.5, -0.5), len(cols), len(rows), fill=False, hatch="///", color="lightgray", lw=0, zorder=0)
+    )
+    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto", zorder=1)
     for i in range(len(rows)):
         for j in range(len(cols)):
             vals = cells.get((rows[i], cols[j]))
             if vals is None:
-                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", color="lightgray", lw=0))
                 continue
             kinds = "".join(sorted({KIND_MARKS[k] for _, k in vals}))
             value = grid[i, j]
