@@ -75,8 +75,9 @@ def record_video(
     """Record one episode of ``agent`` on ``task`` (upright ``render()`` frames) as .mp4 or .gif."""
     import imageio.v2 as imageio
 
-    from compenv.eval.adapters import as_agent, start_episode
-    from compenv.eval.stamp import family_env_kwargs, is_privileged
+    from compenv.eval.adapters import as_agent
+    from compenv.eval.agent_api import is_privileged, start_episode
+    from compenv.eval.stamp import family_env_kwargs
     from compenv.io import atomic_path
 
     path = Path(path)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import compenv
-from compenv.eval.loop import AgentActionError, acts_batched
+from compenv.eval.agent_api import acts_batched
+from compenv.eval.loop import AgentActionError
 from compenv.reference import PlannerAgent
 
 STATE = {"obs_mode": "state"}

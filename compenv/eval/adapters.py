@@ -1,8 +1,7 @@
-"""The agent protocol of the suite, and adapters that bring other things under it.
+"""Adapters that bring other things under the agent protocol (:mod:`compenv.eval.agent_api`).
 
-An agent is anything with ``act(obs, info) -> action``, optionally ``reset(task)`` at each episode
-start (the agent may use the task's tokens, never a one-hot task index: that cannot transfer to
-unseen tasks) and ``adapt(task, env, steps)`` for the adaptation protocol. :func:`as_agent` turns a
+An agent is anything with ``act(obs, info) -> action``; its optional abilities are declared in
+:mod:`compenv.eval.agent_api`. :func:`as_agent` turns a
 plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``/``"planner"`` (or
 ``"planner:H"``, horizon ``H``), a
 ``"PLUGIN:ARG"`` spec (an installed package's loader, see :data:`PLUGIN_GROUP`) or a
@@ -11,15 +10,16 @@ plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``/`
 
 from __future__ import annotations
 
-import copy
 import importlib
 import inspect
 from collections.abc import Callable
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
-from compenv.tasks.catalog import TaskSpec
+from compenv.eval.agent_api import Agent
+
+__all__ = ["Agent", "AgentSpecError", "BUILTIN_AGENTS", "PLUGIN_GROUP", "as_agent", "load_factory", "load_plugin"]
 
 BUILTIN_AGENTS = ("random", "expert", "planner")
 #: Entry-point group of agent plugins: a package declares ``NAME = "package.module:loader"`` in it,
@@ -37,13 +37,6 @@ def agent_plugins() -> dict[str, Any]:
 
 class AgentSpecError(ValueError):
     """An agent spec that names nothing usable, or whose factory failed."""
-
-
-@runtime_checkable
-class Agent(Protocol):
-    """What the evaluation loop needs from an agent."""
-
-    def act(self, obs: Any, info: dict[str, Any]) -> np.ndarray: ...
 
 
 class CallableAgent:
@@ -158,7 +151,7 @@ def as_agent(obj: Any, seed: int | None = 0, env_kwargs: dict[str, Any] | None =
         return as_agent(load_factory(obj), seed=seed)
     if _is_sb3_model(obj):
         return SB3Agent(obj)
-    if hasattr(obj, "act"):
+    if isinstance(obj, Agent):
         return obj
     if callable(obj):
         return CallableAgent(obj)
@@ -166,30 +159,3 @@ def as_agent(obj: Any, seed: int | None = 0, env_kwargs: dict[str, Any] | None =
         f"cannot use {type(obj).__name__} as an agent: give an object with act(obs, info), a callable, "
         f"a Stable-Baselines3 model, {' or '.join(repr(b) for b in BUILTIN_AGENTS)}, or 'MODULE:FACTORY'"
     )
-
-
-def describe(agent: Any) -> str:
-    """A one-line description of an agent for the report stamp."""
-    if hasattr(agent, "describe"):
-        return str(agent.describe())
-    name = getattr(agent, "name", None)
-    return str(name) if name else f"{type(agent).__module__}.{type(agent).__qualname__}"
-
-
-def per_env_copies(agent: Any, n: int) -> list[Any]:
-    """One agent per parallel environment: stateful agents (with ``reset``) are copied.
-
-    They are copied even for one environment, so that evaluating never changes the caller's agent
-    and every task starts from the agent as given, whatever ``num_envs`` groups it with.
-    """
-    if not hasattr(agent, "reset"):
-        return [agent] * n
-    if hasattr(agent, "clone"):
-        return [agent.clone() for _ in range(n)]
-    return [copy.deepcopy(agent) for _ in range(n)]
-
-
-def start_episode(agent: Any, task: TaskSpec) -> None:
-    """Tell the agent a new episode of ``task`` starts, if it wants to know."""
-    if hasattr(agent, "reset"):
-        agent.reset(task)

@@ -20,7 +20,6 @@ travels to the worker by pickle).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import os
 import pickle
@@ -32,10 +31,11 @@ from tqdm import tqdm
 from compenv._checks import int_at_least
 from compenv.envs.vector import VECTORIZATION_MODES, refuse_unguarded_main
 from compenv.eval.adaptation import AdaptationReport, curve_point
-from compenv.eval.adapters import as_agent, describe
-from compenv.eval.loop import AgentActionError, EpisodePlan, acts_batched, episode_seed, run_chunk
+from compenv.eval.adapters import as_agent
+from compenv.eval.agent_api import acts_batched, can_adapt, copy_of, copyable, describe, is_privileged, run_id
+from compenv.eval.loop import AgentActionError, EpisodePlan, episode_seed, run_chunk
 from compenv.eval.report import EpisodeRecord, Report
-from compenv.eval.stamp import PRIVILEGED_INFO, family_env_kwargs, is_privileged, make_stamp, resolved_env_kwargs
+from compenv.eval.stamp import PRIVILEGED_INFO, family_env_kwargs, make_stamp, resolved_env_kwargs
 from compenv.eval.workers import run_in_workers, usable_cpus
 from compenv.registration import make
 from compenv.tasks.catalog import TaskSpec, get_task
@@ -117,13 +117,6 @@ def run_episodes(
         records = [dataclasses.replace(r, run=run) for r in records]
     order = {s.name: i for i, s in enumerate(specs)}
     return sorted(records, key=lambda r: (order[r.task], r.episode))
-
-
-def copyable(agent: Any) -> bool:
-    """Whether ``agent`` says it can be copied into worker processes: it has a ``clone()`` method
-    (and must then pickle: :func:`resolve_stepping` checks). The random, expert and planner
-    reference agents have one; so do MT-SAC's and WM3C's."""
-    return callable(getattr(agent, "clone", None))
 
 
 def _agent_blob(agent: Any) -> tuple[bytes | None, str | None]:
@@ -264,8 +257,7 @@ def evaluate(
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
     privileged = is_privileged(agent) or bool(env_kwargs.pop("privileged", False))
     check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
-    run = run if run is not None else getattr(agent, "run_id", None)
-    run = None if run is None else str(run)
+    run = run_id(agent) if run is None else str(run)
     stepping = resolve_stepping(agent, vectorization_mode, stepping, batched)
     if stepping == "episodes" and vectorization_mode == "async":
         side_by_side = min(len(specs), num_envs or usable_cpus())
@@ -338,13 +330,13 @@ def evaluate_adaptation(
     privileged = is_privileged(base) or bool(env_kwargs.pop("privileged", False))
     adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
     check_env_kwargs(specs[0], adapt_env_kwargs)
-    adapted = hasattr(base, "adapt")
+    adapted = can_adapt(base)
     plan = budgets if adapted else [0]
     bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
     curves: dict[str, list[dict[str, Any]]] = {}
     try:
         for spec in specs:
-            learner = base.clone() if hasattr(base, "clone") else copy.deepcopy(base)
+            learner = copy_of(base)
             done_steps, rows = 0, []
             for budget in plan:
                 if budget > done_steps:

@@ -9,7 +9,6 @@ an unprivileged agent (``plan.hide``).
 
 from __future__ import annotations
 
-import copy
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from compenv.envs.vector import make_task_vec
-from compenv.eval.adapters import per_env_copies, start_episode
+from compenv.eval.agent_api import acts_batched, copy_of, per_env_copies, start_episode
 from compenv.eval.report import EpisodeRecord
 from compenv.eval.stamp import scored_by
 from compenv.tasks.catalog import TaskSpec
@@ -40,8 +39,8 @@ class EpisodePlan:
     """What every task of a chunk plays: ``episodes`` episodes under evaluation seed ``seed`` of the split
     of content ``digest``, in envs made with ``env_kwargs`` (vectorized with ``mode``).
 
-    ``batched``: a batched agent acts for the whole chunk (:func:`acts_batched`); ``hide``: the info
-    keys the agent must not read (the true state of an unprivileged agent).
+    ``batched``: a batched agent acts for the whole chunk (:func:`~compenv.eval.agent_api.acts_batched`);
+    ``hide``: the info keys the agent must not read (the true state of an unprivileged agent).
     """
 
     episodes: int
@@ -51,13 +50,6 @@ class EpisodePlan:
     mode: str = "sync"
     batched: bool = False
     hide: tuple[str, ...] = ()
-
-
-def acts_batched(agent: Any) -> bool:
-    """Whether ``agent`` has the batched interface: ``start_batch(tasks)`` when the envs side by side
-    start an episode together, then ``act_batch(obs, infos) -> actions`` once per step, with ``obs``
-    stacked over the envs (as the vector env gives it) and ``infos`` a list of each env's info."""
-    return callable(getattr(agent, "start_batch", None)) and callable(getattr(agent, "act_batch", None))
 
 
 def _slot(value: Any, i: int) -> Any:
@@ -125,7 +117,7 @@ def run_chunk(agent: Any, specs: Sequence[TaskSpec], plan: EpisodePlan, bar: Any
     batched = plan.batched and acts_batched(agent)
     agents = per_env_copies(agent, 1 if batched else n)
     if batched and agents[0] is agent:
-        agents = [agent.clone() if hasattr(agent, "clone") else copy.deepcopy(agent)]
+        agents = [copy_of(agent)]
     vec = make_task_vec(specs, plan.mode, **plan.env_kwargs)
     space = vec.single_action_space
     records = []

@@ -13,7 +13,7 @@ import inspect
 from importlib import metadata
 from typing import Any
 
-from compenv.eval.adapters import describe
+from compenv.eval.agent_api import describe, is_privileged
 from compenv.registration import ENTRY_POINTS
 from compenv.tasks.splits import Split
 
@@ -28,11 +28,6 @@ _NOT_SETTINGS = ("self", "task", "render_mode", "render_size", "privileged")
 #: What each family's info holds that a learning agent must not read: only privileged agents get it
 #: (the envs leave it out unless made with ``privileged=True``; the loop drops it too).
 PRIVILEGED_INFO = {"metaworld": ("state", "variation"), "synthetic": ("latent",)}
-
-
-def is_privileged(agent: Any) -> bool:
-    """Whether ``agent`` reads the true state (``agent.privileged``: the scripted expert, the planner)."""
-    return bool(getattr(agent, "privileged", False))
 
 
 def family_env_kwargs(family: str, env_kwargs: dict[str, Any], privileged: bool) -> dict[str, Any]:
