@@ -91,11 +91,37 @@ def parse_env_kwargs(pairs: Sequence[str]) -> dict:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from compenv.eval.evaluation import evaluate
+    from compenv.eval.evaluation import EvaluationInterrupted, evaluate
 
-    report = evaluate(
-        args.agent,
-        args.split,
+    if args.resume and not args.out:
+        print("--resume continues the evaluation recorded beside --out FILE.json: give --out", file=sys.stderr)
+        return 2
+    record = record_path(args.out) if args.out else None
+    try:
+        report = evaluate(**_evaluate_kwargs(args), record=record, resume=args.resume)
+    except EvaluationInterrupted as stop:
+        print(stop.summary(), file=sys.stderr)
+        return 143 if stop.signal_name == "SIGTERM" else 130
+    print(report.table())
+    if args.out:
+        report.stamp["source"] = args.out
+        print(f"\nwrote {report.to_json(args.out)} (episodes recorded in {record})")
+    return 0
+
+
+def record_path(out: str) -> str:
+    """The record file of ``compenv eval --out FILE.json``: ``FILE.episodes.jsonl`` beside it."""
+    from pathlib import Path
+
+    path = Path(out)
+    return str(path.with_name(path.stem + ".episodes.jsonl"))
+
+
+def _evaluate_kwargs(args: argparse.Namespace) -> dict:
+    """``compenv eval``'s arguments as :func:`compenv.evaluate`'s."""
+    return dict(
+        agent=args.agent,
+        split=args.split,
         phase=args.phase,
         tasks=[t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None,
         episodes=args.episodes,
@@ -106,11 +132,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         stepping=args.stepping,
         **parse_env_kwargs(args.env),
     )
-    print(report.table())
-    if args.out:
-        report.stamp["source"] = args.out
-        print(f"\nwrote {report.to_json(args.out)}")
-    return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -185,7 +206,21 @@ def halfwidth_lines(report, target: float | None) -> str:
             unit_text = "runs" if unit == "runs" else "episodes per task and run"
             text += " target met" if count <= have else f"  -> about {count} {unit_text}"
         lines.append(text)
+    if target is not None:
+        lines.append("  " + target_verdict(tasks, target))
     return "\n".join(lines)
+
+
+def target_verdict(tasks: dict, target: float) -> str:
+    """Whether every task's CI half-width is at most ``target``: met only if each task's is (one not computed fails)."""
+    missed = [t for t, row in tasks.items() if not (math.isfinite(row["halfwidth"]) and row["halfwidth"] <= target)]
+    if not missed:
+        return f"target {target:g} met by every task ({len(tasks)})"
+    uncomputed = [t for t in missed if not math.isfinite(tasks[t]["halfwidth"])]
+    text = f"target {target:g} NOT met: {len(missed)} of {len(tasks)} tasks wider"
+    if uncomputed:
+        text += f" ({len(uncomputed)} with no CI: one episode)"
+    return text + ": " + ", ".join(missed[:8]) + (", ..." if len(missed) > 8 else "")
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
@@ -306,7 +341,17 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: one per CPU)",
     )
     p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. obs_mode=state")
-    p.add_argument("--out", metavar="FILE.json", help="write the report here (atomically)")
+    p.add_argument(
+        "--out",
+        metavar="FILE.json",
+        help="write the report here (atomically); each finished episode is recorded as it ends in "
+        "FILE.episodes.jsonl beside it, so that Ctrl-C or SIGTERM keeps them",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the evaluation recorded beside --out: run only the episodes its record file lacks",
+    )
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser(

@@ -22,21 +22,28 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import pickle
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from tqdm import tqdm
 
 from compenv._checks import int_at_least
-from compenv.envs.vector import VECTORIZATION_MODES, refuse_unguarded_main
+from compenv.envs.vector import refuse_unguarded_main
 from compenv.eval.adaptation import AdaptationReport, curve_point
 from compenv.eval.adapters import as_agent
-from compenv.eval.agent_api import acts_batched, can_adapt, copy_of, copyable, describe, is_privileged, run_id
+from compenv.eval.agent_api import acts_batched, can_adapt, copy_of, copyable, is_privileged, run_id
 from compenv.eval.loop import AgentActionError, EpisodePlan, episode_seed, run_chunk
-from compenv.eval.report import EpisodeRecord, Report
+from compenv.eval.record_file import EpisodeLog, EvaluationInterrupted, Terminated, signals_as_interrupts
+from compenv.eval.report import EpisodeRecord, Report, jsonable
 from compenv.eval.stamp import PRIVILEGED_INFO, family_env_kwargs, make_stamp, resolved_env_kwargs
-from compenv.eval.workers import run_in_workers, usable_cpus
+from compenv.eval.workers import (
+    STEPPINGS,
+    check_modes,
+    resolve_stepping,
+    run_in_workers,
+    stepping_and_blob,
+    usable_cpus,
+)
 from compenv.registration import make
 from compenv.tasks.catalog import TaskSpec, get_task
 from compenv.tasks.splits import Split, load_split
@@ -45,6 +52,7 @@ __all__ = [
     "EVAL_PHASES",
     "STEPPINGS",
     "AgentActionError",
+    "EvaluationInterrupted",
     "acts_batched",
     "copyable",
     "episode_seed",
@@ -55,10 +63,6 @@ __all__ = [
 ]
 
 EVAL_PHASES = ("train", "test", "all")
-#: How the episodes of tasks side by side are stepped (module docstring): ``"auto"`` picks
-#: ``"episodes"`` with ``vectorization_mode="async"`` for an agent that can be copied (``clone()``,
-#: picklable) and does not act batched, else ``"lockstep"``.
-STEPPINGS = ("auto", "lockstep", "episodes")
 
 
 def run_episodes(
@@ -75,9 +79,14 @@ def run_episodes(
     run: str | None = None,
     privileged: bool = False,
     stepping: str = "lockstep",
+    skip: frozenset[tuple[str, int]] = frozenset(),
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
+
+    The ``(task, episode)`` pairs in ``skip`` are not run (nor returned); ``on_episode`` is handed
+    each record (its ``run`` set) as its episode ends.
 
     With ``batched`` (the default) an agent with ``start_batch`` and ``act_batch`` acts for all the
     tasks side by side in one call per step (:func:`acts_batched`); otherwise each task's own copy
@@ -91,78 +100,40 @@ def run_episodes(
         raise ValueError(f"tasks of one family at a time, got {sorted({s.family for s in specs})}")
     if num_envs is not None:
         num_envs = int_at_least("num_envs", num_envs, 1)
-    stepping, blob = _stepping_and_blob(agent, vectorization_mode, stepping, batched)
-    own_bar = not isinstance(progress, tqdm)
-    bar = tqdm(total=len(specs) * episodes, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
-    records: list[EpisodeRecord] = []
+    stepping, blob = stepping_and_blob(agent, vectorization_mode, stepping, batched)
     kwargs = family_env_kwargs(specs[0].family, env_kwargs, privileged) if specs else {}
     hide = () if privileged or not specs else PRIVILEGED_INFO.get(specs[0].family, ())
-    plan = EpisodePlan(episodes, seed, digest, kwargs, vectorization_mode, batched, tuple(hide))
+    skip = frozenset((t, e) for t, e in skip if e < episodes and t in {s.name for s in specs})
+    order = {s.name: i for i, s in enumerate(specs)}
+    specs = [s for s in specs if any((s.name, e) not in skip for e in range(episodes))]  # those with work left
+    own_bar = not isinstance(progress, tqdm)
+    total = len(specs) * episodes - sum(1 for t, _ in skip if t in {s.name for s in specs})
+    bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
+    records: list[EpisodeRecord] = []
+    plan = EpisodePlan(episodes, seed, digest, kwargs, vectorization_mode, batched, tuple(hide), skip)
     whole = dataclasses.replace(plan, mode="sync", batched=False)  # one task at a time, acting with act
+
+    def tell(record: EpisodeRecord) -> None:
+        if on_episode is not None:
+            on_episode(record if run is None else dataclasses.replace(record, run=run))
+
     try:
-        if stepping == "episodes" and vectorization_mode == "async":
+        if stepping == "episodes" and vectorization_mode == "async" and specs:
             workers = min(len(specs), num_envs or usable_cpus())
-            records = run_in_workers(blob, specs, whole, bar, workers)
+            records = run_in_workers(blob, specs, whole, bar, workers, tell)
         elif stepping == "episodes":
             for spec in specs:
-                records += run_chunk(agent, [spec], whole, bar)
+                records += run_chunk(agent, [spec], whole, bar, tell)
         else:
-            size = num_envs or len(specs)
+            size = num_envs or len(specs) or 1
             for start in range(0, len(specs), size):
-                records += run_chunk(agent, specs[start : start + size], plan, bar)
+                records += run_chunk(agent, specs[start : start + size], plan, bar, tell)
     finally:
         if own_bar:
             bar.close()
     if run is not None:
         records = [dataclasses.replace(r, run=run) for r in records]
-    order = {s.name: i for i, s in enumerate(specs)}
     return sorted(records, key=lambda r: (order[r.task], r.episode))
-
-
-def _agent_blob(agent: Any) -> tuple[bytes | None, str | None]:
-    """``agent`` pickled, or ``None`` and why not."""
-    try:
-        return pickle.dumps(agent, protocol=pickle.HIGHEST_PROTOCOL), None
-    except Exception as err:  # pickling raises many kinds (PicklingError, TypeError, AttributeError)
-        return None, f"{type(err).__name__}: {err}"
-
-
-def _stepping_and_blob(agent: Any, mode: str, stepping: str, batched: bool) -> tuple[str, bytes | None]:
-    if mode not in VECTORIZATION_MODES:
-        raise ValueError(f"unknown vectorization_mode {mode!r}; allowed: {', '.join(VECTORIZATION_MODES)}")
-    if stepping not in STEPPINGS:
-        raise ValueError(f"unknown stepping {stepping!r}; allowed: {', '.join(STEPPINGS)}")
-    if stepping == "lockstep" or (stepping == "auto" and (mode == "sync" or (batched and acts_batched(agent)))):
-        return "lockstep", None
-    if not copyable(agent):
-        if stepping == "auto":
-            return "lockstep", None
-        raise ValueError(
-            f"stepping='episodes' runs each task on its own copy of the agent, and {describe(agent)} has no "
-            "clone() method to say it can be copied: add one, or use stepping='lockstep'"
-        )
-    if mode == "sync":  # the copies stay in this process
-        return "episodes", None
-    blob, why = _agent_blob(agent)
-    if blob is None:
-        if stepping == "auto":
-            return "lockstep", None
-        raise ValueError(
-            f"stepping='episodes' with vectorization_mode='async' sends a copy of the agent to each worker "
-            f"process by pickle, and {describe(agent)} does not pickle ({why}): use stepping='lockstep'"
-        )
-    return "episodes", blob
-
-
-def resolve_stepping(agent: Any, vectorization_mode: str = "sync", stepping: str = "auto", batched: bool = True) -> str:
-    """The stepping (``"lockstep"`` or ``"episodes"``) that ``stepping`` (one of :data:`STEPPINGS`) means for ``agent``.
-
-    ``"auto"``: ``"episodes"`` with ``vectorization_mode="async"`` for an agent that can be copied
-    (:func:`copyable`, and it pickles) unless it acts batched (``batched`` and :func:`acts_batched`:
-    there one forward pass for all tasks is what pays), else ``"lockstep"``. ``"episodes"`` asked for
-    an agent that cannot be copied is an error naming why.
-    """
-    return _stepping_and_blob(agent, vectorization_mode, stepping, batched)[0]
 
 
 def check_env_kwargs(spec: TaskSpec, env_kwargs: dict[str, Any]) -> None:
@@ -178,7 +149,12 @@ def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) ->
     specs = split.tasks(None if phase == "all" else phase)
     if only is None:
         return specs
+    if isinstance(only, (str, TaskSpec)):
+        name = only if isinstance(only, str) else only.name
+        raise TypeError(f"tasks must be a list of task names, got the single {name!r}: give tasks=[{name!r}]")
     names = [get_task(t).name for t in only]
+    if not names:
+        raise ValueError(f"tasks is empty: name at least one {phase} task of split {split.name!r}, or None for all")
     missing = [n for n in names if n not in {s.name for s in specs}]
     if missing:
         raise ValueError(
@@ -211,6 +187,8 @@ def evaluate(
     batched: bool = True,
     run: str | None = None,
     stepping: str = "auto",
+    record: str | os.PathLike | None = None,
+    resume: bool = False,
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -238,17 +216,20 @@ def evaluate(
     Only a privileged agent (``agent.privileged``: the scripted expert, the CompSynth planner), or
     any agent with ``privileged=True``, gets the true state in its info (``PRIVILEGED_INFO``); the
     stamp says which, and privileged results never merge with unprivileged ones.
+
+    ``record``: a JSON-lines file (:mod:`compenv.eval.record_file`) each finished episode is
+    appended to as it ends. Ctrl-C or SIGTERM then ends the evaluation with
+    :class:`~compenv.eval.record_file.EvaluationInterrupted` (a ``KeyboardInterrupt``) saying what
+    was kept, and ``resume=True`` runs only the episodes the file lacks: the report equals an
+    uninterrupted run's for an agent whose episodes do not depend on the ones before (an agent
+    drawing from one random stream across episodes, as ``"random"`` does, plays the resumed
+    episodes with other draws). An existing file is never overwritten without ``resume``.
     """
     episodes = int_at_least("episodes", episodes, 1)
     seed = int_at_least("seed", seed, 0)
     if num_envs is not None:
         int_at_least("num_envs", num_envs, 1)
-    if vectorization_mode not in VECTORIZATION_MODES:
-        raise ValueError(
-            f"unknown vectorization_mode {vectorization_mode!r}; allowed: {', '.join(VECTORIZATION_MODES)}"
-        )
-    if stepping not in STEPPINGS:
-        raise ValueError(f"unknown stepping {stepping!r}; allowed: {', '.join(STEPPINGS)}")
+    check_modes(vectorization_mode, stepping)
     if vectorization_mode == "async":
         refuse_unguarded_main()  # a spawned worker re-running an unguarded main stops before any work
     sp = load_split(split)
@@ -277,21 +258,62 @@ def evaluate(
         batched_acting=stepping == "lockstep" and batched and acts_batched(agent),
         runs=[] if run is None else [run],
     )
-    records = run_episodes(
-        agent,
-        specs,
-        episodes,
-        seed,
-        sp.digest,
-        vectorization_mode=vectorization_mode,
-        num_envs=num_envs,
-        progress=progress,
-        batched=batched,
-        run=run,
-        privileged=privileged,
-        stepping=stepping,
-        **env_kwargs,
-    )
+    header = {
+        "split": sp.name,
+        "digest": sp.digest,
+        "agent": stamp["agent"],
+        "privileged": privileged,
+        "env_kwargs": resolved,
+        "seed": seed,
+        "run": run,
+        "tasks": [s.name for s in specs],
+        "episodes": episodes,
+    }
+    log = EpisodeLog(record, jsonable(header), resume) if record is not None else None
+    kept = list(log.records) if log is not None else []
+    finished: list[EpisodeRecord] = []
+
+    def ended(rec: EpisodeRecord) -> None:
+        finished.append(rec)
+        if log is not None:
+            log.append(rec)
+
+    try:
+        with signals_as_interrupts():
+            records = run_episodes(
+                agent,
+                specs,
+                episodes,
+                seed,
+                sp.digest,
+                vectorization_mode=vectorization_mode,
+                num_envs=num_envs,
+                progress=progress,
+                batched=batched,
+                run=run,
+                privileged=privileged,
+                stepping=stepping,
+                skip=frozenset((r.task, r.episode) for r in kept),
+                on_episode=ended,
+                **env_kwargs,
+            )
+    except KeyboardInterrupt as err:
+        name = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+        path = log.path if log is not None else None
+        raise EvaluationInterrupted(
+            name, len(kept) * (log is not None) + len(finished), len(specs) * episodes, path
+        ) from None
+    finally:
+        if log is not None:
+            log.close()
+    if kept:
+        stamp["resumed"] = True
+        wanted = {s.name for s in specs}
+        order = {s.name: i for i, s in enumerate(specs)}
+        records = sorted(
+            [r for r in kept if r.task in wanted and r.episode < episodes] + records,
+            key=lambda r: (order[r.task], r.episode),
+        )
     return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
 
 

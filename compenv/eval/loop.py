@@ -10,7 +10,7 @@ an unprivileged agent (``plan.hide``).
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,7 +40,8 @@ class EpisodePlan:
     of content ``digest``, in envs made with ``env_kwargs`` (vectorized with ``mode``).
 
     ``batched``: a batched agent acts for the whole chunk (:func:`~compenv.eval.agent_api.acts_batched`);
-    ``hide``: the info keys the agent must not read (the true state of an unprivileged agent).
+    ``hide``: the info keys the agent must not read (the true state of an unprivileged agent);
+    ``skip``: the ``(task, episode)`` pairs already recorded (a resumed evaluation), not run again.
     """
 
     episodes: int
@@ -50,6 +51,7 @@ class EpisodePlan:
     mode: str = "sync"
     batched: bool = False
     hide: tuple[str, ...] = ()
+    skip: frozenset[tuple[str, int]] = frozenset()
 
 
 def _slot(value: Any, i: int) -> Any:
@@ -105,12 +107,20 @@ def _batch_actions(
     return actions
 
 
-def run_chunk(agent: Any, specs: Sequence[TaskSpec], plan: EpisodePlan, bar: Any) -> list[EpisodeRecord]:
+def run_chunk(
+    agent: Any,
+    specs: Sequence[TaskSpec],
+    plan: EpisodePlan,
+    bar: Any,
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
+) -> list[EpisodeRecord]:
     """Every episode of ``plan`` on the tasks ``specs``, side by side in one vector env; ``bar`` (a tqdm
-    bar, or anything with ``update`` and ``set_postfix_str``) counts the finished episodes.
+    bar, or anything with ``update`` and ``set_postfix_str``) counts the finished episodes, and
+    ``on_episode`` is handed each record as its episode ends.
 
     The caller's agent is never changed: each task gets a copy of it (a stateful agent, one with
-    ``reset``), or a batched agent one copy for the chunk.
+    ``reset``), or a batched agent one copy for the chunk. Episodes in ``plan.skip`` are not run:
+    their env is reset with the others' and left out of the stepping.
     """
     n = len(specs)
     with_success = [scored_by(s.family) == "success" for s in specs]
@@ -120,35 +130,30 @@ def run_chunk(agent: Any, specs: Sequence[TaskSpec], plan: EpisodePlan, bar: Any
         agents = [copy_of(agent)]
     vec = make_task_vec(specs, plan.mode, **plan.env_kwargs)
     space = vec.single_action_space
-    records = []
+    records: list[EpisodeRecord] = []
+    interrupted = False
     try:
         for ep in range(plan.episodes):
+            active = np.array([(s.name, ep) not in plan.skip for s in specs])
+            if not active.any():
+                continue
             bar.set_postfix_str(f"{', '.join(s.name for s in specs)[:60]} ep {ep + 1}/{plan.episodes}")
             seeds = [episode_seed(plan.digest, s.name, ep, plan.seed) for s in specs]
             if batched:
                 agents[0].start_batch(list(specs))
             else:
-                for a, spec in zip(agents, specs, strict=True):
-                    start_episode(a, spec)
+                for j in np.flatnonzero(active):
+                    start_episode(agents[j], specs[j])
             # Meta-World's 50 pre-sampled variations: episode i meets variation i % 50, on every task
             options = {"variation": ep % 50} if plan.env_kwargs.get("variations") == "metaworld" else None
             obs, info = vec.reset(seed=seeds, options=options)
-            done = np.zeros(n, dtype=bool)
+            done = ~active
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
             while not done.all():
                 if batched:
-                    actions = _batch_actions(
-                        agents[0],
-                        obs,
-                        info,
-                        done,
-                        space=space,
-                        specs=specs,
-                        lengths=lengths,
-                        episode=ep,
-                        hide=plan.hide,
-                    )
+                    where = {"space": space, "specs": specs, "lengths": lengths, "episode": ep, "hide": plan.hide}
+                    actions = _batch_actions(agents[0], obs, info, done, **where)
                 else:
                     actions = np.zeros((n, *space.shape), dtype=space.dtype)
                     for j in range(n):
@@ -162,20 +167,25 @@ def run_chunk(agent: Any, specs: Sequence[TaskSpec], plan: EpisodePlan, bar: Any
                     if with_success[j] and first[j] is None and bool(info["success"][j]):
                         first[j] = int(lengths[j])
                     done[j] = bool(terminated[j] or truncated[j])
-            for j, spec in enumerate(specs):
-                records.append(
-                    EpisodeRecord(
-                        task=spec.name,
-                        episode=ep,
-                        seed=plan.seed,
-                        reset_seed=seeds[j],
-                        success=(first[j] is not None) if with_success[j] else None,
-                        episode_return=float(returns[j]),
-                        length=int(lengths[j]),
-                        first_success_step=first[j],
-                    )
-                )
-            bar.update(n)
+                    if done[j]:
+                        record = EpisodeRecord(
+                            task=specs[j].name,
+                            episode=ep,
+                            seed=plan.seed,
+                            reset_seed=seeds[j],
+                            success=(first[j] is not None) if with_success[j] else None,
+                            episode_return=float(returns[j]),
+                            length=int(lengths[j]),
+                            first_success_step=first[j],
+                        )
+                        records.append(record)
+                        if on_episode is not None:
+                            on_episode(record)
+                        bar.update(1)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
-        vec.close()
+        # after an interruption the async workers may be gone (Ctrl-C reaches them too): do not wait for them
+        vec.close(**({"terminate": True} if interrupted and plan.mode == "async" else {}))
     return records

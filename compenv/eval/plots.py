@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import GROUPS, Report
+from compenv.eval.report import GROUPS, METRIC_AXIS_LABELS, Report, ReportError
 from compenv.eval.tables import markdown_table
 from compenv.io import atomic_write_text, pyplot, write_png
 from compenv.tasks.catalog import get_family
@@ -19,7 +19,7 @@ KIND_MARKS = {"train": "T", "recombination": "R", "novel": "N"}
 
 
 def _axis_label(report: Report) -> str:
-    return {"success": "success rate", "return": "mean return", "normalized": "normalized score"}[report.metric]
+    return METRIC_AXIS_LABELS[report.metric]
 
 
 def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
@@ -203,6 +203,10 @@ def markdown(report: Report, images: dict[str, str]) -> str:
 def write_report(report: Report, out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``report.md``, ``report.json`` and the plots into ``out_dir``: the token heatmap (families
     of two language components only: CompMW's verb x object), the per-task and the per-token bars."""
+    if not report.episodes:
+        raise ReportError("the report has no episodes: nothing to write (no file was written)")
+    # every number first: a report that cannot be summarized fails before any file is written
+    report.per_task(), report.per_token(), report.aggregates()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {}

@@ -34,38 +34,29 @@ from typing import Any
 import numpy as np
 
 from compenv.eval import summary
+from compenv.eval.records import EpisodeRecord, ReportError, episode_from_dict
 from compenv.eval.summary import GAP_KINDS, GROUPS
 from compenv.eval.text import report_notes, report_table
 from compenv.io import atomic_write_text
 
-__all__ = ["FORMAT", "GAP_KINDS", "GROUPS", "EpisodeRecord", "Report", "ReportError", "check_compatible", "jsonable"]
+__all__ = [
+    "FORMAT",
+    "GAP_KINDS",
+    "GROUPS",
+    "EpisodeRecord",
+    "Report",
+    "ReportError",
+    "check_compatible",
+    "episode_from_dict",
+    "jsonable",
+]
 
 FORMAT = "compenv-report/1"
 METRICS = ("success", "return", "normalized")
 #: What each metric's per-task value is called in tables and in :meth:`Report.per_token`'s keys.
 METRIC_LABELS = {"success": "success", "return": "return", "normalized": "score"}
-
-
-class ReportError(ValueError):
-    """A report file that cannot be read, or reports that cannot be merged."""
-
-
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """One evaluated episode."""
-
-    task: str
-    episode: int
-    seed: int
-    reset_seed: int
-    #: whether the task was solved at some step; ``None`` where the env reports no success (CompSynth)
-    success: bool | None
-    episode_return: float
-    length: int
-    first_success_step: int | None
-    #: the training run the agent came from (``None``: one run, unnamed); apart from ``seed``, which
-    #: fixes the episodes, so that several runs can be evaluated on the same episodes and merged
-    run: str | None = None
+#: What each metric's value is called on a plot's axis and in a results table.
+METRIC_AXIS_LABELS = {"success": "success rate", "return": "mean return", "normalized": "normalized score"}
 
 
 def jsonable(value: Any) -> Any:
@@ -328,13 +319,19 @@ class Report:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             found = data.get("format") if isinstance(data, dict) else type(data).__name__
             raise ReportError(f"{source}: not a compenv report (format {found!r}, expected {FORMAT!r})")
-        try:
-            episodes = [EpisodeRecord(**e) for e in data["episodes"]]
-            return cls(
-                split=data["split"], episodes=episodes, stamp=data.get("stamp", {}), references=data.get("references")
-            )
-        except (KeyError, TypeError) as err:
-            raise ReportError(f"{source}: malformed report ({err})") from err
+        split, episodes = data.get("split"), data.get("episodes")
+        if not isinstance(split, dict) or not all(isinstance(split.get(k), dict) for k in ("kinds", "tokens")):
+            raise ReportError(f"{source}: malformed report (its 'split' needs the maps 'kinds' and 'tokens')")
+        if not isinstance(episodes, list) or not episodes:
+            raise ReportError(f"{source}: the report has no episodes ('episodes' is {episodes!r}): nothing to report")
+        records = [episode_from_dict(e, f"{source}: episode {i}") for i, e in enumerate(episodes)]
+        for i, e in enumerate(records):
+            if e.task not in split["kinds"] or e.task not in split["tokens"]:
+                raise ReportError(
+                    f"{source}: episode {i} is of task {e.task!r}, which the report's split does not list "
+                    f"(its tasks: {', '.join(split['kinds'])})"
+                )
+        return cls(split=split, episodes=records, stamp=data.get("stamp", {}), references=data.get("references"))
 
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> Report:

@@ -9,14 +9,14 @@ others), so writing a report's files does not rerun the bootstrap. Conventions a
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from compenv.eval.stats import interquartile_mean, percentile_ci, stratified_bootstrap, wilson_interval
 
-if TYPE_CHECKING:
-    from compenv.eval.report import Report
+#: A :class:`compenv.eval.report.Report` (not imported: the report imports this module).
+Report = Any
 
 GROUPS = ("train", "recombination", "novel")
 #: The test kinds the compositional gap is given for ("test": recombination and novel together).
@@ -41,6 +41,8 @@ def per_task(report: Report) -> dict[str, dict[str, Any]]:
         runs = list(cells[task].values())
         if task in wilson:
             ci, method = wilson_interval(int(runs[0].sum()), runs[0].size), "wilson"
+        elif len(runs) == 1 and runs[0].size == 1:  # one value: every resample is that value, no interval
+            ci, method = (math.nan, math.nan), "bootstrap"
         else:
             ci, method = percentile_ci(boot[task].mean(axis=1)), "bootstrap-runs" if len(runs) > 1 else "bootstrap"
         out[task] = {
@@ -91,14 +93,23 @@ def groups(report: Report) -> dict[str, list[str]]:
     return {g: tasks for g, tasks in out.items() if tasks}
 
 
+def _group_ci(samples: np.ndarray, tasks: list[str], cells: dict[str, dict[str, np.ndarray]]) -> tuple[float, float]:
+    """A group statistic's bootstrap CI, or NaNs where the resamples cannot vary: every task of the group
+    has a single episode in a single run (resampling one value gives that value, a point, not an interval)."""
+    if all(len(cells[t]) == 1 and next(iter(cells[t].values())).size == 1 for t in tasks):
+        return (math.nan, math.nan)
+    return percentile_ci(samples)
+
+
 def aggregates(report: Report) -> dict[str, Any]:
     """Mean and IQM score over the tasks of each group, with CIs, and the compositional gap per kind.
 
     ``mean``: the mean over the group's tasks of each task's score; ``iqm``: rliable's IQM of the
-    group's runs x tasks matrix; both CIs from one stratified bootstrap. ``gap[kind]`` for each
-    test kind (and ``test``, both): ``difference`` (kind's mean - train's) and ``ratio`` (kind's
-    mean / train's; not given for returns, whose sign is arbitrary), each with its CI; resamples
-    whose train mean is <= 0 have no ratio (``ratio_undefined_fraction``).
+    group's runs x tasks matrix; both CIs from one stratified bootstrap (not computed, NaN, where
+    every task of the group has one episode of one run: there is nothing to resample).
+    ``gap[kind]`` for each test kind (and ``test``, both): ``difference`` (kind's mean - train's)
+    and ``ratio`` (kind's mean / train's; not given for returns, whose sign is arbitrary), each
+    with its CI; resamples whose train mean is <= 0 have no ratio (``ratio_undefined_fraction``).
     """
     cells = report.cells()
     boot = stratified_bootstrap(cells, salt=1)
@@ -113,9 +124,9 @@ def aggregates(report: Report) -> dict[str, Any]:
             "tasks": len(tasks),
             "runs": max(matrix[t].size for t in tasks),
             "mean": float(np.mean([matrix[t].mean() for t in tasks])),
-            "mean_ci": percentile_ci(means_boot[g]),
+            "mean_ci": _group_ci(means_boot[g], tasks, cells),
             "iqm": interquartile_mean(np.concatenate([matrix[t] for t in tasks])),
-            "iqm_ci": percentile_ci(iqm_boot),
+            "iqm_ci": _group_ci(iqm_boot, tasks, cells),
         }
     if "train" in out:
         gap = {}
@@ -123,9 +134,10 @@ def aggregates(report: Report) -> dict[str, Any]:
         for kind in GAP_KINDS:
             if kind not in out:
                 continue
+            both = grouped["train"] + grouped[kind]
             row: dict[str, Any] = {
                 "difference": out[kind]["mean"] - train_mean,
-                "difference_ci": percentile_ci(means_boot[kind] - train_boot),
+                "difference_ci": _group_ci(means_boot[kind] - train_boot, both, cells),
                 "ratio": None,
                 "ratio_ci": (math.nan, math.nan),
                 "ratio_undefined_fraction": 1.0,
@@ -134,7 +146,7 @@ def aggregates(report: Report) -> dict[str, Any]:
                 with np.errstate(divide="ignore", invalid="ignore"):
                     ratio_boot = np.where(train_boot > 0, means_boot[kind] / train_boot, np.nan)
                 row["ratio"] = out[kind]["mean"] / train_mean if train_mean > 0 else None
-                row["ratio_ci"] = percentile_ci(ratio_boot)
+                row["ratio_ci"] = _group_ci(ratio_boot, both, cells)
                 row["ratio_undefined_fraction"] = float(np.mean(~np.isfinite(ratio_boot)))
             gap[kind] = row
         if gap:
@@ -150,6 +162,8 @@ def halfwidths(
 
     ``tasks``, ``agg`` and ``grouped``: :func:`per_task`, :func:`aggregates` and :func:`groups`.
     """
+    if target is not None and not (isinstance(target, (int, float)) and math.isfinite(target) and target > 0):
+        raise ValueError(f"the target half-width must be a positive number, got {target!r}")
     out: dict[str, dict[str, Any]] = {}
     rows = [(t, r["ci"], r["runs"], r["episodes"] // max(r["runs"], 1)) for t, r in tasks.items()]
     for g, names in grouped.items():

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import math
+from typing import Any
 
 from compenv.eval.summary import GROUPS
 
-if TYPE_CHECKING:
-    from compenv.eval.report import Report
+#: A :class:`compenv.eval.report.Report` (not imported: the report imports this module).
+Report = Any
 
 #: How each per-task CI was computed (``per_task()[task]["ci_method"]``).
 CI_METHODS = {
@@ -23,6 +24,12 @@ METRIC_NOTES = {
     "normalized": "normalized score per task: (mean return - random's) / (planner's - random's) on the same "
     "tasks (0: random, 1: the planner), 95% CIs over this agent's episodes, the references held fixed",
 }
+
+
+def _interval(ci: tuple[float, float]) -> str:
+    """``[lo, hi]``, or ``[-, -]`` where the interval was not computed (NaN: nothing to resample)."""
+    lo, hi = ci
+    return f"[{lo:.2f}, {hi:.2f}]" if math.isfinite(lo) and math.isfinite(hi) else "[-, -]"
 
 
 def report_table(report: Report) -> str:
@@ -45,16 +52,15 @@ def report_table(report: Report) -> str:
             a = agg[g]
             runs = f", {a['runs']} runs" if a["runs"] > 1 else ""
             lines.append(
-                f"{g:14s} mean {a['mean']:.2f} [{a['mean_ci'][0]:.2f}, {a['mean_ci'][1]:.2f}]  "
-                f"IQM {a['iqm']:.2f} [{a['iqm_ci'][0]:.2f}, {a['iqm_ci'][1]:.2f}]  ({a['tasks']} tasks{runs})"
+                f"{g:14s} mean {a['mean']:.2f} {_interval(a['mean_ci'])}  "
+                f"IQM {a['iqm']:.2f} {_interval(a['iqm_ci'])}  ({a['tasks']} tasks{runs})"
             )
     for kind, gap in agg.get("gap", {}).items():
-        lo, hi = gap["difference_ci"]
-        text = f"compositional gap, {kind} - train: {gap['difference']:.2f} [{lo:.2f}, {hi:.2f}]"
+        text = f"compositional gap, {kind} - train: {gap['difference']:.2f} {_interval(gap['difference_ci'])}"
         if report.metric != "return":
-            ratio, (lo, hi) = gap["ratio"], gap["ratio_ci"]
+            ratio = gap["ratio"]
             text += f"; {kind} / train: " + (
-                f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
+                f"undefined (train {label} 0)" if ratio is None else f"{ratio:.2f} {_interval(gap['ratio_ci'])}"
             )
         lines.append(text)
     lines += ["", *(f"({line})" for line in report_notes(report))]
@@ -74,6 +80,18 @@ def report_notes(report: Report) -> list[str]:
         "over) train's",
         f"privileged: {'yes, the agent read the true state' if report.stamp.get('privileged') else 'no'}",
         *_variation_note(report),
+        *_uncomputed_note(report),
+    ]
+
+
+def _uncomputed_note(report: Report) -> list[str]:
+    agg = report.aggregates()
+    groups = [g for g in (*GROUPS, "test") if g in agg and not math.isfinite(agg[g]["mean_ci"][0])]
+    if not groups:
+        return []
+    return [
+        f"group CIs of {', '.join(groups)} not computed ('-'): each of their tasks has one episode of one run, "
+        "so no resample can differ from the data; run more episodes"
     ]
 
 
