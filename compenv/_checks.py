@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import difflib
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -13,3 +15,18 @@ def int_at_least(name: str, value: Any, minimum: int) -> int:
         allowed = {0: "a non-negative int", 1: "a positive int"}.get(minimum, f"an int >= {minimum}")
         raise ValueError(f"{name} must be {allowed}, got {value!r}")
     return int(value)
+
+
+def closest(name: str, known: Iterable[str], n: int = 3) -> list[str]:
+    """The known names closest to ``name`` (for "did you mean" messages)."""
+    return difflib.get_close_matches(name, list(known), n=n, cutoff=0.5)
+
+
+def did_you_mean(name: str, known: Iterable[str], n: int = 3, sentence: bool = False) -> str:
+    """The one "did you mean" hint: `` (did you mean 'a', 'b'?)`` (or `` Did you mean 'a'?`` as a
+    ``sentence``) for the known names closest to ``name``; empty where none is close."""
+    near = closest(str(name), [str(k) for k in known], n=n)
+    if not near:
+        return ""
+    names = ", ".join(repr(k) for k in near)
+    return f" Did you mean {names}?" if sentence else f" (did you mean {names}?)"

@@ -191,3 +191,14 @@ def test_report_cli_compares_two_agents(tmp_path, capsys):
     md = (tmp_path / "cmp" / "comparison.md").read_text()
     assert "probability of improvement" in md and "| synth-012 | recombination |" in md
     assert (tmp_path / "cmp" / "profiles.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_spread_over_seeds_is_the_sample_std_everywhere():
+    """One convention for "+- std over seeds" (``compenv.eval.stats.spread``): the sample std (ddof=1)."""
+    from compenv.eval.stats import spread, std_over_seeds
+
+    assert std_over_seeds([1.0, 2.0, 3.0]) == pytest.approx(1.0)  # the population std would be 0.816
+    assert std_over_seeds([4.0]) == 0.0
+    row = spread([1.0, None, 2.0, float("nan"), 3.0])
+    assert row == {"mean": 2.0, "std": pytest.approx(1.0), "seeds": 3, "values": [1.0, 2.0, 3.0]}
+    assert spread([None])["mean"] is None

@@ -30,8 +30,8 @@ import numpy as np
 from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.compare import compare, comparison_markdown, profile_plot
 from compenv.eval.plots import KIND_COLOURS, write_report
-from compenv.eval.report import Report, ReportError
-from compenv.eval.stats import interquartile_mean, percentile_ci, stratified_bootstrap
+from compenv.eval.report import METRIC_AXIS_LABELS, Report, ReportError
+from compenv.eval.stats import iqm_with_ci, spread, std_over_seeds
 from compenv.eval.tables import markdown_table
 from compenv.experiment.jobs import DONE, Job
 from compenv.experiment.spec import Experiment
@@ -123,18 +123,6 @@ def adaptation_results(jobs: list[Job]) -> dict[str, dict[int, dict[str, Adaptat
 
 
 # ---------------------------------------------------------------------------------- numbers
-def _spread(values: list[float]) -> dict[str, Any]:
-    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if arr.size == 0:
-        return {"mean": None, "std": None, "seeds": 0, "values": []}
-    return {
-        "mean": float(arr.mean()),
-        "std": float(arr.std(ddof=1)) if arr.size > 1 else 0.0,
-        "seeds": int(arr.size),
-        "values": [float(v) for v in arr],
-    }
-
-
 def adaptation_summary(exp: Experiment, adapt: dict[str, dict[int, dict[str, AdaptationReport]]]) -> dict[str, Any]:
     """Per agent: per task and per kind, the score at each budget and the AUC, mean and std over seeds."""
     out: dict[str, Any] = {}
@@ -148,10 +136,10 @@ def adaptation_summary(exp: Experiment, adapt: dict[str, dict[int, dict[str, Ada
             per_task[task] = {
                 "kind": exp.split.kind(task),
                 "budgets": budgets,
-                "score": [_spread([float(rows[s][i]["score"]) for s in rows]) for i in range(len(budgets))],
-                "auc": _spread([AdaptationReport.area_under_curve(rows[s]) for s in rows]),
-                "final": _spread([float(rows[s][-1]["score"]) for s in rows]),
-                "zero_shot": _spread([float(rows[s][0]["score"]) for s in rows]),
+                "score": [spread([float(rows[s][i]["score"]) for s in rows]) for i in range(len(budgets))],
+                "auc": spread([AdaptationReport.area_under_curve(rows[s]) for s in rows]),
+                "final": spread([float(rows[s][-1]["score"]) for s in rows]),
+                "zero_shot": spread([float(rows[s][0]["score"]) for s in rows]),
             }
         per_kind = {}
         for kind, tasks in kinds.items():
@@ -164,7 +152,7 @@ def adaptation_summary(exp: Experiment, adapt: dict[str, dict[int, dict[str, Ada
             curve = []
             for b in range(len(per_task[tasks[0]]["budgets"])):
                 curve.append(
-                    _spread(
+                    spread(
                         [
                             float(np.mean([per_task[t]["score"][b]["values"][i] for t in tasks]))
                             for i in range(len(seed_list))
@@ -174,23 +162,14 @@ def adaptation_summary(exp: Experiment, adapt: dict[str, dict[int, dict[str, Ada
             per_kind[kind] = {
                 "tasks": tasks,
                 "budgets": per_task[tasks[0]]["budgets"],
-                "auc": _spread(auc),
-                "final": _spread(final),
-                "zero_shot": _spread(zero),
+                "auc": spread(auc),
+                "final": spread(final),
+                "zero_shot": spread(zero),
                 "score": curve,
-                "iqm": _iqm_with_ci({t: per_task[t]["final"]["values"] for t in tasks}),
+                "iqm": iqm_with_ci({t: per_task[t]["final"]["values"] for t in tasks}),
             }
         out[agent] = {"per_task": per_task, "per_kind": per_kind}
     return out
-
-
-def _iqm_with_ci(scores: dict[str, list[float]]) -> dict[str, Any]:
-    """rliable's IQM of a runs x tasks matrix with its stratified bootstrap 95% CI (strata: tasks)."""
-    cells = {t: {str(i): np.array([v]) for i, v in enumerate(vals)} for t, vals in scores.items()}
-    boot = stratified_bootstrap(cells, salt=5)
-    point = interquartile_mean(np.concatenate([np.asarray(v, dtype=float) for v in scores.values()]))
-    ci = percentile_ci(interquartile_mean(np.concatenate(list(boot.values()), axis=1), axis=1))
-    return {"iqm": float(point), "ci": ci}
 
 
 def _fmt(s: dict[str, Any]) -> str:
@@ -207,7 +186,7 @@ def _band(ax: Any, xs: list[int], by_seed: list[dict[int, float]], colour: str, 
         vals = [s[x] for s in by_seed if x in s and s[x] is not None and math.isfinite(s[x])]
         if not vals:
             continue
-        m, sd = float(np.mean(vals)), float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+        m, sd = float(np.mean(vals)), std_over_seeds(vals)
         used.append(x)
         mean.append(m)
         lo.append(m - sd)
@@ -223,7 +202,7 @@ def _colours(exp: Experiment) -> dict[str, str]:
 
 
 def _metric_label(metric: str | None) -> str:
-    return {"success": "success rate", "return": "mean return", None: "score"}.get(metric, str(metric))
+    return METRIC_AXIS_LABELS.get(metric, "score" if metric is None else str(metric))
 
 
 def training_figures(exp: Experiment, data: dict[str, Any], out: Path) -> dict[str, Path]:
@@ -476,7 +455,7 @@ def _final_numbers(exp: Experiment, curves: dict[str, Any]) -> dict[str, Any]:
                 finals.append(points[steps[-1]]["mean"])
                 rows = [{"budget": s, "score": points[s]["mean"]} for s in steps]
                 aucs.append(AdaptationReport.area_under_curve(rows))
-            out.setdefault(agent, {})[phase] = {"final": _spread(finals), "auc": _spread(aucs)}
+            out.setdefault(agent, {})[phase] = {"final": spread(finals), "auc": spread(aucs)}
     return out
 
 

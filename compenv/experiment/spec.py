@@ -34,7 +34,8 @@ from typing import Any
 
 import yaml
 
-from compenv.tasks.catalog import closest, get_task
+from compenv._checks import did_you_mean
+from compenv.tasks.catalog import get_task
 from compenv.tasks.splits import Split, SplitError, available_splits, load_split
 
 #: where ``compenv experiment NAME`` looks for NAME.yaml (the repository's experiments/ folder)
@@ -65,8 +66,7 @@ class ExperimentError(ValueError):
 
 
 def _hint(word: str, allowed: Any) -> str:
-    near = closest(str(word), [str(a) for a in allowed], n=1)
-    return f" (did you mean {near[0]!r}?)" if near else ""
+    return did_you_mean(word, allowed, n=1)
 
 
 def _check_keys(where: str, mapping: Any, allowed: tuple[str, ...], source: str) -> dict[str, Any]:

@@ -7,7 +7,6 @@ stable. The data lives in YAML files under ``task_splits/``; this module only lo
 
 from __future__ import annotations
 
-import difflib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
@@ -18,6 +17,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+from compenv._checks import did_you_mean
 
 #: Catalog file of each family, inside the ``task_splits`` package.
 FAMILY_FILES: dict[str, str] = {"metaworld": "tasks.yaml", "synthetic": "synthetic_tasks.yaml"}
@@ -54,17 +55,10 @@ class CatalogError(ValueError):
     """A catalog file that breaks one of the catalog's rules."""
 
 
-def closest(name: str, known: Iterable[str], n: int = 3) -> list[str]:
-    """The known names closest to ``name`` (for "did you mean" messages)."""
-    return difflib.get_close_matches(name, list(known), n=n, cutoff=0.5)
-
-
 def unknown_message(what: str, name: str, known: Iterable[str]) -> str:
     """A message for an unknown ``name`` that suggests the closest known ones."""
     known = sorted(known)
-    near = closest(name, known)
-    hint = f" Did you mean {', '.join(repr(k) for k in near)}?" if near else ""
-    return f"unknown {what} {name!r}.{hint} Known: {', '.join(known)}."
+    return f"unknown {what} {name!r}.{did_you_mean(name, known, sentence=True)} Known: {', '.join(known)}."
 
 
 @dataclass(frozen=True, eq=False)

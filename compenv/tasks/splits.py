@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import yaml
 
+from compenv._checks import did_you_mean
 from compenv.tasks.catalog import (
     FAMILY_FILES,
     PHASES,
     TaskSpec,
-    closest,
     data_file,
     get_family,
     get_task,
@@ -149,8 +149,7 @@ def parse_split(data: Any, source: str = "<split>") -> Split:
     def known(task: str, section: str) -> bool:
         if task in fam.tasks:
             return True
-        near = closest(task, fam.tasks)
-        hint = f" (did you mean {', '.join(repr(n) for n in near)}?)" if near else ""
+        hint = did_you_mean(task, fam.tasks)
         problems.append(f"task {task!r} in {section}: unknown task of family {family_name!r}{hint}")
         return False
 
