@@ -1,8 +1,8 @@
 """Known answers for the statistics a report prints, against independent computations.
 
-Written against ``compenv.eval.report`` as of issue 16's statistics: per-task Wilson intervals
+The statistics of ``compenv.eval.stats`` as a report applies them: per-task Wilson intervals
 for a success rate of one run (``wilson_interval``), else percentile bootstraps
-(``stratified_bootstrap``, ``_bootstrap_task_rates`` + ``_ci``: runs resampled within each task,
+(``stratified_bootstrap``, ``bootstrap_means`` + ``percentile_ci``: runs resampled within each task,
 then episodes within each run); group means and IQMs whose CIs resample every task of the group
 independently; the compositional gap per test kind. Intervals are compared with
 ``scipy.stats.bootstrap`` (percentile method; several samples resampled independently) or
@@ -16,17 +16,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from compenv.eval.report import (
-    N_BOOTSTRAP,
-    AdaptationReport,
-    EpisodeRecord,
-    Report,
-    _bootstrap_task_rates,
-    _ci,
-    interquartile_mean,
-    stratified_bootstrap,
-    wilson_interval,
-)
+from compenv.eval.adaptation import AdaptationReport
+from compenv.eval.report import EpisodeRecord, Report
+from compenv.eval.stats import N_BOOTSTRAP, interquartile_mean, stratified_bootstrap, wilson_interval
+from compenv.eval.stats import bootstrap_means as _bootstrap_task_rates
+from compenv.eval.stats import percentile_ci as _ci
 
 
 def _scipy_ci(samples, statistic, seed=0):
@@ -375,3 +369,61 @@ def test_gap_of_returns_has_a_difference_and_no_ratio():
     assert row["difference"] == pytest.approx(4.0)
     assert row["ratio"] is None and row["ratio_undefined_fraction"] == 1.0  # a return's sign is arbitrary
     assert np.isnan(row["ratio_ci"][0]) and np.isnan(row["ratio_ci"][1])
+
+
+def _report_numbers_variants():
+    """The report of ``tests/data/report-numbers/input.json`` (27 tasks, 2 runs) as three variants:
+    both runs (bootstrap over runs), one run (Wilson intervals), scored by return (bootstrap over episodes)."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    data = json.loads((Path(__file__).parent / "data" / "report-numbers" / "input.json").read_text())
+    report = Report.from_dict(data)
+    one = Report(report.split, [e for e in report.episodes if e.run == "run0"], report.stamp)
+    scored_by_return = [dataclasses.replace(e, success=None, first_success_step=None) for e in report.episodes]
+    return {"runs": report, "one-run": one, "return": Report(report.split, scored_by_return, report.stamp)}
+
+
+def test_written_report_numbers_are_those_of_the_code_before_the_summaries_were_kept():
+    """Summary, markdown, table and half-widths equal, to the last digit, what the report wrote before it
+    computed each summary once (``expected.json``, written by that code from the same input)."""
+    import json
+    from pathlib import Path
+
+    from compenv.eval.plots import markdown
+
+    expected = json.loads((Path(__file__).parent / "data" / "report-numbers" / "expected.json").read_text())
+    for name, report in _report_numbers_variants().items():
+        d = report.to_dict()
+        got = {
+            "summary": d["summary"],
+            "metric": d["metric"],
+            "markdown": markdown(report, {"tasks": "tasks.png"}),
+            "table": report.table(),
+            "halfwidths": report.halfwidths(0.05),
+        }
+        got = json.loads(json.dumps(got))
+        for key, value in got.items():
+            assert value == expected[name][key], (name, key)
+
+
+def test_write_report_bootstraps_each_summary_once(tmp_path, monkeypatch):
+    """Writing a report (markdown, JSON, three plots) runs the per-task and the group bootstrap once each."""
+    from compenv.eval import plots, summary
+
+    calls = []
+
+    def counted(cells, salt):
+        calls.append(salt)
+        return stratified_bootstrap(cells, salt)
+
+    monkeypatch.setattr(summary, "stratified_bootstrap", counted)
+    report = _report_numbers_variants()["runs"]
+    plots.write_report(report, tmp_path)
+    assert sorted(calls) == [0, 1]
+    report.per_task(), report.aggregates(), report.table()
+    assert sorted(calls) == [0, 1]  # kept
+    report.episodes.pop()
+    report.per_task()
+    assert sorted(calls) == [0, 0, 1]  # the records changed: computed again

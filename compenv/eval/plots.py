@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import GROUPS, Report
+from compenv.eval.report import GROUPS, METRIC_AXIS_LABELS, Report, ReportError
 from compenv.eval.tables import markdown_table
 from compenv.io import atomic_write_text, pyplot, write_png
 from compenv.tasks.catalog import get_family
@@ -19,7 +19,7 @@ KIND_MARKS = {"train": "T", "recombination": "R", "novel": "N"}
 
 
 def _axis_label(report: Report) -> str:
-    return {"success": "success rate", "return": "mean return", "normalized": "normalized score"}[report.metric]
+    return METRIC_AXIS_LABELS[report.metric]
 
 
 def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
@@ -44,12 +44,16 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
     fig, ax = plt.subplots(figsize=(0.55 * len(cols) + 2.5, 0.45 * len(rows) + 1.8))
     ax.set_facecolor("white")
     vmin, vmax = (0, 1) if report.metric == "success" else (np.nanmin(grid), np.nanmax(grid))
-    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto")
+    # one hatched rectangle under the whole grid shows through the cells the image leaves out (NaN):
+    # the combinations the split does not evaluate (a patch per cell costs as much as the rest of the plot)
+    ax.add_patch(
+        plt.Rectangle((-0.5, -0.5), len(cols), len(rows), fill=False, hatch="///", color="lightgray", lw=0, zorder=0)
+    )
+    image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto", zorder=1)
     for i in range(len(rows)):
         for j in range(len(cols)):
             vals = cells.get((rows[i], cols[j]))
             if vals is None:
-                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", color="lightgray", lw=0))
                 continue
             kinds = "".join(sorted({KIND_MARKS[k] for _, k in vals}))
             value = grid[i, j]
@@ -199,6 +203,10 @@ def markdown(report: Report, images: dict[str, str]) -> str:
 def write_report(report: Report, out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``report.md``, ``report.json`` and the plots into ``out_dir``: the token heatmap (families
     of two language components only: CompMW's verb x object), the per-task and the per-token bars."""
+    if not report.episodes:
+        raise ReportError("the report has no episodes: nothing to write (no file was written)")
+    # every number first: a report that cannot be summarized fails before any file is written
+    report.per_task(), report.per_token(), report.aggregates()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {}
