@@ -145,7 +145,11 @@ def test_action_binding_zero_is_the_process_without_it():
         [1.107401906371, -1.17209163507, -0.510957827316, 0.361247293816, 2.250068866663, 0.015109154806],
         [-2.513198561604, 0.482189676149, 1.011727611164, -2.479733691812, -0.456968182738, -1.187255004252],
     ]
-    np.testing.assert_allclose(mean, before, rtol=0, atol=1e-9)
+    # the hidden layer runs in float32 (unit roundoff u = 6e-8): the worst-case rounding of its two dot
+    # products, 7 u (|s| |W_s| + |offset|) and 32 u |W_out| summed over terms of size ~5, is ~2e-5;
+    # kernels of other CPUs differ by ~1e-7 (1.2e-7 on an AMD EPYC), and an action_binding of 0.01
+    # would move these means by 0.2
+    np.testing.assert_allclose(mean, before, rtol=0, atol=2e-5)
 
 
 def test_action_binding_mixes_shared_and_per_token_action_weights():
@@ -200,6 +204,7 @@ def test_emission_is_well_conditioned_and_invertible():
     bound = np.prod(process.weight_condition_numbers) / process.config.leaky_slope**process.config.mixing_layers
     assert 1 < process.mixing_condition(latents) <= bound
     clean, _ = process.emit(latents)
+    # float64 through g and its inverse (condition product ~40): 3e-14 on every simulated CPU kernel
     assert np.abs(process.invert_observation(clean) - latents).max() < 1e-9
     assert S.SynthProcess(0).weight_condition_numbers == process.weight_condition_numbers  # one seed, one world
     assert S.SynthProcess(1).weight_condition_numbers != process.weight_condition_numbers
