@@ -87,3 +87,30 @@ def make_env():
     yield make
     for env in made:
         env.close()
+
+
+class _WritesAFile:
+    """Pickles as a call of ``open(path, "w")``: unpickling it creates ``path``."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _crafted_checkpoint(path, marker, fmt=2, agent="mtsac"):
+    import numpy as np
+    import torch
+
+    payload = {"format": fmt, "agent": agent, "config": {}, "step": 0, "modules": {}, "optimizers": {},
+               "rng": {"numpy": np.random.get_state()}, "extra": {"hook": _WritesAFile(marker)}}  # fmt: skip
+    torch.save(payload, path)
+    return path
+
+
+@pytest.fixture
+def crafted_checkpoint():
+    """``write(path, marker, fmt=2, agent="mtsac")``: a real checkpoint file whose pickle writes ``marker`` when it is
+    unpickled (an object with a ``__reduce__``), as a hostile ``checkpoint.pt`` would."""
+    return _crafted_checkpoint

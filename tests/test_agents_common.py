@@ -198,3 +198,64 @@ def test_require_at_least_names_the_key_and_its_bound():
     require_at_least(Inner(width=1), 1, ("width",))
     with pytest.raises(ConfigError, match=r"model.width must be >= 1, got 0"):
         require_at_least(Inner(width=0), 1, ("width",), prefix="model.")
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_and_runs_nothing(tmp_path, crafted_checkpoint):
+    import random
+
+    marker = tmp_path / "written-by-the-checkpoint"
+    for fmt, name in ((2, "evil.pt"), (1, "evil1.pt")):  # format 1 loads NumPy arrays, never this
+        path = crafted_checkpoint(tmp_path / name, marker, fmt)
+        with pytest.raises(CheckpointError, match=r"was not loaded: it needs objects .*\(io\.open\).*could run code"):
+            load_checkpoint(path, agent="mtsac")
+        assert not marker.exists()
+    torch.load(path, weights_only=False)  # the file is live: a plain unpickling writes the file
+    assert marker.exists()
+    # the checkpoints written now load with weights_only=True and nothing allowed beyond it
+    random.seed(3)
+    np.random.seed(3)
+    saved = save_checkpoint(tmp_path / "c.pt", agent="wm3c", config={}, step=0)
+    want = (random.random(), np.random.normal(size=3), np.random.random())
+    payload = torch.load(saved, weights_only=True)
+    assert isinstance(payload["rng"]["numpy"]["key"], torch.Tensor)
+    from agents.common import restore_rng_state
+
+    restore_rng_state(payload["rng"])
+    assert random.random() == want[0]
+    np.testing.assert_array_equal(np.random.normal(size=3), want[1])  # the Gaussian cache comes back too
+    assert np.random.random() == want[2]
+
+
+def test_a_format_1_checkpoint_still_loads_its_numpy_state_and_spaces_as_data(tmp_path):
+    """As the code before format 2 wrote it: NumPy's RNG tuple (an array), torch's version object and,
+    for MT-SAC, pickled Gymnasium spaces (a seeded one holds a NumPy Generator)."""
+    import random
+
+    import gymnasium as gym
+
+    from agents.mtsac.spaces import space_from_data
+
+    box = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    box.seed(0)
+    tokens = gym.spaces.MultiDiscrete([20, 22])
+    obs_space = gym.spaces.Dict({"pixels": gym.spaces.Box(0, 255, (3, 8, 8), np.uint8), "tokens": tokens})
+    np.random.seed(5)
+    payload = {"format": 1, "agent": "mtsac", "config": {}, "step": 3, "modules": {}, "optimizers": {},
+               "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()},
+               "extra": {"observation_space": obs_space, "action_space": box},
+               "versions": {"torch": torch.__version__}}  # fmt: skip
+    path = tmp_path / "old.pt"
+    torch.save(payload, path)
+    want = np.random.random(4)
+    loaded = load_checkpoint(path, agent="mtsac")
+    from agents.common import LegacyObject, restore_rng_state
+
+    assert isinstance(loaded["extra"]["action_space"], LegacyObject)  # read as data, not built
+    assert space_from_data(loaded["extra"]["action_space"]) == box
+    assert space_from_data(loaded["extra"]["observation_space"]) == obs_space
+    restore_rng_state(loaded["rng"])
+    np.testing.assert_array_equal(np.random.random(4), want)
+    # a file with these legacy objects that claims the present format is refused
+    torch.save({**payload, "format": 2}, tmp_path / "claims2.pt")
+    with pytest.raises(CheckpointError, match="only checkpoints of format 1 may hold, and has format 2"):
+        load_checkpoint(tmp_path / "claims2.pt", agent="mtsac")

@@ -270,6 +270,18 @@ def test_compenv_evaluates_a_run_through_the_plugin(run_dir):
     assert report.tasks == ["door-open"] and report.stamp["agent"].startswith("mtsac(")
 
 
+def test_compenv_eval_refuses_a_checkpoint_that_would_run_code(run_dir, tmp_path, crafted_checkpoint, capsys):
+    from compenv.cli import main
+
+    hostile, marker = tmp_path / "run", tmp_path / "written-by-the-checkpoint"
+    shutil.copytree(run_dir, hostile)
+    crafted_checkpoint(hostile / "checkpoint.pt", marker, fmt=1)
+    args = ["eval", "--agent", f"mtsac:{hostile}", "--split", "wm3c", "--phase", "test", "--episodes", "1"]
+    assert main([*args, "--out", str(tmp_path / "report.json")]) == 2
+    assert "was not loaded: it needs objects that no compenv checkpoint holds (io.open)" in capsys.readouterr().err
+    assert not marker.exists() and not (tmp_path / "report.json").exists()
+
+
 def test_bad_input_gives_clear_errors(run_dir, tmp_path):
     with pytest.raises(RunDirError, match="not a run folder"):
         load_agent(tmp_path)

@@ -342,6 +342,22 @@ def test_an_evaluation_gives_the_same_episodes_whatever_drew_random_numbers_befo
             assert len({r for _, _, r in first}) == 4  # four episodes, four returns
 
 
+def test_a_checkpoint_that_would_run_code_is_refused_on_load_and_resume(tiny_run, tmp_path, crafted_checkpoint):
+    import shutil
+
+    from agents.common import CheckpointError
+    from agents.wm3c.agent import load_agent
+
+    hostile, marker = tmp_path / "run", tmp_path / "written-by-the-checkpoint"
+    shutil.copytree(tiny_run, hostile)
+    crafted_checkpoint(hostile / "checkpoint.pt", marker, fmt=1, agent="wm3c")
+    with pytest.raises(CheckpointError, match=r"was not loaded: .*\(io\.open\).*could run code"):
+        load_agent(hostile)
+    done = _wm3c(*_tiny_args(hostile, 400, "eval_every=150", "seed=4"), "--resume")
+    assert done.returncode == 2 and "was not loaded" in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert not marker.exists()
+
+
 def test_a_run_written_with_the_flat_config_of_older_versions_loads(tiny_run, tmp_path):
     """Runs saved before the config had sections (flat config.yaml and checkpoint config) load, act,
     stamp and plot as they did."""

@@ -5,7 +5,14 @@ format). Nothing here knows about a particular agent; torch is imported only whe
 a TensorBoard log is written.
 """
 
-from agents.common.checkpoint import CheckpointError, load_checkpoint, restore_rng_state, rng_state, save_checkpoint
+from agents.common.checkpoint import (
+    CheckpointError,
+    LegacyObject,
+    load_checkpoint,
+    restore_rng_state,
+    rng_state,
+    save_checkpoint,
+)
 from agents.common.config import (
     ConfigError,
     config_diff,
@@ -29,6 +36,7 @@ __all__ = [
     "config_diff",
     "config_from_dict",
     "config_to_dict",
+    "LegacyObject",
     "load_checkpoint",
     "load_config",
     "load_presets",

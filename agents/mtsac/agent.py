@@ -273,12 +273,14 @@ def load_agent(arg: str | os.PathLike, deterministic: bool = True) -> MTSACAgent
     """
     from agents.mtsac.model import policy_kwargs, read_checkpoint
     from agents.mtsac.networks import MTSACPolicy
+    from agents.mtsac.spaces import space_from_data
 
     payload, cfg, _ = read_checkpoint(arg)
     if cfg.torch_threads > 0:
         th.set_num_threads(cfg.torch_threads)
     extra = payload["extra"]
-    policy = MTSACPolicy(extra["observation_space"], extra["action_space"], lambda _: cfg.lr, **policy_kwargs(cfg))
+    obs_space, action_space = space_from_data(extra["observation_space"]), space_from_data(extra["action_space"])
+    policy = MTSACPolicy(obs_space, action_space, lambda _: cfg.lr, **policy_kwargs(cfg))
     policy.load_state_dict(payload["modules"]["policy"])
     policy.set_training_mode(False)
     return MTSACAgent(

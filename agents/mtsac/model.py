@@ -30,6 +30,7 @@ from agents.mtsac.envs import SuiteVecEnv
 from agents.mtsac.networks import MTSACPolicy, PixelTokenExtractor, StateTokenExtractor
 from agents.mtsac.replay import FrameReplayBuffer
 from agents.mtsac.sac import MultiTaskSAC
+from agents.mtsac.spaces import space_to_data
 from compenv.io import atomic_path
 
 AGENT = "mtsac"
@@ -121,8 +122,8 @@ def save(model: MultiTaskSAC, cfg: MTSACConfig, run: RunDir, tasks: list[str]) -
             "log_ent_coef": model.log_ent_coef.detach().cpu(),
             "n_updates": model._n_updates,
             "train_tasks": tasks,
-            "observation_space": model.observation_space,
-            "action_space": model.action_space,
+            "observation_space": space_to_data(model.observation_space),
+            "action_space": space_to_data(model.action_space),
             "replay_step": model.num_timesteps if cfg.save_replay else None,
         },
     )
