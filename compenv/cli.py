@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import yaml
 
+from compenv.io import check_output
 from compenv.tasks.catalog import PHASES
 from compenv.tasks.filters import tasks
 from compenv.tasks.splits import SplitError, available_splits, load_split
@@ -44,10 +45,24 @@ def _cmd_check_split(args: argparse.Namespace) -> int:
     return status
 
 
+#: What each folder-writing command writes (compenv.io.check_output): the file it writes first, then
+#: the names of everything it writes; any other entry of an --out folder is refused without --force.
+REPORT_FILES = ("report.json", ("report.json", "report.md", "*.png", "comparison.md", "comparison.json"))
+EXPERIMENT_FILES = (
+    "experiment.yaml",
+    ("experiment.yaml", "plan.json", "jobs", "outputs.json", "reports", "comparisons", "figures", "results.*",
+     "README.md"),
+)  # fmt: skip
+DEMO_FILES = ("expert", ("expert", "random", "wm3c", "*_tasks.png"))
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
     if bool(args.grid) == bool(args.task):
         print("give either TASK --video OUT.mp4, or --grid OUT.png", file=sys.stderr)
         return 2
+    if args.grid or args.video:
+        option = "--grid" if args.grid else "--video"
+        check_output(args.grid or args.video, folder=False, force=args.force, option=option)
     if args.grid:
         from compenv.gallery import render_grid
 
@@ -93,6 +108,8 @@ def parse_env_kwargs(pairs: Sequence[str]) -> dict:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from compenv.eval.evaluation import evaluate
 
+    if args.out:  # before any episode runs: a bad path would lose them all
+        check_output(args.out, folder=False, force=args.force)
     report = evaluate(
         args.agent,
         args.split,
@@ -116,6 +133,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from compenv.eval.plots import write_report
     from compenv.eval.report import Report
+
+    marker, own = REPORT_FILES
+    check_output(args.out, marker=marker, own=own, force=args.force)
 
     def read(paths: Sequence[str]) -> Report:
         reports = []
@@ -204,6 +224,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
             kind = split.kind(spec.name)
             print(f"  split {name}: {kind if kind else 'not in this split'}")
     frame = args.frame or f"results/cards/{spec.name}.png"
+    check_output(frame, folder=False, force=args.force or not args.frame, option="--frame")  # its own card: replaced
     render_grid([spec.name], frame, size=args.size, columns=1, progress=False)
     print(f"  frame: {frame}")
     return 0
@@ -213,6 +234,9 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from compenv.experiment.spec import load_experiment
 
     exp = load_experiment(args.config)
+    if not args.dry_run:  # a rerun resumes in the folder it wrote; any other folder must be new or empty
+        marker, own = EXPERIMENT_FILES
+        check_output(args.out, marker=marker, own=own, force=args.force)
     if args.dry_run:
         from compenv.experiment.jobs import plan
 
@@ -246,6 +270,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from compenv.demo import main as demo_main
 
+    marker, own = DEMO_FILES
+    check_output(args.out, marker=marker, own=own, force=args.force)
     return demo_main(out_dir=args.out, episodes=args.episodes)
 
 
@@ -269,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("task")
     p.add_argument("--frame", metavar="OUT.png", help="where to write the frame (default results/cards/TASK.png)")
     p.add_argument("--size", type=int, default=256)
+    p.add_argument("--force", action="store_true", help="replace an existing --frame file")
     p.set_defaults(func=_cmd_show)
 
     p = sub.add_parser("eval", help="evaluate an agent on a split and print the per-task table")
@@ -307,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. obs_mode=state")
     p.add_argument("--out", metavar="FILE.json", help="write the report here (atomically)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser(
@@ -319,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
         "compared with the first: probability of improvement, paired differences, performance profiles)",
     )
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--force", action="store_true", help="write into an --out folder that holds other files")
     p.add_argument(
         "--random",
         nargs="+",
@@ -350,6 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--columns", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quality", choices=("fast", "standard"), default="fast")
+    p.add_argument("--force", action="store_true", help="replace an existing --video or --grid file")
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser(
@@ -364,10 +394,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gpus", type=float, help="GPUs of the local Ray (default: Ray's detection)")
     p.add_argument("--dry-run", action="store_true", help="validate the file and list the jobs; run nothing")
     p.add_argument("--outputs-only", action="store_true", help="rewrite the outputs of a finished experiment")
+    p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
     p.set_defaults(func=_cmd_experiment)
 
     p = sub.add_parser("demo", help="the README's main job: expert and random agents evaluated on wm3c, with reports")
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
+    p.add_argument("--force", action="store_true", help="write into an --out folder that holds other files")
     p.add_argument("--episodes", type=int, default=2, help="episodes per task and agent (default 2)")
     p.set_defaults(func=_cmd_demo)
     return parser

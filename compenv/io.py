@@ -1,19 +1,78 @@
 """Atomic file writes: a result file is either the old one or the whole new one, never half.
 
 The one home of the file utilities that the suite and the agents share (``from compenv.io import
-atomic_write_text``), figures written as PNG included (:func:`pyplot`, :func:`write_png`); they
-are not among the suite's top-level names.
+atomic_write_text``), figures written as PNG included (:func:`pyplot`, :func:`write_png`), and the
+one guard of every command's output paths (:func:`check_output`); they are not among the suite's
+top-level names.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import io
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+
+class OutputError(ValueError):
+    """An output path a command may not write: a file where a folder goes, or files it did not write."""
+
+
+def check_output(
+    path: str | os.PathLike,
+    *,
+    folder: bool = True,
+    marker: str | None = None,
+    own: Iterable[str] = (),
+    force: bool = False,
+    option: str = "--out",
+) -> Path:
+    """Check an output path before any work starts, so that nothing is lost or overwritten.
+
+    ``folder``: ``path`` is a folder the command writes into; its entries are the command's own when
+    the folder holds ``marker`` (a file the command writes first) and their names match one of the
+    ``own`` patterns (fnmatch); every entry of a folder without ``marker`` is someone else's. Such
+    entries are refused, named, unless ``force``. A file output (``folder=False``) that exists is
+    refused unless ``force``. Either way a path under a file, or in a folder that cannot be written,
+    is refused. ``option`` names the option in the messages. Returns ``path`` as a :class:`Path`.
+    """
+    path = Path(path)
+    kind = "folder" if folder else "file"
+    if path.exists() and path.is_dir() != folder:
+        found = "a folder" if path.is_dir() else "a file"
+        raise OutputError(f"{option} {str(path)!r} is {found}; give a {kind} path")
+    parent = path if folder else path.parent
+    existing = parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputError(f"{option} {str(path)!r} cannot be written: {str(existing)!r} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {str(path)!r} cannot be written: {str(existing)!r} is not writable")
+    if force:
+        return path
+    if not folder:
+        if path.exists():
+            raise OutputError(f"{option} {str(path)!r} exists; pass --force to replace it, or choose another path")
+        return path
+    if not path.exists():
+        return path
+    patterns = tuple(own)
+    ours = marker is not None and (path / marker).exists()
+    foreign = sorted(
+        e.name for e in path.iterdir() if not (ours and any(fnmatch.fnmatchcase(e.name, p) for p in patterns))
+    )
+    if foreign:
+        shown = ", ".join(foreign[:6]) + (f" and {len(foreign) - 6} more" if len(foreign) > 6 else "")
+        raise OutputError(
+            f"{option} {str(path)!r} holds files this command did not write ({shown}); choose another {option} "
+            "(a new or empty folder), or pass --force to write beside them (a file of the same name is replaced)"
+        )
+    return path
 
 
 def _read_umask() -> int:

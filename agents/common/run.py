@@ -32,7 +32,7 @@ import yaml
 
 import compenv
 from agents.common.config import config_diff
-from compenv.io import atomic_write_text
+from compenv.io import OutputError, atomic_write_text, check_output
 
 __all__ = ["MetricLogger", "RunDir", "RunDirError"]
 
@@ -92,9 +92,17 @@ class RunDir:
         config: Mapping[str, Any],
         resume: bool = False,
         ignore_keys: tuple[str, ...] = (),
+        force: bool = False,
     ) -> RunDir:
-        """A new run folder for ``agent`` (or, with ``resume``, the existing one of the same config)."""
+        """A new run folder for ``agent`` (or, with ``resume``, the existing one of the same config).
+
+        A new run goes into a new or empty folder: one that holds files of anything but a run is
+        refused, naming them, unless ``force`` (:func:`compenv.io.check_output`)."""
         run = cls(path)
+        try:
+            check_output(run.path, marker=run.info_path.name, own=("*",), force=force)
+        except OutputError as err:
+            raise RunDirError(str(err)) from None
         exists = run.info_path.exists()
         if exists and not resume:
             raise RunDirError(

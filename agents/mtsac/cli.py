@@ -25,7 +25,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.steps is not None:
         overrides.append(f"steps={args.steps}")
     cfg = load_config(MTSACConfig, PRESETS_FILE, args.preset, overrides)
-    run = train(cfg, args.out, resume=args.resume)
+    run = train(cfg, args.out, resume=args.resume, force=args.force)
     for phase in ("train", "test"):
         path = run.path / "eval" / f"{phase}.md"
         print(f"\n{phase} tasks ({path}):\n{path.read_text()}")
@@ -72,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--force", action="store_true", help="write the run into a folder that holds other files")
 
     for name, helptext in (("adapt", "fine-tune on one test task"), ("adapt-all", "fine-tune on every test task")):
         p = sub.add_parser(name, help=f"{helptext} (full fine-tuning), evaluating along the way")

@@ -145,7 +145,7 @@ def evaluate_policy_model(
     )
 
 
-def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> RunDir:
+def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False, force: bool = False) -> RunDir:
     """Train MT-SAC on the config's train tasks into run folder ``out`` (``resume`` continues it).
 
     Each periodic evaluation's report goes to ``evals/stepNNNNNNNNN-train.json``; the run ends with a
@@ -158,7 +158,7 @@ def train(cfg: MTSACConfig, out: str | os.PathLike, resume: bool = False) -> Run
     tasks = resolve_tasks(cfg, "train")
     test_tasks = resolve_tasks(cfg, "test")
     cfg_dict = config_to_dict(cfg)
-    run = RunDir.create(out, agent=AGENT, config=cfg_dict, resume=resume, ignore_keys=RESUMABLE_KEYS)
+    run = RunDir.create(out, agent=AGENT, config=cfg_dict, resume=resume, ignore_keys=RESUMABLE_KEYS, force=force)
     payload = None
     trained = False  # a run killed after its last checkpoint, before its final evaluation was written
     if resume:

@@ -30,6 +30,7 @@ def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed (same as --set seed=S)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--force", action="store_true", help="write the run into a folder that holds other files")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 
@@ -168,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "identify":
             from agents.wm3c.identify import identify
 
-            result = identify(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+            result = identify(cfg, args.out, resume=args.resume, progress=not args.no_progress, force=args.force)
             print(result["block"].table())
             print(result["imagination"].table())
             s = result["summary"]
@@ -195,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                 tasks=tasks,
                 env_kwargs=env_kwargs,
                 resume=args.resume,
+                force=args.force,
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
             )
@@ -207,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "pretrain":
             from agents.wm3c.pretrain import pretrain
 
-            result = pretrain(cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress)
+            result = pretrain(
+                cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress, force=args.force
+            )
             m = result["metrics"]
             print(
                 f"trained on {result['episodes']} episodes; final loss/rep {m.get('loss/rep', float('nan')):.3f}; "

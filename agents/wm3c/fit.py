@@ -50,7 +50,9 @@ __all__ = [
 ]
 
 
-def create_run(out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tuple[str, ...]) -> RunDir:
+def create_run(
+    out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tuple[str, ...], force: bool = False
+) -> RunDir:
     """:meth:`RunDir.create` for ``cfg``. A run folder written before the config had sections (a flat
     ``config.yaml``) or before a key of :data:`LEGACY_VALUES` existed resumes too: its config is
     compared by sections with such keys at their legacy values, and rewritten so when it matches."""
@@ -63,7 +65,9 @@ def create_run(out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tupl
             if mismatched:
                 raise resume_mismatch(run.path, mismatched, nest_keys(saved), config_to_dict(cfg))
             atomic_write_text(run.config_path, yaml.safe_dump(nested, sort_keys=False))
-    return RunDir.create(out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys)
+    return RunDir.create(
+        out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys, force=force
+    )
 
 
 def load_wm3c_checkpoint(

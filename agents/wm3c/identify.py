@@ -168,7 +168,9 @@ def imagined_blocks(model: WorldModel, data: Sequences, horizon: int, names: tup
     return {name: feats[:, :, k] for k, name in enumerate(names)}
 
 
-def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+def identify(
+    cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = True, force: bool = False
+) -> dict[str, Any]:
     """Train on CompSynth train tasks, then measure block and imagination R^2; write everything to ``out``."""
     from compenv import synthetic
 
@@ -180,7 +182,7 @@ def identify(cfg: WM3CConfig, out: str, resume: bool = False, progress: bool = T
         )
     torch.manual_seed(cfg.run.seed)
     np.random.seed(cfg.run.seed)
-    run = create_run(out, cfg, resume, RESUMABLE_KEYS)
+    run = create_run(out, cfg, resume, RESUMABLE_KEYS, force=force)
     split = compenv.load_split(SPLIT)
     family = compenv.get_family(split.family)
     train_tasks = [t.name for t in split.tasks("train")]

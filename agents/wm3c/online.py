@@ -57,6 +57,7 @@ def train(
     tasks: list[str] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     resume: bool = False,
+    force: bool = False,
     progress: bool = True,
     vectorization_mode: str = "sync",
 ) -> dict[str, Any]:
@@ -82,7 +83,7 @@ def train(
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
-        run = create_run(out, cfg, resume, RESUMABLE_KEYS)
+        run = create_run(out, cfg, resume, RESUMABLE_KEYS, force=force)
         _write_meta(run, meta, resume)
         replay = EpisodeReplay(cfg.run.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])

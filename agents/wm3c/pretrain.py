@@ -109,7 +109,9 @@ def model_for(cfg: WM3CConfig, split: compenv.Split) -> tuple[WorldModel, dict[s
     return WorldModel(cfg, shape, action_dim, len(tasks), family.nvec.tolist()).to(cfg.run.device), index
 
 
-def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = False, progress: bool = True):
+def pretrain(
+    cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = False, progress: bool = True, force: bool = False
+):
     """Collect Meta-World pixel episodes on ``split``'s train tasks and train the world model on them."""
     if cfg.model.encoder != "cnn":
         raise ValueError(f"Meta-World observations are pixels: pretrain needs encoder=cnn, got {cfg.model.encoder!r}")
@@ -117,7 +119,7 @@ def pretrain(cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = Fals
     if sp.family != "metaworld":
         raise ValueError(f"split {sp.name!r} is of family {sp.family!r}; pretrain needs a Meta-World split")
     torch.manual_seed(cfg.run.seed)
-    run = create_run(out, cfg, resume, RESUMABLE_KEYS)
+    run = create_run(out, cfg, resume, RESUMABLE_KEYS, force=force)
     data_file = run.path / "episodes.npz"
     if resume and data_file.exists():
         data = dict(np.load(data_file))
