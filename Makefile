@@ -3,7 +3,7 @@
 VENV := .venv
 PYTEST_WORKERS ?= 2
 
-.PHONY: setup demo test mutate bench lint clean
+.PHONY: setup demo test mutate bench lint lock simulate-cpus clean
 
 setup:
 	@bash scripts/setup.sh
@@ -30,6 +30,14 @@ bench: setup
 
 lint: setup
 	$(VENV)/bin/ruff check compenv agents tests benchmarks
+
+# refresh requirements/lock-cpu.txt from a fresh environment (scripts/lock.sh; docs/suite.md)
+lock:
+	@bash scripts/lock.sh
+
+# the known-answer and statistics tests under other BLAS and ATen kernels (scripts/simulate_cpus.sh)
+simulate-cpus: setup
+	@bash scripts/simulate_cpus.sh
 
 clean:
 	rm -rf results .pytest_cache

@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Idempotent setup: Debian's Mesa packages for headless rendering (when missing and root), then a
-# virtual environment at .venv with compenv and its test tools. Re-running does only what is missing.
+# virtual environment at .venv with compenv and its test tools, at the versions of
+# requirements/lock-cpu.txt (refreshed by `make lock`). Re-running does only what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-python3}
+LOCK=requirements/lock-cpu.txt   # pins what is installed (pip -c); pyproject.toml keeps the lower bounds
 DEBS="libegl1 libgl1-mesa-dri libosmesa6"
 
 missing=""
@@ -28,7 +30,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 
 stamp=.venv/.compenv-installed
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ] || [ "$LOCK" -nt "$stamp" ]; then
     echo "setup: installing compenv into .venv"
     .venv/bin/python -m pip install -q --upgrade pip
     if ! .venv/bin/python -c "import torch" 2>/dev/null; then
@@ -37,9 +39,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
         else
             # without a GPU, a bare `torch` requirement would pull a multi-GB CUDA build
             echo "setup: no NVIDIA GPU: installing torch's CPU build"
-            .venv/bin/python -m pip install -q "torch==2.13.0"
+            .venv/bin/python -m pip install -q -c "$LOCK" "torch==2.13.0"
         fi
     fi
-    .venv/bin/python -m pip install -q -e ".[test,agents,experiments]"
+    .venv/bin/python -m pip install -q -c "$LOCK" -e ".[test,agents,experiments]"
     touch "$stamp"
 fi
