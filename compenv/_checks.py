@@ -7,6 +7,24 @@ from typing import Any
 import numpy as np
 
 
+def bool_value(name: str, value: Any) -> bool:
+    """``value`` as a bool if it is one (Python's or NumPy's), else a ``ValueError`` naming it:
+    a string such as ``"maybe"`` or ``"false"`` would otherwise read as true."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def horizon_spec(spec: Any, horizon: int) -> Any:
+    """``spec`` (a Gymnasium ``EnvSpec`` or None) with ``max_episode_steps`` set to the env's own
+    ``horizon`` when it has none, so that ``env.spec.max_episode_steps`` says where episodes end."""
+    import dataclasses
+
+    if spec is None or spec.max_episode_steps is not None:
+        return spec
+    return dataclasses.replace(spec, max_episode_steps=int(horizon))
+
+
 def int_at_least(name: str, value: Any, minimum: int) -> int:
     """``value`` as an int if it is one (not a bool) and ``>= minimum``, else a ``ValueError`` naming it."""
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:

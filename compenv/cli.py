@@ -94,6 +94,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def positive_float(text: str) -> float:
+    """An argparse type: a finite float > 0 (argparse names the option and the value when it is not)."""
+    value = float(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
 def parse_env_kwargs(pairs: Sequence[str]) -> dict:
     """``--env KEY=VALUE`` pairs as environment settings (values parsed as YAML: 64, true, state)."""
     out = {}
@@ -363,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--target-halfwidth",
-        type=float,
+        type=positive_float,
         metavar="H",
         help="print how many episodes per task (one run) or runs would bring each CI's half-width to H",
     )

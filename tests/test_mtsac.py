@@ -277,7 +277,9 @@ def test_compenv_eval_refuses_a_checkpoint_that_would_run_code(run_dir, tmp_path
     shutil.copytree(run_dir, hostile)
     crafted_checkpoint(hostile / "checkpoint.pt", marker, fmt=1)
     args = ["eval", "--agent", f"mtsac:{hostile}", "--split", "wm3c", "--phase", "test", "--episodes", "1"]
-    assert main([*args, "--out", str(tmp_path / "report.json")]) == 2
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--out", str(tmp_path / "report.json")])
+    assert stop.value.code == 2
     assert "was not loaded: it needs objects that no compenv checkpoint holds (io.open)" in capsys.readouterr().err
     assert not marker.exists() and not (tmp_path / "report.json").exists()
 

@@ -17,6 +17,17 @@ from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: an int >= 1 (argparse names the option and the value when it is not)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
+    return value
+
+
 def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--preset", default=preset, help=f"preset of agents/wm3c/presets.yaml (default {preset})")
     p.add_argument(
@@ -31,7 +42,7 @@ def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--force", action="store_true", help="write the run into a folder that holds other files")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 
 
@@ -93,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
-        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
     p = sub.add_parser(
         "plot", help="learning curves of training runs (`wm3c train`, `mtsac train`; train and test, per task)"
@@ -155,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from agents.wm3c.config import load_wm3c_config
 
-    torch.set_num_threads(max(1, args.threads))
+    torch.set_num_threads(args.threads)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     if getattr(args, "episodes", None) is not None:
         overrides.append(f"episodes={args.episodes}")
@@ -230,7 +241,7 @@ def _adapt(args: argparse.Namespace) -> int:
     import compenv
     from compenv.io import atomic_write_text
 
-    torch.set_num_threads(max(1, args.threads))
+    torch.set_num_threads(args.threads)
     try:
         from agents.wm3c.agent import load_agent
 

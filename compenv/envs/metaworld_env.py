@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from compenv._checks import bool_value, horizon_spec
 from compenv.envs.rendering import QUALITIES, Renderer
 from compenv.tasks.catalog import TaskSpec, get_family, get_task
 
@@ -153,7 +154,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         self.task: TaskSpec = spec
         self.obs_mode, self.camera, self.render_quality = obs_mode, camera, render_quality
         self.action_repeat = int(action_repeat)
-        self.include_tokens = bool(include_tokens)
+        self.include_tokens = bool_value("include_tokens", include_tokens)
         if not isinstance(privileged, (bool, np.bool_)):
             raise ValueError(f"privileged must be True or False, got {privileged!r}")
         self.privileged = bool(privileged)
@@ -189,7 +190,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
                 f"{value.id} is a registered task of its own; task={self.task.name!r} was given too: make "
                 f"{self.task.env_id} (or compenv.make({self.task.name!r})) instead"
             )
-        self._spec = value
+        self._spec = horizon_spec(value, self.max_episode_steps)
 
     # ----------------------------------------------------------------------------- spaces
     def _make_observation_space(self) -> spaces.Space:
@@ -263,6 +264,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
     # ----------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` fixes the goal/object variation and so the whole episode."""
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(f"{self.task.env_id} was closed; make a new env to reset")
         super().reset(seed=seed)
         options = dict(options or {})
         wanted = options.pop("variation", None)
@@ -293,6 +296,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
 
     def step(self, action):
         """Apply ``action`` for ``action_repeat`` simulator steps (clipped to [-1, 1])."""
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(f"{self.task.env_id} was closed; make a new env to step")
         if self._steps is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._steps >= self.max_episode_steps:

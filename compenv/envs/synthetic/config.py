@@ -146,6 +146,11 @@ class SynthConfig:
         """The default config with ``overrides`` applied; an unknown key is an error."""
         if isinstance(overrides, SynthConfig):
             return overrides
+        if overrides is not None and not isinstance(overrides, Mapping):
+            raise ValueError(
+                f"process_config must be a mapping of SynthConfig keys to values (e.g. {{action_strength: 2.0}}), "
+                f"got {overrides!r}"
+            )
         overrides = dict(overrides or {})
         allowed = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(overrides) - set(allowed))

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from compenv._checks import int_at_least
+from compenv._checks import bool_value, horizon_spec, int_at_least
 from compenv.envs.synthetic.config import (
     COMPONENT_SLICES,
     DEFAULT_LENGTH,
@@ -68,7 +68,7 @@ class CompSynthEnv(gym.Env):
         self.task: TaskSpec = spec
         self.length = int_at_least("length", length, 1)
         self.process = get_process(process_seed, process_config)
-        self.include_tokens = bool(include_tokens)
+        self.include_tokens = bool_value("include_tokens", include_tokens)
         if not isinstance(privileged, (bool, np.bool_)):
             raise ValueError(f"privileged must be True or False, got {privileged!r}")
         self.privileged = bool(privileged)
@@ -84,6 +84,24 @@ class CompSynthEnv(gym.Env):
         self._latent: np.ndarray | None = None
         self._obs: np.ndarray | None = None
         self._steps: int | None = None
+        self._closed = False
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Steps of an episode (``length``); also ``env.spec.max_episode_steps``."""
+        return self.length
+
+    @property
+    def spec(self) -> gym.envs.registration.EnvSpec | None:
+        return getattr(self, "_spec", None)
+
+    @spec.setter
+    def spec(self, value: gym.envs.registration.EnvSpec | None) -> None:
+        self._spec = horizon_spec(value, self.length)
+
+    def close(self) -> None:
+        """Mark the env closed: stepping or resetting it afterwards is an error (it holds no resources)."""
+        self._closed = True
 
     @property
     def component_slices(self) -> dict[str, slice]:
@@ -110,6 +128,8 @@ class CompSynthEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode: ``s_0`` then ``o_0``, drawn from the env's generator (see :func:`rollouts`)."""
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(f"{self.task.env_id} was closed; make a new env to reset")
         super().reset(seed=seed)
         draws = self.np_random.standard_normal(self.process.reset_draws, dtype=NOISE_DTYPE)[None]
         split = self.process.reset_draws - OBS_DIM - 1
@@ -121,6 +141,8 @@ class CompSynthEnv(gym.Env):
 
     def step(self, action):
         """Draw ``s_t`` from the transition under this task's tokens, then ``[o_t, r_t]``."""
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(f"{self.task.env_id} was closed; make a new env to step")
         if self._steps is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self._steps >= self.length:
