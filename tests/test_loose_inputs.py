@@ -79,3 +79,25 @@ def test_cli_numbers_out_of_range_are_refused_by_the_parser(capsys):
     for value in ("0", "-2", "two"):
         assert _exit_status(wm3c_main, ["train", "--out", "x", "--threads", value]) == 2
         assert f"argument --threads: must be an int >= 1, got '{value}'" in capsys.readouterr().err
+
+
+def test_process_seed_must_be_a_non_negative_int():
+    for bad in (-1, 1.5, "3"):
+        with pytest.raises(ValueError, match=rf"process_seed must be a non-negative int, got {bad!r}"):
+            compenv.make("synth-000", process_seed=bad)
+
+
+def test_cli_names_unknown_tasks_files_and_missing_arguments(tmp_path, capsys):
+    cases = [
+        (["render"], "give either TASK --video OUT.mp4, or --grid OUT.png"),
+        (["show", "no-such-task"], "unknown task 'no-such-task'. Known: assembly"),
+        (["experiment", "nosuch", "--out", str(tmp_path / "e")], "no experiment file 'nosuch': give a YAML file"),
+        (["report", str(tmp_path / "nosuch.json"), "--out", str(tmp_path / "r")], "nosuch.json' does not exist"),
+    ]
+    (tmp_path / "junk.json").write_text("junk")
+    cases.append((["report", str(tmp_path / "junk.json"), "--out", str(tmp_path / "r")], "junk.json: not valid JSON"))
+    for argv, message in cases:
+        assert _exit_status(compenv_main, argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "e").exists()

@@ -243,8 +243,15 @@ def _load_safely(path: Path, map_location: Any) -> Any:
 
     Refuses, naming them, a file that needs any other global: unpickling it could run code.
     """
+    import zipfile
+
     import torch
 
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(
+            f"{str(path)!r} is not a readable checkpoint: not the zip archive torch.save writes "
+            "(a truncated file, or a file of another kind)"
+        )
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError:
