@@ -120,7 +120,7 @@ def test_state_run_writes_its_checkpoint_and_evaluation(state_run):
         assert (state_run / name).exists(), name
     payload, cfg, _ = read_checkpoint(state_run)
     assert cfg.obs_mode == "state" and payload["step"] == STEPS
-    assert set(payload["extra"]["observation_space"].spaces) == {"state", "tokens"}
+    assert set(payload["extra"]["observation_space"]["spaces"]) == {"state", "tokens"}  # plain data, not a space
     # one gradient step per env step after learning_starts (two tasks: two per vector step)
     assert payload["extra"]["n_updates"] == STEPS - LEARNING_STARTS
     with np.load(state_run / "replay.npz") as data:
