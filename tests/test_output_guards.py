@@ -187,3 +187,19 @@ def test_run_dir_refuses_foreign_files_and_takes_force(tmp_path):
     assert run.config() == {"a": 1}  # --force: its own config.yaml replaces the one of the same name
     assert (foreign / "README.md").read_text() == FOREIGN["README.md"]
     RunDir.create(foreign, agent="mtsac", config={"a": 1}, resume=True)  # a run folder now: resumable
+
+
+def test_adapt_refuses_a_foreign_out_folder_before_reading_the_checkpoint(tmp_path, capsys):
+    from agents.wm3c.cli import main as wm3c_main
+
+    foreign = _foreign_folder(tmp_path / "foreign")
+    argv = ["adapt", "--checkpoint", str(tmp_path / "none"), "--task", "synth-012", "--steps", "1"]
+    assert wm3c_main([*argv, "--out", str(foreign)]) == 2
+    assert "did not write (README.md, config.yaml, metrics.csv, results.md)" in capsys.readouterr().err
+    assert _untouched(foreign)
+    (foreign / "adaptation.json").write_text("{}")  # an adaptation folder: its own files pass, the others do not
+    for name in FOREIGN:
+        (foreign / name).unlink()
+    (foreign / "adaptation.md").write_text("")
+    assert wm3c_main([*argv, "--out", str(foreign)]) == 2
+    assert "does not exist" in capsys.readouterr().err  # past the guard, at the missing checkpoint

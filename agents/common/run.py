@@ -34,7 +34,11 @@ import compenv
 from agents.common.config import config_diff
 from compenv.io import OutputError, atomic_write_text, check_output
 
-__all__ = ["MetricLogger", "RunDir", "RunDirError"]
+__all__ = ["ADAPT_FILES", "MetricLogger", "RunDir", "RunDirError"]
+
+#: What ``wm3c adapt`` and ``mtsac adapt`` write into their --out folder, the first one first
+#: (compenv.io.check_output: any other file there is refused without --force).
+ADAPT_FILES = ("adaptation.json", "adaptation.md")
 
 
 def _yaml_value(value: Any) -> str:

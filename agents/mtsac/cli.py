@@ -35,24 +35,26 @@ def _train(args: argparse.Namespace) -> int:
 
 def _adapt(args: argparse.Namespace, tasks: list[str] | None) -> int:
     import compenv
+    from agents.common.run import ADAPT_FILES
     from agents.mtsac.agent import load_agent
     from agents.mtsac.model import read_checkpoint
     from agents.mtsac.train import env_settings, resolve_tasks
-    from compenv.io import atomic_write_text
+    from compenv.io import atomic_write_text, check_output
 
     agent = load_agent(args.checkpoint)
     cfg = agent.cfg
     if tasks is None:
         tasks = resolve_tasks(cfg, "test")
+    _, _, run = read_checkpoint(args.checkpoint)
+    default_dir = (run.path if run else Path(args.checkpoint).parent) / "adapt"
+    out = Path(args.out) if args.out else default_dir / ("all" if len(tasks) > 1 else tasks[0])
+    check_output(out, marker=ADAPT_FILES[0], own=ADAPT_FILES, force=args.force)  # before any fine-tuning
     budgets = sorted(set(args.budgets or [0, args.steps]))
     if args.steps < 1 or budgets[-1] != args.steps:
         raise ValueError(f"--steps must be >= 1 and the largest of --budgets, got {args.steps} and {budgets}")
     report = compenv.evaluate_adaptation(
         agent, cfg.split, budgets=budgets, episodes=args.episodes, seed=args.seed, tasks=tasks, **env_settings(cfg)
     )
-    _, _, run = read_checkpoint(args.checkpoint)
-    default_dir = (run.path if run else Path(args.checkpoint).parent) / "adapt"
-    out = Path(args.out) if args.out else default_dir / ("all" if len(tasks) > 1 else tasks[0])
     report.to_json(out / "adaptation.json")
     atomic_write_text(out / "adaptation.md", report.table() + "\n")
     print(report.table())
@@ -86,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", default=None, help="folder for the report (default: RUN/adapt/TASK or RUN/adapt/all)")
+        p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
     return parser
 
 

@@ -15,6 +15,7 @@ import sys
 
 from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
+from agents.common.run import ADAPT_FILES
 
 
 def _positive_int(text: str) -> int:
@@ -104,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
+        p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
         p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
     p = sub.add_parser(
@@ -239,10 +241,11 @@ def _adapt(args: argparse.Namespace) -> int:
     import torch
 
     import compenv
-    from compenv.io import atomic_write_text
+    from compenv.io import atomic_write_text, check_output
 
     torch.set_num_threads(args.threads)
     try:
+        check_output(args.out, marker=ADAPT_FILES[0], own=ADAPT_FILES, force=args.force)
         from agents.wm3c.agent import load_agent
 
         agent = load_agent(args.checkpoint, full=args.full, device=args.device, zero_shot=args.zero_shot)
