@@ -83,7 +83,10 @@ def _legacy_function(name: str) -> Any:
 
 def _numpy_array_globals() -> list[Any]:
     """The globals of a pickled NumPy array (and scalar), under NumPy 2's and NumPy 1's names."""
-    from numpy._core import multiarray
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # NumPy 1
+        from numpy.core import multiarray
 
     allowed: list[Any] = [np.ndarray, np.dtype]
     allowed += [type(np.dtype(code)) for code in "?bBhHiIlLqQefdgFDG"]  # numpy.dtypes.*DType
