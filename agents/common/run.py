@@ -32,9 +32,13 @@ import yaml
 
 import compenv
 from agents.common.config import config_diff
-from compenv.io import atomic_write_text
+from compenv.io import OutputError, atomic_write_text, check_output
 
-__all__ = ["MetricLogger", "RunDir", "RunDirError"]
+__all__ = ["ADAPT_FILES", "MetricLogger", "RunDir", "RunDirError"]
+
+#: What ``wm3c adapt`` and ``mtsac adapt`` write into their --out folder, the first one first
+#: (compenv.io.check_output: any other file there is refused without --force).
+ADAPT_FILES = ("adaptation.json", "adaptation.md")
 
 
 def _yaml_value(value: Any) -> str:
@@ -92,9 +96,17 @@ class RunDir:
         config: Mapping[str, Any],
         resume: bool = False,
         ignore_keys: tuple[str, ...] = (),
+        force: bool = False,
     ) -> RunDir:
-        """A new run folder for ``agent`` (or, with ``resume``, the existing one of the same config)."""
+        """A new run folder for ``agent`` (or, with ``resume``, the existing one of the same config).
+
+        A new run goes into a new or empty folder: one that holds files of anything but a run is
+        refused, naming them, unless ``force`` (:func:`compenv.io.check_output`)."""
         run = cls(path)
+        try:
+            check_output(run.path, marker=run.info_path.name, own=("*",), force=force)
+        except OutputError as err:
+            raise RunDirError(str(err)) from None
         exists = run.info_path.exists()
         if exists and not resume:
             raise RunDirError(

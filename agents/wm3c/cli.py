@@ -15,6 +15,18 @@ import sys
 
 from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
+from agents.common.run import ADAPT_FILES
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an int >= 1 (argparse names the option and the value when it is not)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
+    return value
 
 
 def _common(p: argparse.ArgumentParser, preset: str) -> None:
@@ -30,7 +42,8 @@ def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed (same as --set seed=S)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--force", action="store_true", help="write the run into a folder that holds other files")
+    p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 
 
@@ -92,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
-        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
+        p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
     p = sub.add_parser(
         "plot", help="learning curves of training runs (`wm3c train`, `mtsac train`; train and test, per task)"
@@ -154,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from agents.wm3c.config import load_wm3c_config
 
-    torch.set_num_threads(max(1, args.threads))
+    torch.set_num_threads(args.threads)
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     if getattr(args, "episodes", None) is not None:
         overrides.append(f"episodes={args.episodes}")
@@ -168,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "identify":
             from agents.wm3c.identify import identify
 
-            result = identify(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+            result = identify(cfg, args.out, resume=args.resume, progress=not args.no_progress, force=args.force)
             print(result["block"].table())
             print(result["imagination"].table())
             s = result["summary"]
@@ -195,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                 tasks=tasks,
                 env_kwargs=env_kwargs,
                 resume=args.resume,
+                force=args.force,
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
             )
@@ -207,7 +222,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "pretrain":
             from agents.wm3c.pretrain import pretrain
 
-            result = pretrain(cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress)
+            result = pretrain(
+                cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress, force=args.force
+            )
             m = result["metrics"]
             print(
                 f"trained on {result['episodes']} episodes; final loss/rep {m.get('loss/rep', float('nan')):.3f}; "
@@ -224,10 +241,11 @@ def _adapt(args: argparse.Namespace) -> int:
     import torch
 
     import compenv
-    from compenv.io import atomic_write_text
+    from compenv.io import atomic_write_text, check_output
 
-    torch.set_num_threads(max(1, args.threads))
+    torch.set_num_threads(args.threads)
     try:
+        check_output(args.out, marker=ADAPT_FILES[0], own=ADAPT_FILES, force=args.force)
         from agents.wm3c.agent import load_agent
 
         agent = load_agent(args.checkpoint, full=args.full, device=args.device, zero_shot=args.zero_shot)
