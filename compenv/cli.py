@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 
 import yaml
 
-from compenv.io import check_output
+from compenv.io import OutputError, check_output
 from compenv.tasks.catalog import PHASES
 from compenv.tasks.filters import tasks
 from compenv.tasks.splits import SplitError, available_splits, load_split
@@ -119,9 +120,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.resume and not args.out:
         print("--resume continues the evaluation recorded beside --out FILE.json: give --out", file=sys.stderr)
         return 2
-    if args.out:  # before any episode runs: a bad path would lose them all
-        check_output(args.out, folder=False, force=args.force or args.resume)
     record = record_path(args.out) if args.out else None
+    if args.out:  # before any episode runs: a bad path would lose them all
+        if not (args.force or args.resume) and os.path.exists(record):
+            which = "exists, with the record of its episodes" if os.path.exists(args.out) else "has the record"
+            raise OutputError(
+                f"--out {args.out!r} {which} of an earlier evaluation beside it ({record}): pass --resume to "
+                "continue that evaluation, --force to replace both, or choose another path"
+            )
+        check_output(args.out, folder=False, force=args.force or args.resume)
+        if args.force and not args.resume and os.path.exists(record):
+            os.remove(record)  # compenv eval's own record of the report --force replaces
     try:
         report = evaluate(**_evaluate_kwargs(args), record=record, resume=args.resume)
     except EvaluationInterrupted as stop:

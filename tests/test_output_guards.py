@@ -120,6 +120,9 @@ def test_eval_out_refuses_to_replace_a_report_unless_forced(tmp_path, capsys):
     assert compenv_main(["eval", "--agent", "random", *args[1:]]) == 0
     before = out.read_text()
     assert compenv_main(["eval", "--agent", "planner", *args[1:]]) == 2
+    assert "exists, with the record of its episodes" in capsys.readouterr().err
+    out.with_name("report.episodes.jsonl").unlink()  # a report alone (written by another tool) is refused too
+    assert compenv_main(["eval", "--agent", "planner", *args[1:]]) == 2
     assert "exists; pass --force to replace it" in capsys.readouterr().err
     assert out.read_text() == before  # the other agent's report is kept
     assert compenv_main(["eval", "--agent", "planner", *args[1:], "--force"]) == 0
