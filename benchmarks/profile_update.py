@@ -8,6 +8,7 @@ the actor-critic losses and their backward and steps), in CPU seconds per update
 variants side by side. ``--top N`` also prints the N functions of largest cumulative time.
 
     python benchmarks/profile_update.py [--preset small] [--obs state] [--updates 3] [--top 25]
+    python benchmarks/profile_update.py --preset state --variants wm3c wm3c+compiled
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import time
 import torch
 from train_throughput import AGENT_VARIANTS, agent_loop  # the script's folder is on sys.path
 
+from agents.wm3c.compiled import setup_compile
+
 #: (label, file suffix, function name): cumulative CPU time of these functions per update
 PARTS = [
     ("update (all)", "online.py", "update"),
@@ -31,6 +34,7 @@ PARTS = [
     ("world model: MINE estimator steps", "mine.py", "estimator_loss"),
     ("behaviour: update", "behavior.py", "update"),
     ("  imagine (no grad)", "behavior.py", "imagine"),
+    ("  compiled steps (forward)", "eval_frame.py", "compile_wrapper"),
     ("backward (all losses)", "_tensor.py", "backward"),
     ("optimizer steps (all)", "optimizer.py", "wrapper"),
     ("grad clipping", "clip_grad.py", "clip_grad_norm_"),
@@ -38,8 +42,14 @@ PARTS = [
 
 
 def profile(preset: str, obs: str, name: str, updates: int, batch: dict) -> tuple[pstats.Stats, float]:
-    loop, _ = agent_loop(preset, obs, AGENT_VARIANTS[name], "cpu", batch)
-    loop.update()  # warm-up
+    """``name``: a variant of ``train_throughput.AGENT_VARIANTS``, with ``+compiled`` for its compiled copy."""
+    variant = name.removesuffix("+compiled")
+    loop, _ = agent_loop(preset, obs, AGENT_VARIANTS[variant], "cpu", batch)
+    if name.endswith("+compiled"):
+        setup_compile("on", "cpu", [loop.model, loop.behavior])
+    start = time.perf_counter()
+    loop.update()  # warm-up (and the compilation)
+    print(f"{name}: warm-up update {time.perf_counter() - start:.1f} s wall", flush=True)
     prof = cProfile.Profile(time.process_time)
     prof.enable()
     for _ in range(updates):
@@ -66,7 +76,9 @@ def main() -> None:
     parser.add_argument("--preset", default="small")
     parser.add_argument("--obs", default="state", choices=("state", "pixels"))
     parser.add_argument("--updates", type=int, default=3)
-    parser.add_argument("--variants", nargs="+", default=list(AGENT_VARIANTS))
+    parser.add_argument(
+        "--variants", nargs="+", default=list(AGENT_VARIANTS), help="variants; VARIANT+compiled for a compiled copy"
+    )
     parser.add_argument("--batch", default=None, help="BxT override, e.g. 16x32")
     parser.add_argument("--top", type=int, default=0)
     args = parser.parse_args()

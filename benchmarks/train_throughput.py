@@ -48,6 +48,7 @@ import torch
 import torch.nn.functional as F
 
 from agents.wm3c import WorldModel, load_wm3c_config, networks
+from agents.wm3c.compiled import setup_compile
 from agents.wm3c.loop import OnlineLoop, build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
 
@@ -145,20 +146,40 @@ def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict 
     return loop, params
 
 
-def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[int, int] | None) -> list[dict]:
+def agent_rows(
+    preset: str,
+    obs: str,
+    repeats: int,
+    device: str,
+    batch: tuple[int, int] | None,
+    variants: list[str] | None = None,
+    compile_modes: tuple[bool, ...] = (False,),
+) -> list[dict]:
     """Seconds per ``OnlineLoop.update()`` of each variant, the variants interleaved ``repeats`` times.
 
     Both wall-clock and CPU seconds (``time.process_time``, all threads of this process) are kept:
     on a machine shared with other jobs the CPU time is what the update itself costs, the wall time
     mostly what the scheduler gave it (on CUDA only the wall time means anything).
+    ``compile_modes``: eager (False) and/or compiled (True, ``--compile on``) copies of each variant;
+    a compiled copy is named ``VARIANT+compiled``, its first (warm-up) update's wall time is its
+    compile time, and its ratios are against the compiled dreamerv3 and its own eager copy.
     """
     extra = {"batch_size": batch[0], "batch_length": batch[1]} if batch else {}
-    loops = {name: agent_loop(preset, obs, ov, device, extra) for name, ov in AGENT_VARIANTS.items()}
+    names = variants or list(AGENT_VARIANTS)
+    if "dreamerv3" not in names:
+        names = [*names, "dreamerv3"]
+    loops = {}
+    for on in compile_modes:
+        for name in names:
+            key = f"{name}+compiled" if on else name
+            loops[key] = agent_loop(preset, obs, AGENT_VARIANTS[name], device, extra)
+            if on:
+                setup_compile("on", device, [loops[key][0].model, loops[key][0].behavior])
 
     def one(loop, name: str) -> tuple[float, float]:
         if device != "cpu":
             torch.cuda.synchronize()
-        layout = LAYOUT_VARIANTS.get(name, networks.BATCHED_MIN)
+        layout = LAYOUT_VARIANTS.get(name.removesuffix("+compiled"), networks.BATCHED_MIN)
         wall, cpu = time.perf_counter(), time.process_time()
         with mock.patch.object(networks, "BATCHED_MIN", layout):
             loop.update()
@@ -166,29 +187,35 @@ def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[in
             torch.cuda.synchronize()
         return time.perf_counter() - wall, time.process_time() - cpu
 
-    for name, (loop, _) in loops.items():  # warm-up
-        one(loop, name)
+    warmup = {name: one(loop, name)[0] for name, (loop, _) in loops.items()}  # compiles the compiled copies
     times: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": []} for name in loops}
     for _ in range(repeats):
         for name, (loop, _) in loops.items():
             wall, cpu = one(loop, name)
             times[name]["wall"].append(wall)
             times[name]["cpu"].append(cpu)
-    cfg = loops["wm3c"][0].cfg
-    base = {k: (min(v), statistics.median(v)) for k, v in times["dreamerv3"].items()}
+    cfg = next(iter(loops.values()))[0].cfg
     rows = []
     for name, (_, params) in loops.items():
+        on = name.endswith("+compiled")
+        ref = "dreamerv3+compiled" if on else "dreamerv3"
+        base = {k: (min(v), statistics.median(v)) for k, v in times[ref].items()}
         row = {
             "preset": preset,
             "obs": obs,
             "batch": f"{cfg.optim.batch_size}x{cfg.optim.batch_length}",
             "variant": name,
+            "compiled": on,
+            "warmup_wall_s": warmup[name],
         }
+        eager = name.removesuffix("+compiled")
         for kind, values in times[name].items():
             low, med = min(values), statistics.median(values)
             row[f"{kind}_s_min"], row[f"{kind}_s_median"] = low, med
             row[f"{kind}_ratio_min"], row[f"{kind}_ratio_median"] = low / base[kind][0], med / base[kind][1]
             row[f"{kind}_s"] = values
+            if on and eager in times:  # the compiled copy's speed-up over its eager copy, median over median
+                row[f"{kind}_speedup_median"] = statistics.median(times[eager][kind]) / med
         row["params"] = params
         rows.append(row)
     return rows
@@ -196,18 +223,24 @@ def agent_rows(preset: str, obs: str, repeats: int, device: str, batch: tuple[in
 
 def main_agent(args: argparse.Namespace, results: dict) -> None:
     batch = tuple(int(x) for x in args.agent_batch.split("x")) if args.agent_batch else None
+    modes = {"off": (False,), "on": (True,), "both": (False, True)}[args.compile]
     print(
         "| preset | obs | batch | variant | CPU s/update min / median | wall s/update min / median | params "
-        "| CPU time vs dreamerv3 (min / median) | wall time vs dreamerv3 (min / median) |"
+        "| CPU time vs dreamerv3 (min / median) | wall time vs dreamerv3 (min / median) "
+        "| compiled speed-up (CPU / wall, medians) | warm-up (compile) wall s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for obs in args.obs:
-        for r in agent_rows(args.agent_preset, obs, args.repeats, args.device, batch):
+        for r in agent_rows(args.agent_preset, obs, args.repeats, args.device, batch, args.variants, modes):
+            speedup = (
+                f"{r['cpu_speedup_median']:.2f}x / {r['wall_speedup_median']:.2f}x" if "cpu_speedup_median" in r else ""
+            )
             print(
                 f"| {r['preset']} | {r['obs']} | {r['batch']} | {r['variant']} "
                 f"| {r['cpu_s_min']:.3f} / {r['cpu_s_median']:.3f} | {r['wall_s_min']:.3f} / {r['wall_s_median']:.3f} "
                 f"| {r['params']:,} | {r['cpu_ratio_min']:.2f}x / {r['cpu_ratio_median']:.2f}x "
-                f"| {r['wall_ratio_min']:.2f}x / {r['wall_ratio_median']:.2f}x |",
+                f"| {r['wall_ratio_min']:.2f}x / {r['wall_ratio_median']:.2f}x | {speedup} "
+                f"| {r['warmup_wall_s']:.1f} |",
                 flush=True,
             )
             results["rows"].append(r)
@@ -225,6 +258,15 @@ def main() -> None:
     parser.add_argument("--agent-batch", default=None, help="BxT batch override of the full-agent rows, e.g. 16x32")
     parser.add_argument("--obs", nargs="+", default=["state", "pixels"], choices=("state", "pixels"))
     parser.add_argument("--repeats", type=int, default=5, help="interleaved updates per variant (full agent)")
+    parser.add_argument(
+        "--variants", nargs="+", default=None, choices=list(AGENT_VARIANTS), help="full-agent variants (default all)"
+    )
+    parser.add_argument(
+        "--compile",
+        default="off",
+        choices=("off", "on", "both"),
+        help="full agent: eager, compiled (torch.compile), or both side by side (default off)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     results = {

@@ -5,6 +5,7 @@ libraries load, so the variables are set before numpy or torch is imported (this
 first project file pytest imports); torch's intra- and inter-op pools are set to one thread at
 configure time and again before each test, since some code paths (``torch_threads``, ``--threads``)
 change them. On 2 shared cores a test's time then does not depend on test order or load.
+torch.compile is disabled likewise (``TORCH_COMPILE_DISABLE``), except in the tests of compilation.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ import os
 PINNED_THREADS = "1"
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = PINNED_THREADS  # subprocesses (CLI tests, vector-env workers) inherit them
+# torch.compile off (torch's own switch; ``--compile auto`` then runs eagerly, ``--compile on`` fails):
+# compiling takes minutes on a small CPU. tests/test_wm3c_compile.py turns it on where it tests it.
+os.environ["TORCH_COMPILE_DISABLE"] = "1"
 
 import textwrap  # noqa: E402
 

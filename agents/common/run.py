@@ -134,6 +134,12 @@ class RunDir:
             raise RunDirError(f"{str(run.path)!r} is a run of agent {found!r}, not of {agent!r}")
         return run
 
+    def stamp(self, key: str, value: Any) -> None:
+        """Set ``run.json``'s ``key`` to ``value`` (JSON), e.g. how a run was executed (compiled, threads)."""
+        info = self.info()
+        info[key] = value
+        atomic_write_text(self.info_path, json.dumps(info, indent=2) + "\n")
+
     def info(self) -> dict[str, Any]:
         """``run.json`` as a dict (empty when missing)."""
         return json.loads(self.info_path.read_text()) if self.info_path.exists() else {}

@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.wm3c.compiled import compiled
 from agents.wm3c.config import ConfigError, WM3CConfig
 from agents.wm3c.networks import TwoHotHead, mlp
 from agents.wm3c.world_model import State, WorldModel
@@ -99,10 +100,12 @@ class Actor(nn.Module):
         if self.discrete:
             probs = raw.softmax(-1)
             probs = (1 - self.unimix) * probs + self.unimix / self.action_dim
-            return torch.distributions.Categorical(probs=probs)
+            return torch.distributions.Categorical(probs=probs, validate_args=False)
         mean, std = raw.chunk(2, -1)
         std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
-        return torch.distributions.Independent(torch.distributions.Normal(torch.tanh(mean), std), 1)
+        # no argument validation: its checks are host synchronisations (and graph breaks when compiled)
+        normal = torch.distributions.Normal(torch.tanh(mean), std, validate_args=False)
+        return torch.distributions.Independent(normal, 1, validate_args=False)
 
     def encode(self, sample: torch.Tensor) -> torch.Tensor:
         """The action as the world model reads it: one-hot for discrete, clipped to [-1, 1] otherwise."""
@@ -126,9 +129,9 @@ class Behavior(nn.Module):
     def __init__(self, cfg: WM3CConfig, model: WorldModel, discrete: bool):
         super().__init__()
         self.cfg = cfg
-        self.feat_dim = model.groups * model.deter_dim + model.groups * model.stoch_dim * cfg.model.classes
-        if cfg.use_task_embedding:
-            self.feat_dim += cfg.model.task_dim
+        self.feat_dim = model.feature_dim
+        #: run the imagined step through torch.compile (:func:`agents.wm3c.compiled.setup_compile` sets it)
+        self.compiled: bool | str = False
         if discrete and cfg.behavior.actor_grad == "dynamics":
             raise ConfigError(
                 "behavior.actor_grad='dynamics' needs continuous (Box) actions; this action space is "
@@ -163,20 +166,37 @@ class Behavior(nn.Module):
         with torch.set_grad_enabled(grad):
             return self._imagine(model, start, task, token_ids, grad)
 
+    def imagine_step(
+        self,
+        model: WorldModel,
+        state: State,
+        ctx: dict[str, Any],
+        task: torch.Tensor,
+        token_ids: torch.Tensor,
+        z: torch.Tensor | None,
+        grad: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, State]:
+        """One imagined step from ``state``: its policy (reward) and continuation features, the actor's
+        sampled action and the prior state it leads to; the body of :meth:`imagine`'s loop (compiled
+        with ``--compile``: a fixed graph, no host synchronisation)."""
+        heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"), z=z, penalties=False)
+        dist = self.actor.dist(heads["reward"])
+        sample = dist.rsample() if grad else dist.sample()
+        return heads["reward"], heads["cont"], sample, model.img_step(state, self.actor.encode(sample), ctx)
+
     def _imagine(self, model: WorldModel, start: State, task: torch.Tensor, token_ids: torch.Tensor, grad: bool):
         ctx = model.context(token_ids, start.deter.shape[0])
         z = model.task_vector(task, token_ids) if self.cfg.use_task_embedding else None  # fixed along the rollout
+        step = compiled(Behavior.imagine_step, self.compiled)
         state, feats, conts, actions = start, [], [], []
-        for t in range(self.cfg.behavior.horizon + 1):
-            heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"), z=z, penalties=False)
-            feats.append(heads["reward"])
-            conts.append(heads["cont"])
-            if t == self.cfg.behavior.horizon:
-                break
-            dist = self.actor.dist(feats[-1])
-            sample = dist.rsample() if grad else dist.sample()
+        for _ in range(self.cfg.behavior.horizon):
+            feat, cont_feat, sample, state = step(self, model, state, ctx, task, token_ids, z, grad)
+            feats.append(feat)
+            conts.append(cont_feat)
             actions.append(sample)
-            state = model.img_step(state, self.actor.encode(sample), ctx)
+        heads, _ = model.features(state, task, token_ids, heads=("reward", "cont"), z=z, penalties=False)
+        feats.append(heads["reward"])
+        conts.append(heads["cont"])
         feat = torch.stack(feats, 0)
         reward = model.reward_head.mean(model.reward_head(feat))
         cont = torch.sigmoid(model.cont_head(torch.stack(conts, 0)))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from agents.common import ConfigError, RunDirError
@@ -30,8 +31,26 @@ def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed (same as --set seed=S)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument(
+        "--threads",
+        type=_threads,
+        default=1,
+        help="torch intra-op CPU threads, or 'all' (every core this process may use); default 1",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def _threads(text: str) -> int:
+    """``--threads``: a positive count, or ``all`` for every core this process may run on."""
+    if text == "all":
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--threads must be a positive integer or 'all', got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,6 +83,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--device", default=None, help="auto (GPU when present), cpu or cuda (same as --set device=...)")
     p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
+    p.add_argument(
+        "--compile",
+        default="auto",
+        choices=("auto", "on", "off"),
+        help="run the update's loops through torch.compile: auto (where inductor can, else eager with a "
+        "one-line message), on (an error when it cannot), off (default auto)",
+    )
     for name, what in (
         ("adapt", "adapt to one test task"),
         ("adapt-all", "adapt to every test task of the run's split"),
@@ -92,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task and budget")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
-        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--threads", type=_threads, default=1, help="torch CPU threads, or 'all' (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
     p = sub.add_parser(
         "plot", help="learning curves of training runs (`wm3c train`, `mtsac train`; train and test, per task)"
@@ -197,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                 resume=args.resume,
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
+                compile_mode=args.compile,
             )
             ev = result["eval"]
             scores = ", ".join(f"{k} {v:.3f}" for k, v in ev.items() if k.count("/") == 1) or "no evaluation"

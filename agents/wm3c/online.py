@@ -27,6 +27,7 @@ from tqdm import tqdm
 import compenv
 from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint
 from agents.wm3c.agent import WM3CAgent
+from agents.wm3c.compiled import CompileTimer, setup_compile
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.fit import create_run, load_wm3c_checkpoint
 from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, build_agent_parts, resolve_device
@@ -59,10 +60,16 @@ def train(
     resume: bool = False,
     progress: bool = True,
     vectorization_mode: str = "sync",
+    compile_mode: str = "auto",
 ) -> dict[str, Any]:
     """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.run.steps`` env steps.
 
-    Writes to ``out``: ``config.yaml``, ``run.json`` (split, tasks, env settings), metrics
+    ``compile_mode``: ``auto``, ``on`` or ``off``, whether the update's loops run through torch.compile
+    (:mod:`agents.wm3c.compiled`); what was asked and what ran, the intra-op threads and the compile
+    time (the first update's) are stamped in ``run.json`` under ``"speed"``.
+
+    Writes to ``out``: ``config.yaml``, ``run.json`` (the command, versions, ``speed``), ``train.json``
+    (split, tasks, env settings), metrics
     (JSONL/CSV/TensorBoard), ``checkpoint.pt`` (every ``checkpoint_every`` env steps and at exit),
     ``replay/`` (one file per episode) and ``evals/`` (a protocol report per evaluation). Returns
     a summary (env steps, updates, last evaluation).
@@ -82,8 +89,11 @@ def train(
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
+        speed = setup_compile(compile_mode, cfg.run.device, [model, behavior], echo=tqdm.write)
         run = create_run(out, cfg, resume, RESUMABLE_KEYS)
         _write_meta(run, meta, resume)
+        run.stamp("speed", dict(speed))
+        timer = CompileTimer(speed)
         replay = EpisodeReplay(cfg.run.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])
         loop = OnlineLoop(
@@ -181,12 +191,17 @@ def train(
             while loop.state.env_steps < cfg.run.steps:
                 loop.env_step()
                 for _ in range(loop.due_updates()):
-                    metrics = loop.update()
+                    with timer:  # the first update of a compiled run compiles its steps
+                        metrics = loop.update()
+                    if "compile_s" in speed and not timer.pending and not timer.stamped:
+                        timer.stamped = True
+                        run.stamp("speed", dict(speed))
+                        tqdm.write(f"wm3c: compiled the update in {speed['compile_s']:.1f} s (the first update)")
                 step = loop.state.env_steps
                 bar.update(loop.n)
                 if step >= next_log:
                     next_log = _next(step, cfg.run.log_every)
-                    elapsed = time.perf_counter() - t0
+                    elapsed = time.perf_counter() - t0 - speed.get("compile_s", 0.0)
                     row = dict(metrics)
                     row.update(
                         {

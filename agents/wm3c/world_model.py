@@ -46,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.wm3c.compiled import compiled
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
@@ -156,7 +157,7 @@ class WorldModel(nn.Module):
         self.post_norm = GroupLayerNorm(g, h)
         self.post_out = GroupLinear(g, h, s * k)
         # decoders on [masked deter, stoch, task]
-        feat = g * d + g * s * k + (cfg.model.task_dim if cfg.use_task_embedding else 0)
+        feat = self.feature_dim
         if cfg.model.encoder == "mlp":
             self.obs_decoder: nn.Module = VectorDecoder(
                 feat, self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
@@ -192,6 +193,14 @@ class WorldModel(nn.Module):
                 torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
                 self.task_map = mlp(m * cfg.model.token_dim, cfg.model.units, 1, cfg.model.task_dim)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
+        #: run the recurrent steps through torch.compile (:func:`agents.wm3c.compiled.setup_compile` sets it)
+        self.compiled = False
+
+    @property
+    def feature_dim(self) -> int:
+        """Width of the decoders' and the policy's features: ``[h, z_stoch, task z]`` (:meth:`features`)."""
+        width = self.groups * self.deter_dim + self.groups * self.stoch_dim * self.cfg.model.classes
+        return width + (self.cfg.model.task_dim if self.cfg.use_task_embedding else 0)
 
     # ------------------------------------------------------------------ parameter groups
     def world_model_parameters(self) -> list[nn.Parameter]:
@@ -316,15 +325,34 @@ class WorldModel(nn.Module):
         embed_proj = self.post_embed(self.encoder(obs))
         ctx = self.context(token_ids, b)
         state = state if state is not None else self.initial(b)
+        step = compiled(WorldModel.observe_step, self.compiled)
+        is_first = is_first.float()
         posts, priors = [], []
         for t in range(t_len):
-            keep = (1.0 - is_first[:, t].float()).reshape(b, 1, 1)
-            state = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
-            prior = self.img_step(state, prev_action[:, t] * keep.reshape(b, 1), ctx, sample)
-            state = self.obs_step(prior, embed_proj[:, t], ctx, sample)
+            state, prior = step(self, state, prev_action[:, t], is_first[:, t], embed_proj[:, t], ctx, sample)
             posts.append(state)
             priors.append(prior)
         return State.stack(posts), State.stack(priors)
+
+    def observe_step(
+        self,
+        prev: State,
+        prev_action: torch.Tensor,
+        is_first: torch.Tensor,
+        embed_proj: torch.Tensor,
+        ctx: dict[str, Any],
+        sample: bool = True,
+    ) -> tuple[State, State]:
+        """One filtering step, ``(posterior, prior)`` at ``t``: where ``is_first (B,)`` is 1 the previous
+        state and action are zeroed (an episode starts), then the transition and the representation.
+
+        The one step of :meth:`observe` and of acting (:class:`agents.wm3c.acting.PolicyState`);
+        ``embed_proj``: the observation embedding through ``post_embed``."""
+        b = prev_action.shape[0]
+        keep = (1.0 - is_first).reshape(b, 1, 1)
+        prev = State(prev.deter * keep, prev.stoch * keep.unsqueeze(-1), prev.logits)
+        prior = self.img_step(prev, prev_action * keep.reshape(b, 1), ctx, sample)
+        return self.obs_step(prior, embed_proj, ctx, sample), prior
 
     def imagine(self, start: State, actions: torch.Tensor, token_ids, sample: bool = True) -> State:
         """Prior rollout from ``start`` under ``actions (B, H, A)`` without observations: ``H`` states."""
@@ -345,15 +373,17 @@ class WorldModel(nn.Module):
         idx = task.long()
         z = self.task_embedding(idx.clamp(min=0))
         unknown = idx < 0
-        if bool(unknown.any()):
-            if self.zero_shot == "mean":
-                guess = self.task_embedding.weight.mean(0).expand_as(z)
-            elif token_ids is None:
-                raise ValueError("a task without a row of the task table (id -1) needs its token ids")
-            else:
-                guess = self.task_from_tokens(token_ids)
-            z = torch.where(unknown.unsqueeze(-1), guess, z)
-        return z
+        # no branch on the ids' values (a host synchronisation, and a graph break when compiled): the
+        # zero-shot guess is computed for every task and kept where the id is -1
+        if self.zero_shot == "mean":
+            guess = self.task_embedding.weight.mean(0).expand_as(z)
+        elif token_ids is not None:
+            guess = self.task_from_tokens(token_ids)
+        elif bool(unknown.any()):  # only without token ids: then an unknown task is an error
+            raise ValueError("a task without a row of the task table (id -1) needs its token ids")
+        else:
+            return z
+        return torch.where(unknown.unsqueeze(-1), guess, z)
 
     def add_task(self, token_ids: torch.Tensor) -> int:
         """A new row of the task table for a task of tokens ``(m,)``, started from the zero-shot rule; its id."""

@@ -1,0 +1,130 @@
+"""torch.compile for WM3C's update: the switch (``--compile auto|on|off``), the check, the fallback.
+
+What is compiled are the bodies of the two recurrent loops of an update, each a fixed graph of
+static shapes without host synchronisation: the filtering step of the world model's sequence
+(:meth:`agents.wm3c.world_model.WorldModel.observe_step`, forward and backward) and the imagined
+step of the behaviour (:meth:`agents.wm3c.behavior.Behavior.imagine_step`: the policy's features,
+the actor's sample and the prior transition). The loops themselves stay in Python: a loop unrolled
+into one graph compiles for minutes on a CPU for little more speed, while the steps compile once
+per process (inductor's FX graph cache, on by default, keeps the compiled kernels between runs).
+The encoders, decoders and heads run eagerly on whole sequences at once, where one op is already
+one large kernel.
+
+``auto`` compiles where inductor can (a C++ compiler and Python's headers on CPU, Triton on GPU)
+and otherwise runs eagerly after a one-line message saying why; ``on`` makes that an error; ``off``
+runs eagerly. Random draws inside compiled code use eager's generator (inductor's
+``fallback_random``), so that a compiled run draws the same numbers as an eager one.
+On GPU the steps compile with ``mode="reduce-overhead"`` (CUDA graphs).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+import shutil
+import sys
+import sysconfig
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+__all__ = ["COMPILE_MODES", "CompileReport", "compile_unavailable", "compiled", "setup_compile"]
+
+#: the values of ``--compile``
+COMPILE_MODES = ("auto", "on", "off")
+
+
+def compile_unavailable(device: str) -> str | None:
+    """Why torch.compile (inductor) cannot run on ``device`` here, or None when it can."""
+    if not hasattr(torch, "compile") or importlib.util.find_spec("torch._inductor") is None:
+        return f"torch {torch.__version__} has no inductor"
+    import torch._dynamo.config as dynamo_config
+
+    if dynamo_config.disable:
+        return "torch.compile is disabled (TORCH_COMPILE_DISABLE=1)"
+    if sys.platform == "win32":
+        return "inductor is not supported on Windows here"
+    if device.startswith("cuda"):
+        if importlib.util.find_spec("triton") is None:
+            return "triton is not installed (inductor's GPU code generator)"
+        return None
+    cxx = os.environ.get("CXX") or shutil.which("g++") or shutil.which("c++") or shutil.which("clang++")
+    if cxx is None:
+        return "no C++ compiler found (g++, c++ or clang++ on PATH, or $CXX)"
+    include = sysconfig.get_paths().get("include") or ""
+    if not os.path.exists(os.path.join(include, "Python.h")):
+        return f"Python's C headers are missing ({include}/Python.h; install python3-dev)"
+    return None
+
+
+@functools.cache
+def _compiled_fn(fn: Callable, mode: str | None) -> Callable:
+    return torch.compile(fn, dynamic=False, mode=mode)
+
+
+#: the compile mode of each device kind: CUDA graphs on GPU, inductor's default on CPU
+_MODES: dict[str, str | None] = {"cpu": None, "cuda": "reduce-overhead"}
+
+
+def compiled(fn: Callable, on: bool | str) -> Callable:
+    """``fn`` itself, or (``on``: a device kind, ``"cpu"`` or ``"cuda"``) its compiled version, made
+    once per process and shared by every module that calls it (``fn`` takes the module first)."""
+    if not on:
+        return fn
+    return _compiled_fn(fn, _MODES.get(str(on)))
+
+
+class CompileReport(dict):
+    """What ``--compile`` asked for and what runs: ``{"requested", "active", "reason", "device",
+    "threads"}``, stamped in a run's ``run.json``; ``compile_s`` is added by the first update."""
+
+    @property
+    def active(self) -> bool:
+        return bool(self["active"])
+
+
+def setup_compile(
+    mode: str, device: str, modules: list[Any], echo: Callable[[str], Any] | None = print
+) -> CompileReport:
+    """Switch the ``modules`` (a world model, a behaviour) to their compiled steps per ``mode``.
+
+    ``auto`` falls back to eager with a one-line message (through ``echo``) when inductor cannot run;
+    ``on`` raises ``ValueError`` then; ``off`` runs eagerly."""
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"--compile must be one of {', '.join(COMPILE_MODES)}, got {mode!r}")
+    kind = "cuda" if str(device).startswith("cuda") else "cpu"
+    reason = compile_unavailable(kind) if mode != "off" else "--compile off"
+    if reason is not None and mode == "on":
+        raise ValueError(f"--compile on, but torch.compile cannot run here: {reason}")
+    active = reason is None
+    if reason is not None and mode == "auto" and echo is not None:
+        echo(f"wm3c: running eagerly (no torch.compile): {reason}")
+    if active:
+        import torch._inductor.config as inductor_config
+
+        inductor_config.fallback_random = True  # the same random draws as eager
+    for module in modules:
+        module.compiled = kind if active else False
+    return CompileReport(
+        requested=mode, active=active, reason=reason, device=kind, threads=torch.get_num_threads(), mode=_MODES[kind]
+    )
+
+
+class CompileTimer:
+    """Times the first update of a compiled run (the compilation) apart from the rest."""
+
+    def __init__(self, report: CompileReport | None):
+        self.report, self.pending = report, bool(report and report.active)
+        self.stamped = False  # whether the caller has recorded the compile time
+
+    def __enter__(self) -> CompileTimer:
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.pending and self.report is not None:
+            self.report["compile_s"] = round(time.perf_counter() - self.start, 2)
+            self.pending = False
