@@ -51,6 +51,14 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         "snapshot_every": 0,
         "process_config": {},
         "actor_grad": "reinforce",
+        "initial_state": "zeros",
+        "action_bound": "clamp",
+        "actor_detach_input": False,
+        "critic_replay": 0.0,
+        "return_norm": "shared",
+        "behavior_eps": None,
+        "behavior_grad_clip": None,
+        "eval_policy": "mode",
     }
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)

@@ -4,7 +4,8 @@
 :meth:`PolicyState.act` call takes the ``n`` observations at once, advances every posterior
 (transition from ``s_{t-1}, a_{t-1}``, then representation from ``o_t``) and samples the ``n``
 actions from the actor on the reward-masked features. An environment whose episode starts is
-marked with :meth:`PolicyState.reset`: its state and last action are zeroed, as in training.
+marked with :meth:`PolicyState.reset`: its state starts afresh (:meth:`WorldModel.reset_state`) and
+its last action is zeroed, as in training.
 
 Sampling (the posterior's latents, and actions unless deterministic) draws from torch's global
 random stream, or, given a ``seed``, from a stream of the policy's own (:class:`PrivateRNG`), so
@@ -122,10 +123,10 @@ class PolicyState:
             obs_t = obs_t.float()
         task_t = torch.as_tensor(np.asarray(task, dtype=np.int64), device=dev)
         tokens_t = torch.as_tensor(np.asarray(tokens, dtype=np.int64), device=dev)
-        keep = (1.0 - self.first).reshape(self.n, 1, 1)
-        state = State(self.state.deter * keep, self.state.stoch * keep.unsqueeze(-1), self.state.logits)
+        keep = (1.0 - self.first).reshape(self.n, 1)
+        state = model.reset_state(self.state, self.first)
         ctx = model.context(tokens_t, self.n)
-        prior = model.img_step(state, self.prev_action * keep.reshape(self.n, 1), ctx)
+        prior = model.img_step(state, self.prev_action * keep, ctx)
         post = model.obs_step(prior, model.post_embed(model.encoder(obs_t)), ctx)
         feat = Behavior.policy_features(model, post, task_t, tokens_t)
         sample = self.behavior.actor.act(feat, deterministic)

@@ -55,6 +55,7 @@ NOT_DESCRIBED = frozenset(
         "imagine_horizon",
         "snapshot_every",
         "process_config",  # identify's process settings, likewise
+        "eval_policy",  # how the agent acts is stamped from the agent itself (policy=sample), see describe()
     }
 )
 
@@ -102,7 +103,8 @@ class WM3CAgent:
         )
         adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
-        return f"{self.cfg.variant}({keys}{zero_shot}{adapted})"
+        policy = "" if self.deterministic else ", policy=sample"  # greedy (mode), as before the setting: unstamped
+        return f"{self.cfg.variant}({keys}{zero_shot}{adapted}{policy})"
 
     def clone(self) -> WM3CAgent:
         """A snapshot for another env or test task: shares the (never changed in place) model, own state."""
@@ -204,7 +206,7 @@ def load_run(arg: str | os.PathLike, device: str = "cpu") -> tuple[dict[str, Any
 
 def load_agent(
     arg: str | os.PathLike,
-    deterministic: bool = True,
+    deterministic: bool | None = None,
     full: bool = False,
     device: str = "cpu",
     zero_shot: str = "map",
@@ -212,8 +214,10 @@ def load_agent(
     """The agent of a ``wm3c train`` run folder or checkpoint (the ``compenv.agents`` entry point).
 
     ``arg`` may carry options after ``?``: ``full`` (``adapt`` fine-tunes everything), ``mean``
-    (a task without a row acts with the mean train ``z``), ``stochastic`` (sample actions), e.g.
-    ``compenv eval --agent "wm3c:runs/NAME?mean"``.
+    (a task without a row acts with the mean train ``z``), ``policy=sample`` or ``policy=mode`` (how
+    it acts; ``stochastic`` is ``policy=sample``), e.g. ``compenv eval --agent "wm3c:runs/NAME?mean"``.
+    ``deterministic`` None (and no ``policy`` option): the run's ``eval_policy`` (``mode`` for runs
+    from before the setting).
     """
     text, _, query = str(arg).partition("?")
     for option in filter(None, query.split("&")):
@@ -221,13 +225,20 @@ def load_agent(
             full = True
         elif option == "mean":
             zero_shot = "mean"
-        elif option == "stochastic":
+        elif option in ("stochastic", "policy=sample"):
             deterministic = False
+        elif option == "policy=mode":
+            deterministic = True
         else:
-            raise ValueError(f"unknown wm3c agent option {option!r} in {str(arg)!r}; allowed: full, mean, stochastic")
+            raise ValueError(
+                f"unknown wm3c agent option {option!r} in {str(arg)!r}; allowed: full, mean, policy=sample, "
+                "policy=mode, stochastic"
+            )
     if zero_shot not in ("map", "mean"):
         raise ValueError(f"zero_shot must be 'map' or 'mean', got {zero_shot!r}")
     payload, cfg = load_run(text, device)
+    if deterministic is None:
+        deterministic = cfg.run.eval_policy == "mode"
     meta = payload["extra"]["meta"]
     specs = [compenv.get_task(t) for t in meta["tasks"]]
     env = compenv.make(specs[0].name, **meta["env_kwargs"])

@@ -57,27 +57,53 @@ def lambda_returns(
 
 
 class ReturnNormalizer(nn.Module):
-    """The EMA of the returns' 5th and 95th percentiles; advantages are divided by ``max(1, p95 - p5)``."""
+    """The EMA of the returns' 5th and 95th percentiles; advantages are divided by ``max(1, p95 - p5)``.
 
-    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95):
+    With ``slots`` (``return_norm: per_task``) there is one such pair per task, slot ``task + 1``
+    (slot 0: task -1, a run without a task table), so that each task's advantages are divided by its
+    own return range; slots grow on demand (a task row added by adaptation)."""
+
+    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95, slots: int | None = None):
         super().__init__()
-        self.decay, self.low, self.high = decay, low, high
-        self.register_buffer("lo", torch.zeros(()))
-        self.register_buffer("hi", torch.zeros(()))
-        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.decay, self.low, self.high, self.per_task = decay, low, high, slots is not None
+        shape = (int(slots),) if slots is not None else ()
+        self.register_buffer("lo", torch.zeros(shape))
+        self.register_buffer("hi", torch.zeros(shape))
+        self.register_buffer("count", torch.zeros(shape, dtype=torch.long))
 
-    def update(self, returns: torch.Tensor) -> torch.Tensor:
-        """Update with a batch of returns; the scale ``max(1, hi - lo)``."""
-        flat = returns.detach().flatten().float()
+    def update(self, returns: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """Update with a batch of returns ``(..., N)`` (of tasks ``task (N,)`` when per task); the scale
+        ``max(1, hi - lo)``: a scalar, or per task ``(N,)``."""
+        if not self.per_task:
+            self._update(returns.detach().flatten().float(), ())
+            return self.scale()
+        if task is None:
+            raise ValueError("a per-task ReturnNormalizer needs the task id of each return")
+        slot = task.long() + 1
+        if int(slot.min()) < 0:
+            raise ValueError(f"task ids must be >= -1, got {int(task.min())}")
+        self._grow(int(slot.max()) + 1)
+        flat = returns.detach().float().reshape(-1, slot.shape[0])
+        for s in torch.unique(slot).tolist():
+            self._update(flat[:, slot == s].flatten(), s)
+        return self.scale()[slot]
+
+    def _update(self, flat: torch.Tensor, index: Any) -> None:
         q = torch.quantile(flat, torch.tensor([self.low, self.high], device=flat.device))
-        if int(self.count) == 0:
-            self.lo.copy_(q[0])
-            self.hi.copy_(q[1])
+        if int(self.count[index]) == 0:
+            self.lo[index] = q[0]
+            self.hi[index] = q[1]
         else:
-            self.lo.mul_(self.decay).add_((1 - self.decay) * q[0])
-            self.hi.mul_(self.decay).add_((1 - self.decay) * q[1])
-        self.count += 1
-        return self.scale()
+            self.lo[index] = self.decay * self.lo[index] + (1 - self.decay) * q[0]
+            self.hi[index] = self.decay * self.hi[index] + (1 - self.decay) * q[1]
+        self.count[index] += 1
+
+    def _grow(self, slots: int) -> None:
+        extra = slots - self.lo.shape[0]
+        if extra > 0:
+            for name in ("lo", "hi", "count"):
+                old = getattr(self, name)
+                setattr(self, name, torch.cat([old, old.new_zeros(extra)]))
 
     def scale(self) -> torch.Tensor:
         return torch.clamp(self.hi - self.lo, min=1.0)
@@ -110,6 +136,17 @@ class Actor(nn.Module):
             return F.one_hot(sample.long(), self.action_dim).float()
         return sample.float().clamp(-1.0, 1.0)
 
+    def bound(self, sample: torch.Tensor, how: str = "clamp") -> torch.Tensor:
+        """An imagined action as the transition reads it: :meth:`encode`, or for Box actions with
+        ``how="rescale"`` ``a * sg(1 / max(1, |a|))``, the same value as the clamp with a nonzero
+        gradient beyond [-1, 1] (dreamerv3 8fa35f8 nets.py:106-108)."""
+        if self.discrete or how == "clamp":
+            return self.encode(sample)
+        if how != "rescale":
+            raise ValueError(f"unknown action bound {how!r}; allowed: clamp, rescale")
+        sample = sample.float()
+        return sample * (1.0 / torch.clamp(sample.abs(), min=1.0)).detach()
+
     def act(self, feat: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """A sampled (or the most likely) action: class ids ``(B,)`` or vectors ``(B, A)`` in [-1, 1]."""
         dist = self.dist(feat)
@@ -139,10 +176,18 @@ class Behavior(nn.Module):
             self.feat_dim, cfg.behavior.actor_units, cfg.behavior.actor_layers, cfg.model.reward_bins
         )
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self.returns = ReturnNormalizer(cfg.behavior.return_norm_decay)
+        slots = model.n_tasks + 1 if cfg.behavior.return_norm == "per_task" else None
+        self.returns = ReturnNormalizer(cfg.behavior.return_norm_decay, slots=slots)
+
+    @property
+    def grad_clip(self) -> float:
+        """The gradient-norm clip of actor and critic (``behavior_grad_clip``, else ``optim.grad_clip``)."""
+        own = self.cfg.behavior.behavior_grad_clip
+        return self.cfg.optim.grad_clip if own is None else own
 
     def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        eps = self.cfg.optim.eps
+        own = self.cfg.behavior.behavior_eps
+        eps = self.cfg.optim.eps if own is None else own  # dreamerv3 8fa35f8 configs.yaml:80-81 (1e-5)
         return {
             "actor": torch.optim.Adam(self.actor.parameters(), lr=self.cfg.behavior.actor_lr, eps=eps),
             "critic": torch.optim.Adam(self.critic.parameters(), lr=self.cfg.behavior.critic_lr, eps=eps),
@@ -173,10 +218,11 @@ class Behavior(nn.Module):
             conts.append(heads["cont"])
             if t == self.cfg.behavior.horizon:
                 break
-            dist = self.actor.dist(feats[-1])
+            # actor(sg(s)) with actor_detach_input (dreamerv3 8fa35f8 agent.py:267)
+            dist = self.actor.dist(feats[-1].detach() if self.cfg.behavior.actor_detach_input else feats[-1])
             sample = dist.rsample() if grad else dist.sample()
             actions.append(sample)
-            state = model.img_step(state, self.actor.encode(sample), ctx)
+            state = model.img_step(state, self.actor.bound(sample, self.cfg.behavior.action_bound), ctx)
         feat = torch.stack(feats, 0)
         reward = model.reward_head.mean(model.reward_head(feat))
         cont = torch.sigmoid(model.cont_head(torch.stack(conts, 0)))
@@ -196,7 +242,13 @@ class Behavior(nn.Module):
         task = batch["task"].long().repeat_interleave(t_len)
         tokens = batch["tokens"].long().repeat_interleave(t_len, 0)
         cont0 = batch["cont"].reshape(-1).float()
-        if cfg.behavior.imag_starts and cfg.behavior.imag_starts < b * t_len:  # a random subset of the start states
+        subset = bool(cfg.behavior.imag_starts) and cfg.behavior.imag_starts < b * t_len
+        if subset and cfg.behavior.critic_replay > 0:
+            raise ConfigError(
+                f"behavior.critic_replay needs imagination from all {b * t_len} replayed states "
+                f"(behavior.imag_starts=0), got imag_starts={cfg.behavior.imag_starts}"
+            )
+        if subset:  # a random subset of the start states
             pick = torch.randperm(b * t_len, device=task.device)[: cfg.behavior.imag_starts]
             flat = State(flat.deter[pick], flat.stoch[pick], flat.logits[pick])
             task, tokens, cont0 = task[pick], tokens[pick], cont0[pick]
@@ -214,24 +266,27 @@ class Behavior(nn.Module):
             value, ret = value_g.detach(), ret_g.detach()
             slow = self.slow_critic.mean(self.slow_critic(feats))
             weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]], 0), 0)
-            scale = self.returns.update(ret)
+            scale = self.returns.update(ret, task)  # a scalar, or per start state (return_norm: per_task)
             adv = (ret - value[:-1]) / scale
         # critic: returns and the slow critic's predictions as two-hot targets, on detached states
         logits = self.critic(feats[:-1].detach())
         critic_loss = self.critic.loss(logits, ret) + cfg.behavior.critic_slow_reg * self.critic.loss(logits, slow[:-1])
         critic_loss = (critic_loss * weight).mean()
+        if cfg.behavior.critic_replay > 0:
+            replay_loss = self._replay_critic_loss(feats[0], ret[0], slow[0], batch, b, t_len)
+            critic_loss = critic_loss + cfg.behavior.critic_replay * replay_loss
         # actor: REINFORCE with normalized advantages, or the normalized return backpropagated through
         # the imagined dynamics; plus an entropy bonus
         dist = self.actor.dist(feats[:-1].detach())
         entropy = dist.entropy()
-        objective = ret_g / scale if dynamics else dist.log_prob(actions.detach()) * adv
+        objective = ret_g / scale if dynamics else dist.log_prob(actions.detach()) * adv  # agent.py:293-298
         actor_loss = (-(objective + cfg.behavior.actor_entropy * entropy) * weight).mean()
         metrics: dict[str, Any] = {}
         for name, loss, module in (("actor", actor_loss, self.actor), ("critic", critic_loss, self.critic)):
             opt = optimizers[name]
             opt.zero_grad(set_to_none=True)
             loss.backward(inputs=list(module.parameters()))  # nothing else (world model, critic) accumulates
-            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), cfg.optim.grad_clip))
+            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), self.grad_clip))
             opt.step()
         with torch.no_grad():  # the slow critic follows the critic
             for slow_p, p in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
@@ -244,7 +299,24 @@ class Behavior(nn.Module):
                 "behavior/return": ret.mean().item(),
                 "behavior/value": value.mean().item(),
                 "behavior/imag_reward": reward[1:].mean().item(),
-                "behavior/return_scale": float(scale),
+                "behavior/return_scale": float(scale.mean()),
             }
         )
         return metrics
+
+    def _replay_critic_loss(
+        self, feat: torch.Tensor, boot: torch.Tensor, slow: torch.Tensor, batch: dict[str, torch.Tensor], b: int, t: int
+    ) -> torch.Tensor:
+        """The critic's loss on the replayed sequences (DreamerV3's ``repval``, dreamerv3 e3f0224
+        agent.py:449-475): lambda-returns of the replayed rewards and continuations, bootstrapped at
+        each step from the imagined return started there (``boot``), and the slow-critic regularizer.
+
+        ``feat (B*T, F)``, ``boot`` and ``slow (B*T,)`` are of the replayed states in batch order."""
+        cfg = self.cfg.behavior
+        seq = lambda x: x.reshape(b, t, *x.shape[1:]).transpose(0, 1)  # noqa: E731  (T, B, ...)
+        reward, cont = batch["reward"].float().transpose(0, 1), batch["cont"].float().transpose(0, 1)
+        with torch.no_grad():
+            target = lambda_returns(reward, seq(boot), cont, cfg.discount, cfg.return_lambda)  # (T-1, B)
+        logits = self.critic(seq(feat.detach())[:-1])
+        loss = self.critic.loss(logits, target) + cfg.critic_slow_reg * self.critic.loss(logits, seq(slow)[:-1])
+        return loss.mean()

@@ -64,6 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--device", default=None, help="auto (GPU when present), cpu or cuda (same as --set device=...)")
     p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
+    p.add_argument(
+        "--policy",
+        default=None,
+        choices=("mode", "sample"),
+        help="how the agent acts when evaluated: its most likely action or a sample (same as --set eval_policy=...; "
+        "default: the preset's)",
+    )
     for name, what in (
         ("adapt", "adapt to one test task"),
         ("adapt-all", "adapt to every test task of the run's split"),
@@ -163,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             overrides.append(f"steps={args.steps}")
         if args.device is not None:
             overrides.append(f"device={args.device}")
+        if args.policy is not None:
+            overrides.append(f"eval_policy={args.policy}")
     try:
         cfg = load_wm3c_config(args.preset, overrides)
         if args.command == "identify":

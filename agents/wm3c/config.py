@@ -101,6 +101,9 @@ class ModelConfig:
     # compresses the tails (its slope is 1/3 at 2 standard deviations), where reconstruction errors
     # then count 9x less. Images are never symlogged.
     symlog_obs: bool = True
+    # the RSSM state a sequence starts from: "zeros", or "learned" (DreamerV3's: h_0 = tanh(w) of a
+    # trained vector w, c_0 the mode of the prior at h_0) # dreamerv3 8fa35f8 nets.py:45-49, configs.yaml:67
+    initial_state: Literal["zeros", "learned"] = "zeros"
 
     def __post_init__(self) -> None:
         positive = ("deter", "stoch", "classes", "hidden", "units", "layers", "cnn_depth", "image_size")
@@ -233,11 +236,34 @@ class BehaviorConfig:
     actor_max_std: float = 1.0
     # how the actor's gradient is estimated: "reinforce" (score function, DreamerV3's published
     # recipe) or "dynamics" (backpropagation through the imagined trajectory; continuous actions only)
-    actor_grad: Literal["reinforce", "dynamics"] = "reinforce"
+    actor_grad: Literal["reinforce", "dynamics"] = "reinforce"  # dreamerv3 8fa35f8 configs.yaml:84-85
+    # how an imagined Box action is bounded before the transition reads it: "clamp" to [-1, 1] (its
+    # gradient is zero outside), or "rescale" by a * sg(1 / max(1, |a|)) (the same value, a gradient
+    # everywhere) # dreamerv3 8fa35f8 nets.py:106-108 (action_clip: 1.0)
+    action_bound: Literal["clamp", "rescale"] = "clamp"
+    # whether the actor reads stop-gradient states in imagination, actor(sg(s)): with actor_grad
+    # dynamics the actor's gradient then flows through its actions only # dreamerv3 8fa35f8 agent.py:267
+    actor_detach_input: bool = False
+    # weight of a second critic loss on the replayed sequences: lambda-returns of the replayed rewards
+    # and continuations, bootstrapped at every step from the imagined return started there (0: off)
+    # # dreamerv3 e3f0224 agent.py:219-234, 449-475 (repl_loss), configs.yaml:86 (repval: 0.3)
+    critic_replay: float = 0.0
+    # one return normalizer for all tasks ("shared"), or one per task ("per_task"): each task's
+    # advantages are divided by its own return range # dreamerv3 8fa35f8 agent.py:254-255 (one per critic)
+    return_norm: Literal["shared", "per_task"] = "shared"
+    # Adam eps and gradient-norm clip of the actor's and critic's optimizers (null: optim.eps, optim.grad_clip)
+    # # dreamerv3 8fa35f8 configs.yaml:80-81 (eps 1e-5, clip 100)
+    behavior_eps: float | None = None
+    behavior_grad_clip: float | None = None
 
     def __post_init__(self) -> None:
         require_at_least(self, 1, ("actor_layers", "actor_units", "horizon"), prefix="behavior.")
-        require_at_least(self, 0, ("imag_starts", "actor_entropy", "critic_slow_reg"), prefix="behavior.")
+        names = ("imag_starts", "actor_entropy", "critic_slow_reg", "critic_replay")
+        require_at_least(self, 0, names, prefix="behavior.")
+        for name in ("behavior_eps", "behavior_grad_clip"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"behavior.{name} must be > 0 (or null: the optim section's), got {value!r}")
         for name in ("discount", "return_lambda", "critic_ema", "return_norm_decay"):
             _require_in(self, "behavior", name, 0, 1)
         if not 0 < self.actor_min_std <= self.actor_max_std:
@@ -265,6 +291,9 @@ class RunConfig:
     # the protocol's evaluation seed of the periodic evaluations: the same episodes for every
     # training seed and every agent (paired), the training seed recorded as the report's run id
     eval_seed: int = 0
+    # how the agent acts when evaluated (periodic evaluations, compenv eval): "mode", the most likely
+    # action (greedy), or "sample", drawn from the actor as in training # dreamerv3 8fa35f8 agent.py:61-63
+    eval_policy: Literal["mode", "sample"] = "mode"
 
     def __post_init__(self) -> None:
         positive = ("steps", "replay_capacity", "eval_episodes_per_task", "log_every", "checkpoint_every")
@@ -336,6 +365,15 @@ class WM3CConfig:
     run: RunConfig = field(default_factory=RunConfig)
     offline: OfflineConfig = field(default_factory=OfflineConfig)
 
+    def __post_init__(self) -> None:
+        starts, batch = self.behavior.imag_starts, self.optim.batch_size * self.optim.batch_length
+        if self.behavior.critic_replay > 0 and 0 < starts < batch:
+            raise ConfigError(
+                f"behavior.critic_replay={self.behavior.critic_replay!r} bootstraps every replayed step from the "
+                f"imagined return started there, so imagination must start from all {batch} states of the batch "
+                f"(optim.batch_size x batch_length); got behavior.imag_starts={starts!r} (set it to 0: all)"
+            )
+
     # effective switches: the unfactorized baseline has no components to condition or constrain
     @property
     def use_tokens(self) -> bool:
@@ -397,7 +435,8 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     actor_min_std actor_max_std train_ratio prefill replay_capacity eval_episodes_per_task
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
     eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
-    mine_max_input snapshot_every process_config actor_grad
+    mine_max_input snapshot_every process_config actor_grad initial_state action_bound actor_detach_input
+    critic_replay return_norm behavior_eps behavior_grad_clip eval_policy
     """.split()
 )
 
@@ -410,6 +449,14 @@ LEGACY_VALUES: dict[str, Any] = {
     "gate_lr": None,
     "mine_max_input": "features",
     "actor_grad": "reinforce",
+    "initial_state": "zeros",
+    "action_bound": "clamp",
+    "actor_detach_input": False,
+    "critic_replay": 0.0,
+    "return_norm": "shared",
+    "behavior_eps": None,
+    "behavior_grad_clip": None,
+    "eval_policy": "mode",
 }
 
 

@@ -116,6 +116,7 @@ def train(
                 env_kwargs,
                 source=str(run.path),
                 step=loop.state.env_steps,
+                deterministic=cfg.run.eval_policy == "mode",
             )
 
         def checkpoint() -> None:

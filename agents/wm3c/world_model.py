@@ -191,6 +191,8 @@ class WorldModel(nn.Module):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
                 self.task_map = mlp(m * cfg.model.token_dim, cfg.model.units, 1, cfg.model.task_dim)
+        if cfg.model.initial_state == "learned":  # h_0 = tanh(w), w trained with the world model
+            self.initial_deter = nn.Parameter(torch.zeros(g, d))  # dreamerv3 8fa35f8 nets.py:47
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
     # ------------------------------------------------------------------ parameter groups
@@ -220,12 +222,34 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ RSSM
     def initial(self, batch: int) -> State:
+        """The state a sequence starts from: zeros, or (``initial_state: learned``) ``h_0 = tanh(w)`` and
+        the prior's most likely codes at ``h_0`` (straight-through), as DreamerV3 (nets.py:45-49 at 8fa35f8)."""
         g, s, k, d = self.groups, self.stoch_dim, self.cfg.model.classes, self.deter_dim
         dev = self.step.device
+        if self.cfg.model.initial_state == "zeros":
+            return State(
+                torch.zeros(batch, g, d, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+            )
+        deter = torch.tanh(self.initial_deter)[None]  # (1, G, D)
+        hidden = self._norm_silu(self.prior_norm, self.prior_hidden(deter))
+        logits = self._logits(self.prior_out(hidden))
+        stoch = self._sample(logits, sample=False)
+        return State(deter.expand(batch, g, d), stoch.expand(batch, g, s, k), logits.expand(batch, g, s, k))
+
+    def reset_state(self, state: State, first: torch.Tensor) -> State:
+        """``state`` with the rows where ``first (B,)`` is 1 replaced by :meth:`initial` (zeros or learned)."""
+        b = first.shape[0]
+        keep = (1.0 - first.float()).reshape(b, 1, 1)
+        masked = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
+        if self.cfg.model.initial_state == "zeros":
+            return masked
+        init, new = self.initial(b), (1.0 - keep)
         return State(
-            torch.zeros(batch, g, d, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
+            masked.deter + new * init.deter,
+            masked.stoch + new.unsqueeze(-1) * init.stoch,
+            state.logits * keep.unsqueeze(-1) + new.unsqueeze(-1) * init.logits,
         )
 
     def tokens(self, token_ids: torch.Tensor) -> torch.Tensor | None:
@@ -318,9 +342,9 @@ class WorldModel(nn.Module):
         state = state if state is not None else self.initial(b)
         posts, priors = [], []
         for t in range(t_len):
-            keep = (1.0 - is_first[:, t].float()).reshape(b, 1, 1)
-            state = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
-            prior = self.img_step(state, prev_action[:, t] * keep.reshape(b, 1), ctx, sample)
+            keep = (1.0 - is_first[:, t].float()).reshape(b, 1)
+            state = self.reset_state(state, is_first[:, t])
+            prior = self.img_step(state, prev_action[:, t] * keep, ctx, sample)
             state = self.obs_step(prior, embed_proj[:, t], ctx, sample)
             posts.append(state)
             priors.append(prior)
