@@ -99,7 +99,11 @@ def test_the_actor_reads_stop_gradient_states_with_actor_detach_input(detach):
 
 # ------------------------------------------------------------------ 3. the critic on replayed returns
 def test_the_replay_critic_targets_are_replayed_lambda_returns_bootstrapped_from_imagination():
+    torch.manual_seed(0)
     cfg, model, behavior = _parts(["critic_replay=0.3", "imag_starts=0", "discount=0.9", "return_lambda=0.5"])
+    with torch.no_grad():  # the critic's output layer starts at zero, where every target scores the same
+        for p in behavior.critic.parameters():
+            p.add_(0.3 * torch.randn(p.shape))
     b, t = 2, 3
     feat = torch.randn(b * t, behavior.feat_dim)
     boot = torch.tensor([1.0, 2.0, 3.0, -1.0, 4.0, 5.0])  # the imagined return from each replayed state
@@ -118,9 +122,9 @@ def test_the_replay_critic_targets_are_replayed_lambda_returns_bootstrapped_from
 
 
 def test_the_replay_critic_loss_enters_the_update_and_needs_every_start():
-    def critic_grad(weight):
+    def critic_loss(weight):
+        torch.manual_seed(0)  # the same networks for every weight
         cfg, model, behavior = _parts([f"critic_replay={weight}", "imag_starts=0"])
-        torch.manual_seed(0)
         with torch.no_grad():
             for p in behavior.critic.parameters():
                 p.add_(0.1 * torch.randn(p.shape))
@@ -136,7 +140,10 @@ def test_the_replay_critic_loss_enters_the_update_and_needs_every_start():
         metrics = behavior.update(model, post, batch, behavior.make_optimizers())
         return metrics["behavior/critic_loss"]
 
-    assert critic_grad(0.3) > critic_grad(0.0)  # the same imagination, one more (positive) loss term
+    # the same imagination, one more (positive) loss term, scaled by the key
+    base, once, twice = critic_loss(0.0), critic_loss(0.3), critic_loss(0.6)
+    assert once > base
+    assert twice - base == pytest.approx(2 * (once - base), rel=1e-4)
     with pytest.raises(ConfigError, match=r"critic_replay=0.3 bootstraps every replayed step .*imag_starts=10"):
         load_wm3c_config("tiny", ["critic_replay=0.3", "imag_starts=10"])
 
