@@ -4,7 +4,8 @@
 :meth:`PolicyState.act` call takes the ``n`` observations at once, advances every posterior
 (transition from ``s_{t-1}, a_{t-1}``, then representation from ``o_t``) and samples the ``n``
 actions from the actor on the reward-masked features. An environment whose episode starts is
-marked with :meth:`PolicyState.reset`: its state and last action are zeroed, as in training.
+marked with :meth:`PolicyState.reset`: its state starts afresh (:meth:`WorldModel.reset_state`) and
+its last action is zeroed, as in training.
 
 Sampling (the posterior's latents, and actions unless deterministic) draws from torch's global
 random stream, or, given a ``seed``, from a stream of the policy's own (:class:`PrivateRNG`), so

@@ -90,6 +90,13 @@ def main(argv: list[str] | None = None) -> int:
         help="run the update's loops through torch.compile: auto (where inductor can, else eager with a "
         "one-line message), on (an error when it cannot), off (default auto)",
     )
+    p.add_argument(
+        "--policy",
+        default=None,
+        choices=("mode", "sample"),
+        help="how the agent acts when evaluated: its most likely action or a sample (same as --set eval_policy=...; "
+        "default: the preset's)",
+    )
     for name, what in (
         ("adapt", "adapt to one test task"),
         ("adapt-all", "adapt to every test task of the run's split"),
@@ -189,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             overrides.append(f"steps={args.steps}")
         if args.device is not None:
             overrides.append(f"device={args.device}")
+        if args.policy is not None:
+            overrides.append(f"eval_policy={args.policy}")
     try:
         cfg = load_wm3c_config(args.preset, overrides)
         if args.command == "identify":

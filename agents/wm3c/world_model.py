@@ -192,6 +192,8 @@ class WorldModel(nn.Module):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
                 self.task_map = mlp(m * cfg.model.token_dim, cfg.model.units, 1, cfg.model.task_dim)
+        if cfg.model.initial_state == "learned":  # h_0 = tanh(w), w trained with the world model
+            self.initial_deter = nn.Parameter(torch.zeros(g, d))  # dreamerv3 8fa35f8 nets.py:47
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
         #: run the recurrent steps through torch.compile (:func:`agents.wm3c.compiled.setup_compile` sets it)
         self.compiled = False
@@ -229,12 +231,34 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ RSSM
     def initial(self, batch: int) -> State:
+        """The state a sequence starts from: zeros, or (``initial_state: learned``) ``h_0 = tanh(w)`` and
+        the prior's most likely codes at ``h_0`` (straight-through), as DreamerV3 (nets.py:45-49 at 8fa35f8)."""
         g, s, k, d = self.groups, self.stoch_dim, self.cfg.model.classes, self.deter_dim
         dev = self.step.device
+        if self.cfg.model.initial_state == "zeros":
+            return State(
+                torch.zeros(batch, g, d, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+            )
+        deter = torch.tanh(self.initial_deter)[None]  # (1, G, D)
+        hidden = self._norm_silu(self.prior_norm, self.prior_hidden(deter))
+        logits = self._logits(self.prior_out(hidden))
+        stoch = self._sample(logits, sample=False)
+        return State(deter.expand(batch, g, d), stoch.expand(batch, g, s, k), logits.expand(batch, g, s, k))
+
+    def reset_state(self, state: State, first: torch.Tensor) -> State:
+        """``state`` with the rows where ``first (B,)`` is 1 replaced by :meth:`initial` (zeros or learned)."""
+        b = first.shape[0]
+        keep = (1.0 - first.float()).reshape(b, 1, 1)
+        masked = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
+        if self.cfg.model.initial_state == "zeros":
+            return masked
+        init, new = self.initial(b), (1.0 - keep)
         return State(
-            torch.zeros(batch, g, d, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
+            masked.deter + new * init.deter,
+            masked.stoch + new.unsqueeze(-1) * init.stoch,
+            state.logits * keep.unsqueeze(-1) + new.unsqueeze(-1) * init.logits,
         )
 
     def tokens(self, token_ids: torch.Tensor) -> torch.Tensor | None:
@@ -343,15 +367,15 @@ class WorldModel(nn.Module):
         ctx: dict[str, Any],
         sample: bool = True,
     ) -> tuple[State, State]:
-        """One filtering step, ``(posterior, prior)`` at ``t``: where ``is_first (B,)`` is 1 the previous
-        state and action are zeroed (an episode starts), then the transition and the representation.
+        """One filtering step, ``(posterior, prior)`` at ``t``: where ``is_first (B,)`` is 1 an episode
+        starts (the previous state is :meth:`reset_state`'s, the previous action zero), then the
+        transition and the representation.
 
         The one step of :meth:`observe` and of acting (:class:`agents.wm3c.acting.PolicyState`);
         ``embed_proj``: the observation embedding through ``post_embed``."""
         b = prev_action.shape[0]
-        keep = (1.0 - is_first).reshape(b, 1, 1)
-        prev = State(prev.deter * keep, prev.stoch * keep.unsqueeze(-1), prev.logits)
-        prior = self.img_step(prev, prev_action * keep.reshape(b, 1), ctx, sample)
+        prev = self.reset_state(prev, is_first)
+        prior = self.img_step(prev, prev_action * (1.0 - is_first.float()).reshape(b, 1), ctx, sample)
         return self.obs_step(prior, embed_proj, ctx, sample), prior
 
     def imagine(self, start: State, actions: torch.Tensor, token_ids, sample: bool = True) -> State:
