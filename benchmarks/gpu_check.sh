@@ -7,20 +7,26 @@
 #   1. setup: GL loaders from .gl/ (if carried), the wheels of .whl/ into /tmp/site
 #      (benchmarks/gpu_wheels.sh makes both), MUJOCO_GL=egl
 #   2. checks: the GPU (nvidia-smi, torch), the packages, one rendered CompMW env (steps/s)
-#   3. the full-agent update, side by side (benchmarks/train_throughput.py --agent): wm3c vs
-#      dreamerv3 at `paper` on pixels, seconds per update and their ratio (target <= 1.2x)
+#   3. the full-agent update, side by side (benchmarks/train_throughput.py --agent --compile both):
+#      wm3c vs dreamerv3 at `paper` on pixels, eager and compiled (torch.compile, CUDA graphs), in
+#      float32 and under bf16 autocast: seconds per update, wm3c/dreamerv3 (target <= 1.2x) and the
+#      compiled speed-up
 #   4. `wm3c train --preset paper --device cuda` on the 18 train tasks with prefill 0, stopped at a
-#      time limit (benchmarks/online_throughput.py): env steps/s once updates run, from metrics.jsonl
-#   5. the verdict: train env steps/s >= 29 or not, and the days 5M env steps would take
+#      time limit (benchmarks/online_throughput.py), eager, compiled and with CUDA graphs
+#      (--compile off on cudagraphs), with
+#      --precision (default bf16): env steps/s once updates run, from metrics.jsonl; the compile
+#      time apart
+#   5. the verdict: the faster run's train env steps/s >= 29 or not, and the days 5M env steps would take
 #
 # On the GPU machine (device tool; carry [".whl", ".gl"]), results also under $OUT:
 #   bash benchmarks/gpu_check.sh [--steps N] [--time-limit S] [--mode sync|async] [--tasks all|a,b]
+#       [--precision bf16|float32] [--compile "off on cudagraphs"]
 # Here, on the CPU (checks the wheels install for Python 3.12 and runs steps 2-5 at `tiny`):
 #   bash benchmarks/gpu_check.sh --dry-run
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
-DRY=0 STEPS=7200 LIMIT=300 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64
+DRY=0 STEPS=7200 LIMIT=300 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64 PRECISION=bf16 COMPILE="off on cudagraphs"
 while [ $# -gt 0 ]; do
     case "$1" in
         --dry-run) DRY=1 ;;
@@ -29,6 +35,8 @@ while [ $# -gt 0 ]; do
         --mode) MODE=$2; shift ;;
         --tasks) TASKS=$2; shift ;;
         --repeats) REPEATS=$2; shift ;;
+        --precision) PRECISION=$2; shift ;;
+        --compile) COMPILE=$2; shift ;;
         *) echo "unknown argument $1" >&2; exit 2 ;;
     esac
     shift
@@ -42,6 +50,7 @@ echo "== gpu_check $(date -u +%FT%TZ) on $(hostname), $(nproc) CPUs; dry run: $D
 if [ "$DRY" = 1 ]; then
     PY=${PYTHON:-.venv/bin/python}
     [ -x "$PY" ] || PY=python3
+    COMPILE="off on"  # no CUDA graphs on a CPU
     PRESET=tiny DEVICE=cpu OBS_AGENT=state TASKS=button-press,door-close STEPS=560 LIMIT=3000 REPEATS=2 LOG=20 SIZE=16
     if ls .whl/*.whl >/dev/null 2>&1; then   # the install step, for the GPU's Python 3.12
         rm -rf /tmp/site-dry
@@ -103,24 +112,35 @@ env.close()
 EOF
 
 # ---------------------------------------------------------------- 3. full-agent update, side by side
-echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE): wm3c vs dreamerv3"
-"$PY" benchmarks/train_throughput.py --agent --agent-preset "$PRESET" --obs "$OBS_AGENT" --repeats "$REPEATS" \
-    --device "$DEVICE" --json "$OUTDIR/agent_update.json" || echo "FAIL: the full-agent update benchmark"
+for prec in float32 bf16; do
+    echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE, $prec): wm3c vs dreamerv3, eager and compiled"
+    "$PY" benchmarks/train_throughput.py --agent --agent-preset "$PRESET" --obs "$OBS_AGENT" --repeats "$REPEATS" \
+        --variants wm3c dreamerv3 --compile both --precision "$prec" --device "$DEVICE" \
+        --json "$OUTDIR/agent_update_$prec.json" || echo "FAIL: the full-agent update benchmark ($prec)"
+done
 
 # ---------------------------------------------------------------- 4. wm3c train at the train ratio
-echo "== wm3c train --preset $PRESET --device $DEVICE, ${SIZE}x$SIZE pixels, tasks $TASKS, $STEPS env steps or $LIMIT s, prefill 0"
+echo "== wm3c train --preset $PRESET --device $DEVICE --precision $PRECISION --compile {$COMPILE}, ${SIZE}x$SIZE pixels, tasks $TASKS, $STEPS env steps or $LIMIT s, prefill 0"
+# shellcheck disable=SC2086  # COMPILE is a list of --compile values
 "$PY" benchmarks/online_throughput.py --preset "$PRESET" --obs pixels --size "$SIZE" --tasks "$TASKS" --steps "$STEPS" \
     --device "$DEVICE" --mode "$MODE" --time-limit "$LIMIT" --log-every "$LOG" --set prefill=0 \
+    --compile $COMPILE --precision "$PRECISION" \
     --out "$OUTDIR/runs" --json "$OUTDIR/online.json" || { echo "FAIL: wm3c train"; exit 1; }
 rm -rf "$OUTDIR/runs"/*/replay "$OUTDIR/runs"/*/checkpoint.pt   # keep logs and metrics only
 
 # ---------------------------------------------------------------- 5. verdict
 "$PY" - "$OUTDIR/online.json" "$PRESET" <<'EOF'
 import json, sys
-row = json.load(open(sys.argv[1]))["rows"][0]
+rows = json.load(open(sys.argv[1]))["rows"]
+for r in [r for r in rows if "error" in r]:
+    print(f"--compile {r['compile']} FAILED: {r['error'][-500:]}")
+rows = [r for r in rows if "error" not in r]
+for r in rows:
+    print(f"--compile {r['compile']} (compiled: {r['compiled']}, compile s {r.get('compile_s')}): env steps "
+          f"{r['env_steps']}, updates {r['updates']}, updates per env step {r.get('updates_per_env_step', float('nan')):.3f}, "
+          f"train env steps/s {r.get('train_env_steps_per_s', float('nan')):.2f}, stopped at the time limit: {r['stopped_at_time_limit']}")
+row = max(rows, key=lambda r: r.get("train_env_steps_per_s") or 0.0)
 speed = row.get("train_env_steps_per_s")
-print(f"env steps {row['env_steps']}, updates {row['updates']}, updates per env step "
-      f"{row.get('updates_per_env_step', float('nan')):.3f}, stopped at the time limit: {row['stopped_at_time_limit']}")
 if speed is None:
     print("no speed once updates ran: run longer (--steps, --time-limit); the first update comes after the first "
           "episodes end (250 agent steps of every task)")
@@ -128,6 +148,6 @@ if speed is None:
 days = 5e6 / speed / 86400
 verdict = "MET" if speed >= 29 else "MISSED"
 what = "" if sys.argv[2] == "paper" else f" (preset {sys.argv[2]}: a dry run, not the target's configuration)"
-print(f"train env steps/s {speed:.2f}, updates/s {row['train_updates_per_s']:.3f}: 5M env steps in {days:.2f} days; "
+print(f"fastest (--compile {row['compile']}): train env steps/s {speed:.2f}, updates/s {row['train_updates_per_s']:.3f}: 5M env steps in {days:.2f} days; "
       f"target >= 29 env steps/s (5M in 2 days): {verdict}{what}")
 EOF

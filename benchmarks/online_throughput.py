@@ -16,7 +16,10 @@ Reported per configuration:
            the float32 state vector) plus the per-step scalars (action, reward, continuation flag)
 
     python benchmarks/online_throughput.py --preset tiny --obs state pixels --tasks button-press,door-close \\
-        --steps 800 [--set prefill=0 ...] [--device cpu|cuda] [--json out.json]
+        --steps 800 [--set prefill=0 ...] [--device cpu|cuda] [--compile off on] [--json out.json]
+
+``--compile off on`` runs each configuration eagerly and compiled, one after the other; a compiled
+run's first update (its compilation) is reported apart (``compile s``) and left out of its speeds.
 
 Targets (issue 15): replay bytes per step at most 1.1x one uint8 frame plus scalars; on one GPU,
 ``paper`` at train ratio 500 at least 29 env steps/s (5M env steps in 2 days).
@@ -47,14 +50,15 @@ def obs_settings(obs: str, preset: str, size: int) -> tuple[list[str], list[str]
     return [f"size={size}"], ["encoder=cnn", f"image_size={size}"]
 
 
-def run_one(args: argparse.Namespace, obs: str, out: Path) -> dict:
+def run_one(args: argparse.Namespace, obs: str, out: Path, compile_mode: str = "off") -> dict:
     env, sets = obs_settings(obs, args.preset, args.size)
     sets += ["eval_every=0", f"checkpoint_every={10**9}", f"log_every={args.log_every}"] + list(args.overrides)
     cmd = [sys.executable, "-c", CLI, "train", "--split", args.split, "--preset", args.preset]
     if args.tasks != "all":
         cmd += ["--tasks", args.tasks]
     cmd += ["--steps", str(args.steps), "--out", str(out), "--no-progress", "--device", args.device]
-    cmd += ["--threads", str(args.threads), "--mode", args.mode]
+    cmd += ["--threads", str(args.threads), "--mode", args.mode, "--compile", compile_mode]
+    cmd += ["--precision", args.precision]
     for e in env:
         cmd += ["--env", e]
     for s in sets:
@@ -85,6 +89,9 @@ def run_one(args: argparse.Namespace, obs: str, out: Path) -> dict:
         raise SystemExit(f"wm3c train logged no speed row in {wall:.0f} s (stopped: {stopped}): {' '.join(cmd)}")
     result = summarize(rows, obs, args, wall, cpu, " ".join(cmd))
     result["stopped_at_time_limit"] = stopped
+    speed = json.loads((out / "run.json").read_text()).get("speed", {})
+    result["compile"], result["compiled"] = compile_mode, bool(speed.get("active"))
+    result["compile_s"] = speed.get("compile_s")  # the first update's wall time, left out of the speeds
     return result
 
 
@@ -143,6 +150,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="folder for the run folders (default: a temporary one)")
     parser.add_argument("--json", default=None)
+    parser.add_argument(
+        "--compile",
+        nargs="+",
+        default=["off"],
+        choices=("auto", "on", "off", "cudagraphs"),
+        help="one run per --compile value",
+    )
+    parser.add_argument("--precision", default="float32", choices=("float32", "bf16"))
     args = parser.parse_args()
     results = {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
@@ -150,24 +165,33 @@ def main() -> None:
         "rows": [],
     }
     print(
-        "| preset | obs | env steps | updates | train env steps/s | train updates/s | CPU s / 1k env steps "
-        "| wall s | replay bytes/step | vs obs + scalars |"
+        "| preset | obs | compiled | env steps | updates | train env steps/s | train updates/s | CPU s / 1k env steps "
+        "| wall s | compile s | replay bytes/step | vs obs + scalars |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(args.out) if args.out else Path(tmp)
         for obs in args.obs:
-            base.mkdir(parents=True, exist_ok=True)
-            r = run_one(args, obs, base / f"{args.preset}-{obs}")
-            results["rows"].append(r)
-            speed = r.get("train_env_steps_per_s", float("nan"))
-            ups = r.get("train_updates_per_s", float("nan"))
-            print(
-                f"| {args.preset} | {obs} | {r['env_steps']} | {r['updates']} | {speed:.2f} | {ups:.3f} "
-                f"| {r['cpu_s_per_1k_env_steps']:.1f} | {r['wall_s']:.0f} | {r['replay_bytes_per_step']:,.0f} "
-                f"| {r['replay_ratio']:.3f}x |",
-                flush=True,
-            )
+            for mode in args.compile:
+                base.mkdir(parents=True, exist_ok=True)
+                try:
+                    r = run_one(args, obs, base / f"{args.preset}-{obs}-compile-{mode}", mode)
+                except SystemExit as err:  # one failed mode (e.g. CUDA graphs) leaves the others' rows
+                    if mode == "off" or len(args.compile) == 1:
+                        raise
+                    print(f"| {args.preset} | {obs} | --compile {mode} failed: {str(err)[-300:]!r} |", flush=True)
+                    results["rows"].append({"preset": args.preset, "obs": obs, "compile": mode, "error": str(err)})
+                    continue
+                results["rows"].append(r)
+                speed = r.get("train_env_steps_per_s", float("nan"))
+                ups = r.get("train_updates_per_s", float("nan"))
+                compile_s = f"{r['compile_s']:.0f}" if r.get("compile_s") is not None else "-"
+                print(
+                    f"| {args.preset} | {obs} | {r['compiled']} | {r['env_steps']} | {r['updates']} | {speed:.2f} "
+                    f"| {ups:.3f} | {r['cpu_s_per_1k_env_steps']:.1f} | {r['wall_s']:.0f} | {compile_s} "
+                    f"| {r['replay_bytes_per_step']:,.0f} | {r['replay_ratio']:.3f}x |",
+                    flush=True,
+                )
     results["load_average_end"] = os.getloadavg()
     start, end = results["load_average_start"][0], results["load_average_end"][0]
     print(f"load average (1 min) at start {start:.1f}, at end {end:.1f}")

@@ -28,6 +28,7 @@ at most 1.2x dreamerv3's time per update.
 
     python benchmarks/train_throughput.py [--seconds 10] [--presets tiny small] [--threads 1] [--json out.json]
     python benchmarks/train_throughput.py --agent [--agent-preset small] [--obs state pixels] [--repeats 5]
+        [--variants wm3c dreamerv3] [--compile off|on|both] [--precision float32|bf16]
 """
 
 from __future__ import annotations
@@ -154,6 +155,7 @@ def agent_rows(
     batch: tuple[int, int] | None,
     variants: list[str] | None = None,
     compile_modes: tuple[bool, ...] = (False,),
+    precision: str = "float32",
 ) -> list[dict]:
     """Seconds per ``OnlineLoop.update()`` of each variant, the variants interleaved ``repeats`` times.
 
@@ -173,6 +175,7 @@ def agent_rows(
         for name in names:
             key = f"{name}+compiled" if on else name
             loops[key] = agent_loop(preset, obs, AGENT_VARIANTS[name], device, extra)
+            loops[key][0].precision = precision
             if on:
                 setup_compile("on", device, [loops[key][0].model, loops[key][0].behavior])
 
@@ -206,6 +209,7 @@ def agent_rows(
             "batch": f"{cfg.optim.batch_size}x{cfg.optim.batch_length}",
             "variant": name,
             "compiled": on,
+            "precision": precision,
             "warmup_wall_s": warmup[name],
         }
         eager = name.removesuffix("+compiled")
@@ -231,7 +235,9 @@ def main_agent(args: argparse.Namespace, results: dict) -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for obs in args.obs:
-        for r in agent_rows(args.agent_preset, obs, args.repeats, args.device, batch, args.variants, modes):
+        for r in agent_rows(
+            args.agent_preset, obs, args.repeats, args.device, batch, args.variants, modes, args.precision
+        ):
             speedup = (
                 f"{r['cpu_speedup_median']:.2f}x / {r['wall_speedup_median']:.2f}x" if "cpu_speedup_median" in r else ""
             )
@@ -260,6 +266,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="interleaved updates per variant (full agent)")
     parser.add_argument(
         "--variants", nargs="+", default=None, choices=list(AGENT_VARIANTS), help="full-agent variants (default all)"
+    )
+    parser.add_argument(
+        "--precision", default="float32", choices=("float32", "bf16"), help="full agent: the update's arithmetic"
     )
     parser.add_argument(
         "--compile",

@@ -87,8 +87,19 @@ def _updates(model, behavior, batches, seed=0):
 @pytest.mark.parametrize(
     "overrides, env",
     [
-        ([], {}),  # WM3C, discrete actions, REINFORCE
-        (["actor_grad=dynamics", "factorized=false"], {"task": "button-press", "obs_mode": "state"}),
+        ([], {}),  # WM3C, discrete actions, REINFORCE, the older recipe
+        (  # the baseline, Box actions backpropagated through the dynamics, the recipe keys that change the graph
+            [
+                "actor_grad=dynamics",
+                "factorized=false",
+                "action_bound=rescale",
+                "actor_detach_input=true",
+                "initial_state=learned",
+                "return_norm=per_task",
+                "critic_replay=1.0",
+            ],
+            {"task": "button-press", "obs_mode": "state"},
+        ),
     ],
     ids=["wm3c-reinforce", "dreamerv3-dynamics-box"],
 )
@@ -135,8 +146,10 @@ def test_auto_falls_back_to_eager_with_one_line_and_on_fails(monkeypatch, capsys
         setup_compile("on", "cpu", [model])
     off = setup_compile("off", "cpu", [model])
     assert not off.active and capsys.readouterr().out == ""
-    with pytest.raises(ValueError, match="--compile must be one of auto, on, off, got 'yes'"):
+    with pytest.raises(ValueError, match="--compile must be one of auto, on, off, cudagraphs, got 'yes'"):
         setup_compile("yes", "cpu", [model])
+    with pytest.raises(ValueError, match="--compile cudagraphs needs a CUDA device, got device 'cpu'"):
+        setup_compile("cudagraphs", "cpu", [model])
 
 
 @dynamo_config.patch(disable=False)

@@ -86,9 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--compile",
         default="auto",
-        choices=("auto", "on", "off"),
+        choices=("auto", "on", "off", "cudagraphs"),
         help="run the update's loops through torch.compile: auto (where inductor can, else eager with a "
-        "one-line message), on (an error when it cannot), off (default auto)",
+        "one-line message), on (an error when it cannot), off, cudagraphs (GPU: CUDA graphs); default auto",
+    )
+    p.add_argument(
+        "--precision",
+        default="float32",
+        choices=("float32", "bf16"),
+        help="the update's arithmetic: float32, or bf16 autocast (for GPUs; default float32)",
     )
     p.add_argument(
         "--policy",
@@ -233,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
                 compile_mode=args.compile,
+                precision=args.precision,
             )
             ev = result["eval"]
             scores = ", ".join(f"{k} {v:.3f}" for k, v in ev.items() if k.count("/") == 1) or "no evaluation"

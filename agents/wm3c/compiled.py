@@ -12,9 +12,10 @@ one large kernel.
 
 ``auto`` compiles where inductor can (a C++ compiler and Python's headers on CPU, Triton on GPU)
 and otherwise runs eagerly after a one-line message saying why; ``on`` makes that an error; ``off``
-runs eagerly. Random draws inside compiled code use eager's generator (inductor's
-``fallback_random``), so that a compiled run draws the same numbers as an eager one.
-On GPU the steps compile with ``mode="reduce-overhead"`` (CUDA graphs).
+runs eagerly; ``cudagraphs`` (GPU only) compiles with ``mode="reduce-overhead"``, CUDA graphs of
+the steps, which save the kernels' launch time where the steps' tensors are small. Random draws
+inside compiled code use eager's generator (inductor's ``fallback_random``), so that a compiled run
+draws the same numbers as an eager one.
 """
 
 from __future__ import annotations
@@ -31,10 +32,20 @@ from typing import Any
 
 import torch
 
-__all__ = ["COMPILE_MODES", "CompileReport", "compile_unavailable", "compiled", "setup_compile"]
+__all__ = [
+    "COMPILE_MODES",
+    "PRECISIONS",
+    "CompileReport",
+    "CompileTimer",
+    "compile_unavailable",
+    "compiled",
+    "setup_compile",
+]
 
 #: the values of ``--compile``
-COMPILE_MODES = ("auto", "on", "off")
+COMPILE_MODES = ("auto", "on", "off", "cudagraphs")
+#: the values of ``--precision``: float32, or bf16 autocast (:meth:`agents.wm3c.loop.OnlineLoop.autocast`)
+PRECISIONS = ("float32", "bf16")
 
 
 def compile_unavailable(device: str) -> str | None:
@@ -65,16 +76,17 @@ def _compiled_fn(fn: Callable, mode: str | None) -> Callable:
     return torch.compile(fn, dynamic=False, mode=mode)
 
 
-#: the compile mode of each device kind: CUDA graphs on GPU, inductor's default on CPU
-_MODES: dict[str, str | None] = {"cpu": None, "cuda": "reduce-overhead"}
+#: torch.compile's mode of each kind of compiled module (``module.compiled``): inductor's default on
+#: CPU and GPU, and CUDA graphs (``--compile cudagraphs``) on GPU
+_MODES: dict[str, str | None] = {"cpu": None, "cuda": None, "cudagraphs": "reduce-overhead"}
 
 
 def compiled(fn: Callable, on: bool | str) -> Callable:
-    """``fn`` itself, or (``on``: a device kind, ``"cpu"`` or ``"cuda"``) its compiled version, made
+    """``fn`` itself, or (``on``: ``"cpu"``, ``"cuda"`` or ``"cudagraphs"``) its compiled version, made
     once per process and shared by every module that calls it (``fn`` takes the module first)."""
     if not on:
         return fn
-    return _compiled_fn(fn, _MODES.get(str(on)))
+    return _compiled_fn(fn, _MODES[str(on)])
 
 
 class CompileReport(dict):
@@ -96,7 +108,11 @@ def setup_compile(
     if mode not in COMPILE_MODES:
         raise ValueError(f"--compile must be one of {', '.join(COMPILE_MODES)}, got {mode!r}")
     kind = "cuda" if str(device).startswith("cuda") else "cpu"
+    if mode == "cudagraphs" and kind != "cuda":
+        raise ValueError(f"--compile cudagraphs needs a CUDA device, got device {device!r}")
     reason = compile_unavailable(kind) if mode != "off" else "--compile off"
+    if reason is not None and mode == "cudagraphs":
+        raise ValueError(f"--compile cudagraphs, but torch.compile cannot run here: {reason}")
     if reason is not None and mode == "on":
         raise ValueError(f"--compile on, but torch.compile cannot run here: {reason}")
     active = reason is None
@@ -106,10 +122,16 @@ def setup_compile(
         import torch._inductor.config as inductor_config
 
         inductor_config.fallback_random = True  # the same random draws as eager
+    graph = "cudagraphs" if mode == "cudagraphs" else kind
     for module in modules:
-        module.compiled = kind if active else False
+        module.compiled = graph if active else False
     return CompileReport(
-        requested=mode, active=active, reason=reason, device=kind, threads=torch.get_num_threads(), mode=_MODES[kind]
+        requested=mode,
+        active=active,
+        reason=reason,
+        device=kind,
+        threads=torch.get_num_threads(),
+        mode=_MODES[graph] if active else None,
     )
 
 

@@ -107,6 +107,8 @@ class OnlineLoop:
         self._obs: Any = None
         self._returns = np.zeros(self.n)
         self.per_update = cfg.run.train_ratio / (cfg.optim.batch_size * cfg.optim.batch_length)
+        #: the update's arithmetic: "float32", or "bf16" (autocast; :meth:`autocast`)
+        self.precision = "float32"
 
     # ------------------------------------------------------------------ acting
     def start(self, seed: int) -> None:
@@ -157,13 +159,20 @@ class OnlineLoop:
         return self.behavior.actor.encode(a if self.discrete else a.float())
 
     # ------------------------------------------------------------------ learning
+    def autocast(self) -> torch.autocast:
+        """The update's mixed precision: bf16 autocast with ``precision="bf16"`` (matmuls and
+        convolutions in bfloat16, softmaxes, losses and the optimizers' state in float32), else off."""
+        device = self.model.step.device.type
+        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.precision == "bf16")
+
     def update(self) -> dict[str, float]:
         """One world-model update, then one behaviour update on the same batch's posterior states."""
         cfg = self.cfg
         batch = self.replay.sample(cfg.optim.batch_size, cfg.optim.batch_length, self.rng, self.model.step.device)
         extras: dict[str, Any] = {}
-        metrics = self.model.update(batch, self.optimizers, extras_out=extras)
-        metrics.update(self.behavior.update(self.model, extras["post"], batch, self.optimizers))
+        with self.autocast():
+            metrics = self.model.update(batch, self.optimizers, extras_out=extras)
+            metrics.update(self.behavior.update(self.model, extras["post"], batch, self.optimizers))
         self.state.updates += 1
         return metrics
 

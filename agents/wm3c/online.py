@@ -27,7 +27,7 @@ from tqdm import tqdm
 import compenv
 from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint
 from agents.wm3c.agent import WM3CAgent
-from agents.wm3c.compiled import CompileTimer, setup_compile
+from agents.wm3c.compiled import PRECISIONS, CompileTimer, setup_compile
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.fit import create_run, load_wm3c_checkpoint
 from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, build_agent_parts, resolve_device
@@ -61,12 +61,14 @@ def train(
     progress: bool = True,
     vectorization_mode: str = "sync",
     compile_mode: str = "auto",
+    precision: str = "float32",
 ) -> dict[str, Any]:
     """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.run.steps`` env steps.
 
     ``compile_mode``: ``auto``, ``on`` or ``off``, whether the update's loops run through torch.compile
     (:mod:`agents.wm3c.compiled`); what was asked and what ran, the intra-op threads and the compile
-    time (the first update's) are stamped in ``run.json`` under ``"speed"``.
+    time (the first update's) are stamped in ``run.json`` under ``"speed"``, with ``precision``
+    (``float32``, or ``bf16``: the update under bfloat16 autocast, meant for GPUs).
 
     Writes to ``out``: ``config.yaml``, ``run.json`` (the command, versions, ``speed``), ``train.json``
     (split, tasks, env settings), metrics
@@ -89,7 +91,10 @@ def train(
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         speed = setup_compile(compile_mode, cfg.run.device, [model, behavior], echo=tqdm.write)
+        speed["precision"] = precision
         run = create_run(out, cfg, resume, RESUMABLE_KEYS)
         _write_meta(run, meta, resume)
         run.stamp("speed", dict(speed))
@@ -99,6 +104,7 @@ def train(
         loop = OnlineLoop(
             cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.run.seed, cfg.run.prefill
         )
+        loop.precision = precision
         resume_step = None
         if resume and run.checkpoint_path.exists():
             payload = load_wm3c_checkpoint(run.checkpoint_path, cfg, RESUMABLE_KEYS, map_location=cfg.run.device)
