@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.wm3c.compiled import compiled
+from agents.wm3c.compiled import compiled, host_scalars
 from agents.wm3c.config import ConfigError, WM3CConfig
 from agents.wm3c.networks import TwoHotHead, mlp
 from agents.wm3c.world_model import State, WorldModel
@@ -307,23 +307,23 @@ class Behavior(nn.Module):
             opt = optimizers[name]
             opt.zero_grad(set_to_none=True)
             loss.backward(inputs=list(module.parameters()))  # nothing else (world model, critic) accumulates
-            metrics[f"grad/{name}_norm"] = float(nn.utils.clip_grad_norm_(module.parameters(), self.grad_clip))
+            metrics[f"grad/{name}_norm"] = nn.utils.clip_grad_norm_(module.parameters(), self.grad_clip)
             opt.step()
         with torch.no_grad():  # the slow critic follows the critic
             for slow_p, p in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
                 slow_p.mul_(cfg.behavior.critic_ema).add_((1 - cfg.behavior.critic_ema) * p)
         metrics.update(
             {
-                "behavior/actor_loss": actor_loss.item(),
-                "behavior/critic_loss": critic_loss.item(),
-                "behavior/entropy": entropy.mean().item(),
-                "behavior/return": ret.mean().item(),
-                "behavior/value": value.mean().item(),
-                "behavior/imag_reward": reward[1:].mean().item(),
-                "behavior/return_scale": float(scale.mean()),
+                "behavior/actor_loss": actor_loss.detach(),
+                "behavior/critic_loss": critic_loss.detach(),
+                "behavior/entropy": entropy.mean().detach(),
+                "behavior/return": ret.mean().detach(),
+                "behavior/value": value.mean().detach(),
+                "behavior/imag_reward": reward[1:].mean().detach(),
+                "behavior/return_scale": scale.mean(),
             }
         )
-        return metrics
+        return host_scalars(metrics)
 
     def _replay_critic_loss(
         self, feat: torch.Tensor, boot: torch.Tensor, slow: torch.Tensor, batch: dict[str, torch.Tensor], b: int, t: int

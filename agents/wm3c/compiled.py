@@ -39,6 +39,7 @@ __all__ = [
     "CompileTimer",
     "compile_unavailable",
     "compiled",
+    "host_scalars",
     "setup_compile",
 ]
 
@@ -150,3 +151,13 @@ class CompileTimer:
         if self.pending and self.report is not None:
             self.report["compile_s"] = round(time.perf_counter() - self.start, 2)
             self.pending = False
+
+
+def host_scalars(metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` with its tensor values (0-d) as floats, copied to the host at once: one device
+    synchronisation per update instead of one per logged number."""
+    keys = [k for k, v in metrics.items() if isinstance(v, torch.Tensor)]
+    if keys:
+        values = torch.stack([metrics[k].detach().float().reshape(()) for k in keys]).tolist()
+        metrics.update(zip(keys, values, strict=True))
+    return metrics

@@ -46,7 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.wm3c.compiled import compiled
+from agents.wm3c.compiled import compiled, host_scalars
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
@@ -530,27 +530,27 @@ class WorldModel(nn.Module):
         l_trans = cfg.loss.kl_dyn * dyn + cfg.loss.kl_rep * rep
         # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
         entropy = -(post.logits.exp() * post.logits).sum((-1, -2, -3)).mean()
-        metrics: dict[str, float] = {
-            "loss/obs": obs_loss.item(),
-            "loss/reward": reward_loss.item(),
-            "loss/cont": cont_loss.item(),
-            "loss/rep": l_rep.item(),
-            "loss/trans": l_trans.item(),
-            "loss/kl_dyn": dyn.item(),
-            "loss/kl_rep": rep.item(),
-            "post/entropy": entropy.item(),
+        metrics: dict[str, Any] = {  # tensors until host_scalars: one synchronisation
+            "loss/obs": obs_loss.detach(),
+            "loss/reward": reward_loss.detach(),
+            "loss/cont": cont_loss.detach(),
+            "loss/rep": l_rep.detach(),
+            "loss/trans": l_trans.detach(),
+            "loss/kl_dyn": dyn.detach(),
+            "loss/kl_rep": rep.detach(),
+            "post/entropy": entropy.detach(),
         }
-        for i, value in enumerate(kl_dyn.mean((0, 1)).tolist()):
+        for i, value in enumerate(kl_dyn.detach().mean((0, 1)).unbind()):
             metrics[f"kl/component{i}"] = value
         # sparsity
         l_spar = torch.zeros((), device=l_rep.device)
         for name, (l1, ratio) in mask_info.items():
             l_spar = l_spar + sparsity_penalty(l1, ratio, sched["threshold"])
-            metrics[f"mask/{name}_ratio"] = float(ratio)
-            metrics[f"mask/{name}_l1"] = l1.item()
-            metrics[f"mask/{name}_gate"] = self.masks[name].b_gate.mean().item()  # mean b_gate
+            metrics[f"mask/{name}_ratio"] = torch.as_tensor(ratio).detach()
+            metrics[f"mask/{name}_l1"] = l1.detach()
+            metrics[f"mask/{name}_gate"] = self.masks[name].b_gate.mean().detach()  # mean b_gate
         metrics["mask/threshold"] = sched["threshold"]
-        metrics["loss/spar"] = l_spar.item()
+        metrics["loss/spar"] = l_spar.detach()
         # mutual information
         l_mi = torch.zeros((), device=l_rep.device)
         extras: dict[str, Any] = {"post": post, "prior": prior}
@@ -586,22 +586,22 @@ class WorldModel(nn.Module):
             if sched["maximize"] or sched["minimize"]:
                 bounds = self.mine.frozen_bound(label, x, shared, perm)
                 l_mi, sums = mi_objective(bounds, self.m, bool(sched["maximize"]), bool(sched["minimize"]))
-                metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.tolist()
+                metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.detach().unbind()
             metrics["mi/coef"] = sched["mi_coef"]
-        metrics["loss/mi"] = l_mi.item()
+        metrics["loss/mi"] = l_mi.detach()
         total = cfg.loss.rep_scale * l_rep + cfg.loss.trans_scale * l_trans + sched["mi_coef"] * l_mi
         if cfg.use_task_embedding and cfg.loss.task_map_scale:  # the zero-shot map regresses onto the table's rows
             known = batch["task"].long() >= 0
             target = self.task_embedding(batch["task"].long().clamp(min=0)).detach()
             err = ((self.task_from_tokens(batch["tokens"]) - target) ** 2).sum(-1)
             map_loss = (err * known).sum() / known.sum().clamp(min=1)
-            metrics["loss/task_map"] = map_loss.item()
+            metrics["loss/task_map"] = map_loss.detach()
             total = total + cfg.loss.task_map_scale * map_loss
         total = total + cfg.loss.sparsity_scale * l_spar
         if cfg.loss.post_entropy:
             total = total + cfg.loss.post_entropy * entropy
-        metrics["loss/total"] = total.item()
-        return total, metrics, extras
+        metrics["loss/total"] = total.detach()
+        return total, host_scalars(metrics), extras
 
     def update(
         self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer], extras_out=None
@@ -620,9 +620,7 @@ class WorldModel(nn.Module):
         total.backward()
         if self.token_rows is not None and self.token_embedding.weight.grad is not None:
             self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
-        metrics["grad/model_norm"] = float(
-            nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
-        )
+        metrics["grad/model_norm"] = nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
         opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
             label, x, shared, _ = extras["mine_inputs"]
@@ -633,10 +631,10 @@ class WorldModel(nn.Module):
                 mine_loss.backward()
                 nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.optim.grad_clip)
                 optimizers["mine"].step()
-            metrics["mine/loss"] = mine_loss.item()
+            metrics["mine/loss"] = mine_loss.detach()
             grid = bounds.reshape(self.m, self.m)
             eye = torch.eye(self.m, dtype=torch.bool, device=grid.device)
-            metrics["mine/max_mean"] = grid[eye].mean().item()
-            metrics["mine/min_mean"] = grid[~eye].mean().item() if self.m > 1 else 0.0
+            metrics["mine/max_mean"] = grid[eye].mean().detach()
+            metrics["mine/min_mean"] = grid[~eye].mean().detach() if self.m > 1 else 0.0
         self.step += 1
-        return metrics
+        return host_scalars(metrics)
