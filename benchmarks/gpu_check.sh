@@ -112,7 +112,9 @@ env.close()
 EOF
 
 # ---------------------------------------------------------------- 3. full-agent update, side by side
-for prec in float32 bf16; do
+PRECISIONS="float32 bf16"
+[ "$DRY" = 1 ] && PRECISIONS=float32   # bf16 autocast on a CPU: slow, and step 4 checks it
+for prec in $PRECISIONS; do
     echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE, $prec): wm3c vs dreamerv3, eager and compiled"
     "$PY" benchmarks/train_throughput.py --agent --agent-preset "$PRESET" --obs "$OBS_AGENT" --repeats "$REPEATS" \
         --variants wm3c dreamerv3 --compile both --precision "$prec" --device "$DEVICE" \
