@@ -8,25 +8,27 @@
 #      (benchmarks/gpu_wheels.sh makes both), MUJOCO_GL=egl
 #   2. checks: the GPU (nvidia-smi, torch), the packages, one rendered CompMW env (steps/s)
 #   3. the full-agent update, side by side (benchmarks/train_throughput.py --agent --compile both):
-#      wm3c vs dreamerv3 at `paper` on pixels, eager and compiled (torch.compile, CUDA graphs), in
-#      float32 and under bf16 autocast: seconds per update, wm3c/dreamerv3 (target <= 1.2x) and the
+#      wm3c vs dreamerv3 at `paper` on pixels, eager and compiled (torch.compile), at --precision
+#      (default bf16 autocast): seconds per update, wm3c/dreamerv3 (target <= 1.2x) and the
 #      compiled speed-up
 #   4. `wm3c train --preset paper --device cuda` on the 18 train tasks with prefill 0, stopped at a
-#      time limit (benchmarks/online_throughput.py), eager, compiled and with CUDA graphs
-#      (--compile off on cudagraphs), with
+#      time limit (benchmarks/online_throughput.py), eager and compiled (--compile off on; add
+#      cudagraphs for CUDA graphs), with
 #      --precision (default bf16): env steps/s once updates run, from metrics.jsonl; the compile
 #      time apart
 #   5. the verdict: the faster run's train env steps/s >= 29 or not, and the days 5M env steps would take
 #
 # On the GPU machine (device tool; carry [".whl", ".gl"]), results also under $OUT:
 #   bash benchmarks/gpu_check.sh [--steps N] [--time-limit S] [--mode sync|async] [--tasks all|a,b]
-#       [--precision bf16|float32] [--compile "off on cudagraphs"]
+#       [--precision bf16|float32] [--compile "off on cudagraphs"]   (default "off on")
 # Here, on the CPU (checks the wheels install for Python 3.12 and runs steps 2-5 at `tiny`):
 #   bash benchmarks/gpu_check.sh --dry-run
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
-DRY=0 STEPS=7200 LIMIT=300 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64 PRECISION=bf16 COMPILE="off on cudagraphs"
+# one device call is at most 10 minutes: two runs of 200 s in step 4 (compile included) by default;
+# --compile "off on cudagraphs" adds the CUDA-graph run (a third 200 s)
+DRY=0 STEPS=7200 LIMIT=200 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64 PRECISION=bf16 COMPILE="off on"
 while [ $# -gt 0 ]; do
     case "$1" in
         --dry-run) DRY=1 ;;
@@ -112,7 +114,7 @@ env.close()
 EOF
 
 # ---------------------------------------------------------------- 3. full-agent update, side by side
-PRECISIONS="float32 bf16"
+PRECISIONS=$PRECISION
 [ "$DRY" = 1 ] && PRECISIONS=float32   # bf16 autocast on a CPU: slow, and step 4 checks it
 for prec in $PRECISIONS; do
     echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE, $prec): wm3c vs dreamerv3, eager and compiled"
