@@ -78,7 +78,7 @@ def test_cli_numbers_out_of_range_are_refused_by_the_parser(capsys):
         assert f"argument --target-halfwidth: must be a number > 0, got '{value}'" in capsys.readouterr().err
     for value in ("0", "-2", "two"):
         assert _exit_status(wm3c_main, ["train", "--out", "x", "--threads", value]) == 2
-        assert f"argument --threads: must be an int >= 1, got '{value}'" in capsys.readouterr().err
+        assert f"argument --threads: must be an int >= 1 or 'all', got '{value}'" in capsys.readouterr().err
 
 
 def test_process_seed_must_be_a_non_negative_int():

@@ -11,22 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
 from agents.common.run import ADAPT_FILES
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: an int >= 1 (argparse names the option and the value when it is not)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
-    return value
 
 
 def _common(p: argparse.ArgumentParser, preset: str) -> None:
@@ -43,8 +33,26 @@ def _common(p: argparse.ArgumentParser, preset: str) -> None:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--force", action="store_true", help="write the run into a folder that holds other files")
-    p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument(
+        "--threads",
+        type=_threads,
+        default=1,
+        help="torch intra-op CPU threads, or 'all' (every core this process may use); default 1",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def _threads(text: str) -> int:
+    """``--threads``: a positive count, or ``all`` for every core this process may run on."""
+    if text == "all":
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1 or 'all', got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +85,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--device", default=None, help="auto (GPU when present), cpu or cuda (same as --set device=...)")
     p.add_argument("--mode", default="sync", choices=("sync", "async"), help="vector env mode (default sync)")
+    p.add_argument(
+        "--compile",
+        default="auto",
+        choices=("auto", "on", "off", "cudagraphs"),
+        help="run the update's loops through torch.compile: auto (where inductor can, else eager with a "
+        "one-line message), on (an error when it cannot), off, cudagraphs (GPU: CUDA graphs); default auto",
+    )
+    p.add_argument(
+        "--precision",
+        default="float32",
+        choices=("float32", "bf16"),
+        help="the update's arithmetic: float32, or bf16 autocast (for GPUs; default float32)",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        choices=("mode", "sample"),
+        help="how the agent acts when evaluated: its most likely action or a sample (same as --set eval_policy=...; "
+        "default: the preset's)",
+    )
     for name, what in (
         ("adapt", "adapt to one test task"),
         ("adapt-all", "adapt to every test task of the run's split"),
@@ -106,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True, help="folder for adaptation.json / adaptation.md")
         p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
-        p.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
+        p.add_argument("--threads", type=_threads, default=1, help="torch CPU threads, or 'all' (default 1)")
         p.add_argument("--device", default="cpu", help="cpu or cuda")
     p = sub.add_parser(
         "plot", help="learning curves of training runs (`wm3c train`, `mtsac train`; train and test, per task)"
@@ -177,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             overrides.append(f"steps={args.steps}")
         if args.device is not None:
             overrides.append(f"device={args.device}")
+        if args.policy is not None:
+            overrides.append(f"eval_policy={args.policy}")
     try:
         cfg = load_wm3c_config(args.preset, overrides)
         if args.command == "identify":
@@ -212,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                 force=args.force,
                 progress=not args.no_progress,
                 vectorization_mode=args.mode,
+                compile_mode=args.compile,
+                precision=args.precision,
             )
             ev = result["eval"]
             scores = ", ".join(f"{k} {v:.3f}" for k, v in ev.items() if k.count("/") == 1) or "no evaluation"

@@ -27,6 +27,7 @@ from tqdm import tqdm
 import compenv
 from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint
 from agents.wm3c.agent import WM3CAgent
+from agents.wm3c.compiled import PRECISIONS, CompileTimer, setup_compile
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.fit import create_run, load_wm3c_checkpoint
 from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, build_agent_parts, resolve_device
@@ -60,10 +61,18 @@ def train(
     force: bool = False,
     progress: bool = True,
     vectorization_mode: str = "sync",
+    compile_mode: str = "auto",
+    precision: str = "float32",
 ) -> dict[str, Any]:
     """Train WM3C online on the train tasks of ``split`` (or the named subset) for ``cfg.run.steps`` env steps.
 
-    Writes to ``out``: ``config.yaml``, ``run.json`` (split, tasks, env settings), metrics
+    ``compile_mode``: ``auto``, ``on`` or ``off``, whether the update's loops run through torch.compile
+    (:mod:`agents.wm3c.compiled`); what was asked and what ran, the intra-op threads and the compile
+    time (the first update's) are stamped in ``run.json`` under ``"speed"``, with ``precision``
+    (``float32``, or ``bf16``: the update under bfloat16 autocast, meant for GPUs).
+
+    Writes to ``out``: ``config.yaml``, ``run.json`` (the command, versions, ``speed``), ``train.json``
+    (split, tasks, env settings), metrics
     (JSONL/CSV/TensorBoard), ``checkpoint.pt`` (every ``checkpoint_every`` env steps and at exit),
     ``replay/`` (one file per episode) and ``evals/`` (a protocol report per evaluation). Returns
     a summary (env steps, updates, last evaluation).
@@ -83,13 +92,20 @@ def train(
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        speed = setup_compile(compile_mode, cfg.run.device, [model, behavior], echo=tqdm.write)
+        speed["precision"] = precision
         run = create_run(out, cfg, resume, RESUMABLE_KEYS, force=force)
         _write_meta(run, meta, resume)
+        run.stamp("speed", dict(speed))
+        timer = CompileTimer(speed)
         replay = EpisodeReplay(cfg.run.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])
         loop = OnlineLoop(
             cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.run.seed, cfg.run.prefill
         )
+        loop.precision = precision
         resume_step = None
         if resume and run.checkpoint_path.exists():
             payload = load_wm3c_checkpoint(run.checkpoint_path, cfg, RESUMABLE_KEYS, map_location=cfg.run.device)
@@ -117,6 +133,7 @@ def train(
                 env_kwargs,
                 source=str(run.path),
                 step=loop.state.env_steps,
+                deterministic=cfg.run.eval_policy == "mode",
             )
 
         def checkpoint() -> None:
@@ -182,12 +199,17 @@ def train(
             while loop.state.env_steps < cfg.run.steps:
                 loop.env_step()
                 for _ in range(loop.due_updates()):
-                    metrics = loop.update()
+                    with timer:  # the first update of a compiled run compiles its steps
+                        metrics = loop.update()
+                    if "compile_s" in speed and not timer.pending and not timer.stamped:
+                        timer.stamped = True
+                        run.stamp("speed", dict(speed))
+                        tqdm.write(f"wm3c: compiled the update in {speed['compile_s']:.1f} s (the first update)")
                 step = loop.state.env_steps
                 bar.update(loop.n)
                 if step >= next_log:
                     next_log = _next(step, cfg.run.log_every)
-                    elapsed = time.perf_counter() - t0
+                    elapsed = time.perf_counter() - t0 - speed.get("compile_s", 0.0)
                     row = dict(metrics)
                     row.update(
                         {

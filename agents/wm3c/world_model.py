@@ -46,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.wm3c.compiled import compiled, host_scalars
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
@@ -156,7 +157,7 @@ class WorldModel(nn.Module):
         self.post_norm = GroupLayerNorm(g, h)
         self.post_out = GroupLinear(g, h, s * k)
         # decoders on [masked deter, stoch, task]
-        feat = g * d + g * s * k + (cfg.model.task_dim if cfg.use_task_embedding else 0)
+        feat = self.feature_dim
         if cfg.model.encoder == "mlp":
             self.obs_decoder: nn.Module = VectorDecoder(
                 feat, self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
@@ -191,7 +192,17 @@ class WorldModel(nn.Module):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.initial_seed()) % (2**31) + 7)
                 self.task_map = mlp(m * cfg.model.token_dim, cfg.model.units, 1, cfg.model.task_dim)
+        if cfg.model.initial_state == "learned":  # h_0 = tanh(w), w trained with the world model
+            self.initial_deter = nn.Parameter(torch.zeros(g, d))  # dreamerv3 8fa35f8 nets.py:47
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
+        #: run the recurrent steps through torch.compile (:func:`agents.wm3c.compiled.setup_compile` sets it)
+        self.compiled = False
+
+    @property
+    def feature_dim(self) -> int:
+        """Width of the decoders' and the policy's features: ``[h, z_stoch, task z]`` (:meth:`features`)."""
+        width = self.groups * self.deter_dim + self.groups * self.stoch_dim * self.cfg.model.classes
+        return width + (self.cfg.model.task_dim if self.cfg.use_task_embedding else 0)
 
     # ------------------------------------------------------------------ parameter groups
     def world_model_parameters(self) -> list[nn.Parameter]:
@@ -220,12 +231,34 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ RSSM
     def initial(self, batch: int) -> State:
+        """The state a sequence starts from: zeros, or (``initial_state: learned``) ``h_0 = tanh(w)`` and
+        the prior's most likely codes at ``h_0`` (straight-through), as DreamerV3 (nets.py:45-49 at 8fa35f8)."""
         g, s, k, d = self.groups, self.stoch_dim, self.cfg.model.classes, self.deter_dim
         dev = self.step.device
+        if self.cfg.model.initial_state == "zeros":
+            return State(
+                torch.zeros(batch, g, d, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+                torch.zeros(batch, g, s, k, device=dev),
+            )
+        deter = torch.tanh(self.initial_deter)[None]  # (1, G, D)
+        hidden = self._norm_silu(self.prior_norm, self.prior_hidden(deter))
+        logits = self._logits(self.prior_out(hidden))
+        stoch = self._sample(logits, sample=False)
+        return State(deter.expand(batch, g, d), stoch.expand(batch, g, s, k), logits.expand(batch, g, s, k))
+
+    def reset_state(self, state: State, first: torch.Tensor) -> State:
+        """``state`` with the rows where ``first (B,)`` is 1 replaced by :meth:`initial` (zeros or learned)."""
+        b = first.shape[0]
+        keep = (1.0 - first.float()).reshape(b, 1, 1)
+        masked = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
+        if self.cfg.model.initial_state == "zeros":
+            return masked
+        init, new = self.initial(b), (1.0 - keep)
         return State(
-            torch.zeros(batch, g, d, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
-            torch.zeros(batch, g, s, k, device=dev),
+            masked.deter + new * init.deter,
+            masked.stoch + new.unsqueeze(-1) * init.stoch,
+            state.logits * keep.unsqueeze(-1) + new.unsqueeze(-1) * init.logits,
         )
 
     def tokens(self, token_ids: torch.Tensor) -> torch.Tensor | None:
@@ -316,15 +349,34 @@ class WorldModel(nn.Module):
         embed_proj = self.post_embed(self.encoder(obs))
         ctx = self.context(token_ids, b)
         state = state if state is not None else self.initial(b)
+        step = compiled(WorldModel.observe_step, self.compiled)
+        is_first = is_first.float()
         posts, priors = [], []
         for t in range(t_len):
-            keep = (1.0 - is_first[:, t].float()).reshape(b, 1, 1)
-            state = State(state.deter * keep, state.stoch * keep.unsqueeze(-1), state.logits)
-            prior = self.img_step(state, prev_action[:, t] * keep.reshape(b, 1), ctx, sample)
-            state = self.obs_step(prior, embed_proj[:, t], ctx, sample)
+            state, prior = step(self, state, prev_action[:, t], is_first[:, t], embed_proj[:, t], ctx, sample)
             posts.append(state)
             priors.append(prior)
         return State.stack(posts), State.stack(priors)
+
+    def observe_step(
+        self,
+        prev: State,
+        prev_action: torch.Tensor,
+        is_first: torch.Tensor,
+        embed_proj: torch.Tensor,
+        ctx: dict[str, Any],
+        sample: bool = True,
+    ) -> tuple[State, State]:
+        """One filtering step, ``(posterior, prior)`` at ``t``: where ``is_first (B,)`` is 1 an episode
+        starts (the previous state is :meth:`reset_state`'s, the previous action zero), then the
+        transition and the representation.
+
+        The one step of :meth:`observe` and of acting (:class:`agents.wm3c.acting.PolicyState`);
+        ``embed_proj``: the observation embedding through ``post_embed``."""
+        b = prev_action.shape[0]
+        prev = self.reset_state(prev, is_first)
+        prior = self.img_step(prev, prev_action * (1.0 - is_first.float()).reshape(b, 1), ctx, sample)
+        return self.obs_step(prior, embed_proj, ctx, sample), prior
 
     def imagine(self, start: State, actions: torch.Tensor, token_ids, sample: bool = True) -> State:
         """Prior rollout from ``start`` under ``actions (B, H, A)`` without observations: ``H`` states."""
@@ -345,15 +397,17 @@ class WorldModel(nn.Module):
         idx = task.long()
         z = self.task_embedding(idx.clamp(min=0))
         unknown = idx < 0
-        if bool(unknown.any()):
-            if self.zero_shot == "mean":
-                guess = self.task_embedding.weight.mean(0).expand_as(z)
-            elif token_ids is None:
-                raise ValueError("a task without a row of the task table (id -1) needs its token ids")
-            else:
-                guess = self.task_from_tokens(token_ids)
-            z = torch.where(unknown.unsqueeze(-1), guess, z)
-        return z
+        # no branch on the ids' values (a host synchronisation, and a graph break when compiled): the
+        # zero-shot guess is computed for every task and kept where the id is -1
+        if self.zero_shot == "mean":
+            guess = self.task_embedding.weight.mean(0).expand_as(z)
+        elif token_ids is not None:
+            guess = self.task_from_tokens(token_ids)
+        elif bool(unknown.any()):  # only without token ids: then an unknown task is an error
+            raise ValueError("a task without a row of the task table (id -1) needs its token ids")
+        else:
+            return z
+        return torch.where(unknown.unsqueeze(-1), guess, z)
 
     def add_task(self, token_ids: torch.Tensor) -> int:
         """A new row of the task table for a task of tokens ``(m,)``, started from the zero-shot rule; its id."""
@@ -476,27 +530,27 @@ class WorldModel(nn.Module):
         l_trans = cfg.loss.kl_dyn * dyn + cfg.loss.kl_rep * rep
         # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
         entropy = -(post.logits.exp() * post.logits).sum((-1, -2, -3)).mean()
-        metrics: dict[str, float] = {
-            "loss/obs": obs_loss.item(),
-            "loss/reward": reward_loss.item(),
-            "loss/cont": cont_loss.item(),
-            "loss/rep": l_rep.item(),
-            "loss/trans": l_trans.item(),
-            "loss/kl_dyn": dyn.item(),
-            "loss/kl_rep": rep.item(),
-            "post/entropy": entropy.item(),
+        metrics: dict[str, Any] = {  # tensors until host_scalars: one synchronisation
+            "loss/obs": obs_loss.detach(),
+            "loss/reward": reward_loss.detach(),
+            "loss/cont": cont_loss.detach(),
+            "loss/rep": l_rep.detach(),
+            "loss/trans": l_trans.detach(),
+            "loss/kl_dyn": dyn.detach(),
+            "loss/kl_rep": rep.detach(),
+            "post/entropy": entropy.detach(),
         }
-        for i, value in enumerate(kl_dyn.mean((0, 1)).tolist()):
+        for i, value in enumerate(kl_dyn.detach().mean((0, 1)).unbind()):
             metrics[f"kl/component{i}"] = value
         # sparsity
         l_spar = torch.zeros((), device=l_rep.device)
         for name, (l1, ratio) in mask_info.items():
             l_spar = l_spar + sparsity_penalty(l1, ratio, sched["threshold"])
-            metrics[f"mask/{name}_ratio"] = float(ratio)
-            metrics[f"mask/{name}_l1"] = l1.item()
-            metrics[f"mask/{name}_gate"] = self.masks[name].b_gate.mean().item()  # mean b_gate
+            metrics[f"mask/{name}_ratio"] = torch.as_tensor(ratio).detach()
+            metrics[f"mask/{name}_l1"] = l1.detach()
+            metrics[f"mask/{name}_gate"] = self.masks[name].b_gate.mean().detach()  # mean b_gate
         metrics["mask/threshold"] = sched["threshold"]
-        metrics["loss/spar"] = l_spar.item()
+        metrics["loss/spar"] = l_spar.detach()
         # mutual information
         l_mi = torch.zeros((), device=l_rep.device)
         extras: dict[str, Any] = {"post": post, "prior": prior}
@@ -532,22 +586,22 @@ class WorldModel(nn.Module):
             if sched["maximize"] or sched["minimize"]:
                 bounds = self.mine.frozen_bound(label, x, shared, perm)
                 l_mi, sums = mi_objective(bounds, self.m, bool(sched["maximize"]), bool(sched["minimize"]))
-                metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.tolist()
+                metrics["mi/max_sum"], metrics["mi/min_sum"] = sums.detach().unbind()
             metrics["mi/coef"] = sched["mi_coef"]
-        metrics["loss/mi"] = l_mi.item()
+        metrics["loss/mi"] = l_mi.detach()
         total = cfg.loss.rep_scale * l_rep + cfg.loss.trans_scale * l_trans + sched["mi_coef"] * l_mi
         if cfg.use_task_embedding and cfg.loss.task_map_scale:  # the zero-shot map regresses onto the table's rows
             known = batch["task"].long() >= 0
             target = self.task_embedding(batch["task"].long().clamp(min=0)).detach()
             err = ((self.task_from_tokens(batch["tokens"]) - target) ** 2).sum(-1)
             map_loss = (err * known).sum() / known.sum().clamp(min=1)
-            metrics["loss/task_map"] = map_loss.item()
+            metrics["loss/task_map"] = map_loss.detach()
             total = total + cfg.loss.task_map_scale * map_loss
         total = total + cfg.loss.sparsity_scale * l_spar
         if cfg.loss.post_entropy:
             total = total + cfg.loss.post_entropy * entropy
-        metrics["loss/total"] = total.item()
-        return total, metrics, extras
+        metrics["loss/total"] = total.detach()
+        return total, host_scalars(metrics), extras
 
     def update(
         self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer], extras_out=None
@@ -566,9 +620,7 @@ class WorldModel(nn.Module):
         total.backward()
         if self.token_rows is not None and self.token_embedding.weight.grad is not None:
             self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
-        metrics["grad/model_norm"] = float(
-            nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
-        )
+        metrics["grad/model_norm"] = nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
         opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
             label, x, shared, _ = extras["mine_inputs"]
@@ -579,10 +631,10 @@ class WorldModel(nn.Module):
                 mine_loss.backward()
                 nn.utils.clip_grad_norm_(self.mine.parameters(), self.cfg.optim.grad_clip)
                 optimizers["mine"].step()
-            metrics["mine/loss"] = mine_loss.item()
+            metrics["mine/loss"] = mine_loss.detach()
             grid = bounds.reshape(self.m, self.m)
             eye = torch.eye(self.m, dtype=torch.bool, device=grid.device)
-            metrics["mine/max_mean"] = grid[eye].mean().item()
-            metrics["mine/min_mean"] = grid[~eye].mean().item() if self.m > 1 else 0.0
+            metrics["mine/max_mean"] = grid[eye].mean().detach()
+            metrics["mine/min_mean"] = grid[~eye].mean().detach() if self.m > 1 else 0.0
         self.step += 1
-        return metrics
+        return host_scalars(metrics)
