@@ -21,10 +21,13 @@ class EncoderConfig:
     layers: int = 4  # pixels: 3x3 convs, the first with stride 2, the others stride 1
     features_dim: int = 50  # pixels: features after Linear + LayerNorm + tanh
     state_layers: list[int] = field(default_factory=list)  # state: MLP widths on the 39 floats ([]: as they are)
-    token_dim: int = 16  # the multi-hot tokens (verb, object) go through Linear -> this many features
+    # the multi-hot tokens (verb, object) go through Linear -> this many features; 0: the policy gets no
+    # task input (with one task, SB3's SAC on the bare state: the tokens are a constant there)
+    token_dim: int = 16
 
     def __post_init__(self) -> None:
-        require_at_least(self, 1, ("channels", "layers", "features_dim", "token_dim"), prefix="encoder.")
+        require_at_least(self, 1, ("channels", "layers", "features_dim"), prefix="encoder.")
+        require_at_least(self, 0, ("token_dim",), prefix="encoder.")
         if any(w < 1 for w in self.state_layers):
             raise ValueError(f"encoder.state_layers must be positive widths, got {self.state_layers}")
 

@@ -49,11 +49,12 @@ class PixelTokenExtractor(BaseFeaturesExtractor):
         with th.no_grad():
             flat = self.convs(th.zeros(1, *observation_space["pixels"].shape)).shape[1]
         self.trunk = nn.Sequential(nn.Linear(flat, features_dim), nn.LayerNorm(features_dim), nn.Tanh())
-        n_tokens = int(np.sum(observation_space["tokens"].nvec))
-        self.token_embedding = nn.Linear(n_tokens, token_dim)
+        self.token_embedding = _token_embedding(observation_space, token_dim)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         pixels = self.trunk(self.convs(observations["pixels"] - 0.5))
+        if self.token_embedding is None:
+            return pixels
         return th.cat([pixels, self.token_embedding(observations["tokens"])], dim=1)
 
 
@@ -82,12 +83,22 @@ class StateTokenExtractor(BaseFeaturesExtractor):
             width = hidden
         super().__init__(observation_space, width + token_dim)
         self.state_mlp = nn.Sequential(*layers)  # identity without layers
-        n_tokens = int(np.sum(observation_space["tokens"].nvec))
-        self.token_embedding = nn.Linear(n_tokens, token_dim)
+        self.token_embedding = _token_embedding(observation_space, token_dim)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         state = self.state_mlp(observations["state"].float())
+        if self.token_embedding is None:
+            return state
         return th.cat([state, self.token_embedding(observations["tokens"])], dim=1)
+
+
+def _token_embedding(observation_space: spaces.Dict, token_dim: int) -> nn.Linear | None:
+    """The learned linear embedding of the multi-hot tokens, or none for ``token_dim=0`` (no task input)."""
+    if token_dim < 0:
+        raise ValueError(f"token_dim must be >= 0 (0: no task input), got {token_dim}")
+    if token_dim == 0:
+        return None
+    return nn.Linear(int(np.sum(observation_space["tokens"].nvec)), token_dim)
 
 
 def random_shift(pixels: th.Tensor, pad: int) -> th.Tensor:
