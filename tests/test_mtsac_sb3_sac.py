@@ -170,3 +170,40 @@ def test_token_dim_zero_gives_extractors_without_task_input():
     assert pixels({"pixels": th.rand(2, 3, 16, 16), "tokens": one_hot}).shape == (2, 5)
     with pytest.raises(ValueError, match="token_dim must be >= 0"):
         StateTokenExtractor(spaces.Dict({"state": spaces.Box(-1, 1, (39,)), "tokens": tokens}), token_dim=-1)
+
+
+def _comparison_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "mtsac_vs_sac.py"
+    spec = importlib.util.spec_from_file_location("mtsac_vs_sac", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_comparison_script_refuses_bad_input_and_keeps_its_rows(tmp_path, capsys):
+    script = _comparison_script()
+    assert script.main(["--out", str(tmp_path / "a"), "--tasks", "door-open"]) == 2  # a test task
+    assert "not wm3c train tasks" in capsys.readouterr().err
+    assert script.main(["--out", str(tmp_path / "a"), "--steps", "1000", "--eval-every", "300"]) == 2
+    assert "multiple of --eval-every" in capsys.readouterr().err
+    assert script.main(["--out", str(tmp_path / "a"), "--mtsac-set", "learning_starts"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "mine.txt").write_text("not the script's")
+    assert script.main(["--out", str(tmp_path / "b")]) == 2  # never writes into a folder it did not make
+    assert "give --resume" in capsys.readouterr().err
+    assert script.label("mtsac", {"learning_starts": 100, "encoder.token_dim": 0}) == (
+        "mtsac[encoder.token_dim=0,learning_starts=100]"
+    )
+    rows = [
+        {"agent": a, "task": "button-press", "seed": s, "step": k, "success": k / 4000, "return": 1.5, "episodes": 10,
+         "wall_s": 3.0, "commit": "abc"}
+        for a in ("mtsac", "sac") for s in (1, 2) for k in (2000, 4000)
+    ]  # fmt: skip
+    script.write_rows(tmp_path / "results.csv", rows)
+    assert script.read_rows(tmp_path / "results.csv") == rows
+    assert script.main(["--plot", str(tmp_path / "results.csv")]) == 0
+    assert (tmp_path / "curves.png").stat().st_size > 1000
