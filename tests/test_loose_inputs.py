@@ -101,3 +101,13 @@ def test_cli_names_unknown_tasks_files_and_missing_arguments(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, err
     assert not (tmp_path / "r").exists() and not (tmp_path / "e").exists()
+
+
+@pytest.mark.parametrize("bad", ["maybe", "yes", 1])
+def test_evaluate_privileged_must_be_a_bool(bad, capsys):
+    with pytest.raises(ValueError, match=rf"privileged must be True or False, got {bad!r}"):
+        compenv.evaluate("random", "synthetic", phase="test", tasks=["synth-012"], episodes=1, privileged=bad)
+    args = ["eval", "--agent", "random", "--split", "synthetic", "--phase", "test", "--tasks", "synth-012"]
+    cli_value = {"yes": "maybe"}.get(bad, bad)  # YAML reads --env privileged=yes as true
+    assert _exit_status(compenv_main, [*args, "--episodes", "1", "--env", f"privileged={cli_value}"]) == 2
+    assert "privileged must be True or False" in capsys.readouterr().err

@@ -27,7 +27,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from compenv._checks import int_at_least
+from compenv._checks import bool_value, int_at_least
 from compenv.envs.vector import refuse_unguarded_main
 from compenv.eval.adaptation import AdaptationReport, curve_point
 from compenv.eval.adapters import as_agent
@@ -236,7 +236,7 @@ def evaluate(
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
-    privileged = is_privileged(agent) or bool(env_kwargs.pop("privileged", False))
+    privileged = is_privileged(agent) or bool_value("privileged", env_kwargs.pop("privileged", False))
     check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
     run = run_id(agent) if run is None else str(run)
     stepping = resolve_stepping(agent, vectorization_mode, stepping, batched)
@@ -349,7 +349,7 @@ def evaluate_adaptation(
     specs = _phase_tasks(sp, "test", tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     base = as_agent(agent, seed=seed, env_kwargs=resolved)
-    privileged = is_privileged(base) or bool(env_kwargs.pop("privileged", False))
+    privileged = is_privileged(base) or bool_value("privileged", env_kwargs.pop("privileged", False))
     adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
     check_env_kwargs(specs[0], adapt_env_kwargs)
     adapted = can_adapt(base)
