@@ -129,10 +129,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                 "continue that evaluation, --force to replace both, or choose another path"
             )
         check_output(args.out, folder=False, force=args.force or args.resume)
-        if args.force and not args.resume and os.path.exists(record):
-            os.remove(record)  # compenv eval's own record of the report --force replaces
     try:
-        report = evaluate(**_evaluate_kwargs(args), record=record, resume=args.resume)
+        report = evaluate(
+            **_evaluate_kwargs(args), record=record, resume=args.resume, replace_record=args.force and not args.resume
+        )
     except EvaluationInterrupted as stop:
         print(stop.summary(), file=sys.stderr)
         return 143 if stop.signal_name == "SIGTERM" else 130

@@ -183,7 +183,8 @@ def test_group_intervals_of_one_episode_per_task_are_not_computed_and_targets_ju
     one = compenv.evaluate("planner", "synthetic", phase="all", tasks=TASKS, episodes=1, progress=False)
     agg = one.aggregates()
     assert all(v != v for v in agg["train"]["mean_ci"])  # NaN: not a point [x, x]
-    assert "mean 15" not in one.table() or "[-, -]" in one.table()
+    train_line = next(line for line in one.table().splitlines() if line.startswith("train "))
+    assert "mean" in train_line and "[-, -]" in train_line  # no point interval [x, x]
     assert "not computed" in one.table()
     text = halfwidth_lines(one, 0.05)
     assert "NOT met: 2 of 2 tasks" in text
@@ -192,3 +193,38 @@ def test_group_intervals_of_one_episode_per_task_are_not_computed_and_targets_ju
     assert "met by every task" in halfwidth_lines(five, 1e6)
     with pytest.raises(ValueError, match="positive number, got -1"):
         five.halfwidths(-1)
+
+
+def test_sigterm_is_caught_only_while_a_record_is_kept(tmp_path):
+    """Without a record file nothing can be kept, so SIGTERM keeps its own meaning (a training loop's
+    periodic evaluation is killed as before); with one, it ends the evaluation cleanly."""
+    seen = []
+
+    def agent(obs, info):
+        seen.append(signal.getsignal(signal.SIGTERM))
+        return 0
+
+    before = signal.getsignal(signal.SIGTERM)
+    compenv.evaluate(agent, "synthetic", phase="test", tasks=["synth-012"], episodes=1, progress=False)
+    assert seen and all(h is before for h in seen)
+    seen.clear()
+    record = tmp_path / "r.episodes.jsonl"
+    compenv.evaluate(agent, "synthetic", phase="test", tasks=["synth-012"], episodes=1, progress=False, record=record)
+    assert seen and all(h is not before for h in seen)
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
+
+
+def test_force_replaces_a_record_only_once_the_evaluation_is_checked(tmp_path, capsys):
+    from compenv.cli import main as compenv_main
+
+    out = tmp_path / "r.json"
+    args = ["eval", "--agent", "planner", "--split", "synthetic", "--phase", "test", "--episodes", "1"]
+    args += ["--out", str(out)]
+    assert compenv_main(args) == 0
+    record = tmp_path / "r.episodes.jsonl"
+    kept = record.read_text()
+    with pytest.raises(SystemExit):  # a bad setting after --force: refused before anything is replaced
+        compenv_main([*args, "--force", "--env", "privileged=maybe"])
+    assert record.read_text() == kept
+    assert compenv_main([*args, "--force", "--seed", "1"]) == 0
+    assert json.loads(record.read_text().splitlines()[0])["seed"] == 1  # replaced by the new evaluation

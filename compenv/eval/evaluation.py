@@ -20,6 +20,7 @@ travels to the worker by pickle).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from collections.abc import Callable, Sequence
@@ -189,6 +190,7 @@ def evaluate(
     stepping: str = "auto",
     record: str | os.PathLike | None = None,
     resume: bool = False,
+    replace_record: bool = False,
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -223,7 +225,9 @@ def evaluate(
     was kept, and ``resume=True`` runs only the episodes the file lacks: the report equals an
     uninterrupted run's for an agent whose episodes do not depend on the ones before (an agent
     drawing from one random stream across episodes, as ``"random"`` does, plays the resumed
-    episodes with other draws). An existing file is never overwritten without ``resume``.
+    episodes with other draws). An existing file is never overwritten without ``resume``, unless
+    ``replace_record``: then it is replaced once the arguments have been checked, as the
+    evaluation starts. SIGTERM is turned into that clean end only while a record is kept.
     """
     episodes = int_at_least("episodes", episodes, 1)
     seed = int_at_least("seed", seed, 0)
@@ -235,6 +239,7 @@ def evaluate(
     sp = load_split(split)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
+    bool_value("privileged", env_kwargs.get("privileged", False))  # before the agent loads
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
     privileged = is_privileged(agent) or bool_value("privileged", env_kwargs.pop("privileged", False))
     check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
@@ -269,6 +274,8 @@ def evaluate(
         "tasks": [s.name for s in specs],
         "episodes": episodes,
     }
+    if record is not None and replace_record and not resume and os.path.isfile(record):
+        os.remove(record)  # asked for, and only now that the evaluation has been checked
     log = EpisodeLog(record, jsonable(header), resume) if record is not None else None
     kept = list(log.records) if log is not None else []
     finished: list[EpisodeRecord] = []
@@ -279,7 +286,7 @@ def evaluate(
             log.append(rec)
 
     try:
-        with signals_as_interrupts():
+        with signals_as_interrupts() if log is not None else contextlib.nullcontext():
             records = run_episodes(
                 agent,
                 specs,
