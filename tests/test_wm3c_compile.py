@@ -137,11 +137,13 @@ def test_compiled_updates_give_the_eager_losses_and_gradients(compile_enabled, o
 def test_auto_falls_back_to_eager_with_one_line_and_on_fails(monkeypatch, capsys):
     _, model, behavior = _parts()
     monkeypatch.setattr(compiled_mod, "compile_unavailable", lambda device: "no C++ compiler found (test)")
-    report = setup_compile("auto", "cpu", [model, behavior])
+    report = setup_compile("auto", "cuda", [model, behavior])
     out = capsys.readouterr().out
     assert out == "wm3c: running eagerly (no torch.compile): no C++ compiler found (test)\n"
     assert not report.active and report["reason"] == "no C++ compiler found (test)"
     assert model.compiled is False and behavior.compiled is False
+    cpu = setup_compile("auto", "cpu", [model, behavior])  # auto compiles on CUDA only, even where it could here
+    assert not cpu.active and "--compile auto compiles on CUDA only" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--compile on, but torch.compile cannot run here: no C"):
         setup_compile("on", "cpu", [model])
     off = setup_compile("off", "cpu", [model])
@@ -169,11 +171,11 @@ def test_train_stamps_the_compile_switch_and_threads_in_run_json(tmp_path, capsy
     args = ["train", "--split", "synthetic", "--tasks", "synth-000", "--preset", "tiny", "--steps", "40",
             "--set", "encoder=mlp", "--set", "prefill=20", "--set", "eval_every=0", "--set", "log_every=20",
             "--threads", "2", "--out", str(out), "--no-progress"]  # fmt: skip
-    assert wm3c_main(args) == 0  # --compile auto; torch.compile is disabled in the suite: eager, one line
-    assert "wm3c: running eagerly (no torch.compile): torch.compile is disabled" in capsys.readouterr().out
+    assert wm3c_main(args) == 0  # --compile auto on a CPU: eager, one line
+    assert "wm3c: running eagerly (no torch.compile): --compile auto compiles on CUDA only" in capsys.readouterr().out
     speed = json.loads((out / "run.json").read_text())["speed"]
     assert speed["requested"] == "auto" and speed["active"] is False and speed["threads"] == 2
-    assert "TORCH_COMPILE_DISABLE" in speed["reason"] and "compile_s" not in speed
+    assert "CUDA only" in speed["reason"] and "compile_s" not in speed
     assert wm3c_main([*args[:-3], "--compile", "on", "--out", str(tmp_path / "on"), "--no-progress"]) == 2
     assert "--compile on, but torch.compile cannot run here" in capsys.readouterr().err
     assert not (tmp_path / "on").exists()  # nothing written

@@ -104,14 +104,21 @@ def setup_compile(
 ) -> CompileReport:
     """Switch the ``modules`` (a world model, a behaviour) to their compiled steps per ``mode``.
 
-    ``auto`` falls back to eager with a one-line message (through ``echo``) when inductor cannot run;
-    ``on`` raises ``ValueError`` then; ``off`` runs eagerly."""
+    ``auto`` compiles on CUDA and runs eagerly on CPU, where compiling takes minutes per process for a
+    modest gain (``benchmarks/README.md``), and falls back to eager with a one-line message (through
+    ``echo``) when inductor cannot run; ``on`` compiles on CPU too and raises ``ValueError`` where
+    inductor cannot run; ``off`` runs eagerly."""
     if mode not in COMPILE_MODES:
         raise ValueError(f"--compile must be one of {', '.join(COMPILE_MODES)}, got {mode!r}")
     kind = "cuda" if str(device).startswith("cuda") else "cpu"
     if mode == "cudagraphs" and kind != "cuda":
         raise ValueError(f"--compile cudagraphs needs a CUDA device, got device {device!r}")
-    reason = compile_unavailable(kind) if mode != "off" else "--compile off"
+    if mode == "off":
+        reason = "--compile off"
+    elif mode == "auto" and kind == "cpu":
+        reason = "--compile auto compiles on CUDA only (--compile on compiles on the CPU too)"
+    else:
+        reason = compile_unavailable(kind)
     if reason is not None and mode == "cudagraphs":
         raise ValueError(f"--compile cudagraphs, but torch.compile cannot run here: {reason}")
     if reason is not None and mode == "on":
