@@ -144,6 +144,26 @@ def test_report_out_refuses_a_foreign_folder_and_rewrites_its_own(tmp_path, caps
     assert (foreign / "report.md").exists() and (foreign / "README.md").read_text() == FOREIGN["README.md"]
 
 
+def test_a_report_interrupted_while_drawing_reruns_into_its_folder(tmp_path, monkeypatch):
+    import compenv.eval.plots as plots
+
+    report = tmp_path / "r.json"
+    assert compenv_main(["eval", "--agent", "random", "--split", "synthetic", "--phase", "test", "--episodes", "1",
+                         "--out", str(report)]) == 0  # fmt: skip
+    drawn = plots.task_bars
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "task_bars", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        compenv_main(["report", str(report), "--out", str(tmp_path / "out")])
+    assert (tmp_path / "out" / "report.json").exists()  # the folder's marker, written first
+    monkeypatch.setattr(plots, "task_bars", drawn)
+    assert compenv_main(["report", str(report), "--out", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "tasks.png").exists()
+
+
 def test_render_show_demo_and_experiment_refuse_before_any_work(tmp_path, capsys):
     (tmp_path / "grid.png").write_bytes(b"mine")
     assert compenv_main(["render", "--grid", str(tmp_path / "grid.png")]) == 2

@@ -209,12 +209,13 @@ def write_report(report: Report, out_dir: str | os.PathLike) -> dict[str, Path]:
     report.per_task(), report.per_token(), report.aggregates()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = {}
+    # report.json first: it marks the folder as this command's (compenv report --out), so that a
+    # run interrupted while drawing can be rerun into the same folder
+    files = {"json": report.to_json(out / "report.json")}
     if len(get_family(report.split.get("family", "metaworld")).components) == 2:
         files["heatmap"] = token_heatmap(report, out / "heatmap.png")
     files["tasks"] = task_bars(report, out / "tasks.png")
     files["tokens"] = token_bars(report, out / "tokens.png")
     images = {k: files[k].name for k in ("heatmap", "tasks", "tokens") if k in files}
-    files["json"] = report.to_json(out / "report.json")
     files["markdown"] = atomic_write_text(out / "report.md", markdown(report, images))
     return files
