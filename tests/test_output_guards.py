@@ -226,3 +226,23 @@ def test_adapt_refuses_a_foreign_out_folder_before_reading_the_checkpoint(tmp_pa
     (foreign / "adaptation.md").write_text("")
     assert wm3c_main([*argv, "--out", str(foreign)]) == 2
     assert "does not exist" in capsys.readouterr().err  # past the guard, at the missing checkpoint
+
+
+def test_wm3c_figure_commands_refuse_to_replace_a_file_before_reading_any_run(tmp_path, capsys):
+    from agents.wm3c.cli import main as wm3c_main
+
+    mine = tmp_path / "mine.png"
+    mine.write_bytes(b"mine")
+    runs = [str(tmp_path / "no-such-run")]  # never read: the output is checked first
+    for argv in (
+        ["plot", *runs, "--out", str(mine)],
+        ["plot", *runs, "--out", str(tmp_path / "curves.png")],  # its per-task figure is the file
+        ["summarize", *runs, "--out", str(tmp_path / "s.json"), "--figure", str(mine)],
+        ["intervene", *runs, "reach", "push", "--out", str(mine)],
+    ):
+        if argv[0] == "plot" and "curves.png" in argv[-1]:
+            (tmp_path / "curves-tasks.png").write_bytes(b"mine")
+        assert wm3c_main(argv) == 2, argv
+        assert "exists; pass --force" in capsys.readouterr().err
+    assert mine.read_bytes() == b"mine" and (tmp_path / "curves-tasks.png").read_bytes() == b"mine"
+    assert not (tmp_path / "s.json").exists()

@@ -13,10 +13,12 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
 from agents.common.run import ADAPT_FILES
+from compenv.io import check_output
 
 
 def _common(p: argparse.ArgumentParser, preset: str) -> None:
@@ -69,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("task_a")
     p.add_argument("task_b")
     p.add_argument("--out", default=None, help="PNG path (default: in the run folder)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--context", type=int, default=8, help="observed steps before the swap (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p = sub.add_parser("train", help="train the agent online on the train tasks of a split (env steps)")
@@ -141,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("runs", nargs="+", help="run folders; LABEL=RUN groups runs under a label (seeds of one agent)")
     p.add_argument("--out", required=True, help="PNG path (a per-task figure is written beside it)")
+    p.add_argument("--force", action="store_true", help="replace existing figures")
     p.add_argument(
         "--metric",
         default="auto",
@@ -154,11 +158,15 @@ def main(argv: list[str] | None = None) -> int:
         "--figure",
         help="also draw the paper's figure 3 (block R^2, identification over training, imagination) as this PNG",
     )
+    p.add_argument("--force", action="store_true", help="replace existing --out / --figure files")
     args = parser.parse_args(argv)
     if args.command == "plot":
         from agents.wm3c.curves import plot_runs
 
         try:
+            out = Path(args.out)
+            for path in (out, out.with_name(out.stem + "-tasks" + out.suffix)):  # before any run is read
+                check_output(path, folder=False, force=args.force)
             written = plot_runs(args.runs, args.out, args.metric)
         except (RunDirError, ValueError) as err:
             print(f"wm3c: error: {err}", file=sys.stderr)
@@ -171,6 +179,10 @@ def main(argv: list[str] | None = None) -> int:
         from agents.wm3c.summarize import figure, load_runs, markdown, summarize, write
 
         try:
+            out = Path(args.out)
+            for path in (out, out.with_suffix(".md"), *([Path(args.figure)] if args.figure else [])):
+                option = "--figure" if str(path) == args.figure else "--out"
+                check_output(path, folder=False, force=args.force, option=option)
             summary = summarize(load_runs(args.runs))
         except ValueError as err:
             print(f"wm3c: error: {err}", file=sys.stderr)
@@ -187,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         from agents.wm3c.intervene import intervene
 
         try:
+            if args.out:
+                check_output(args.out, folder=False, force=args.force)
             result = intervene(args.run, args.task_a, args.task_b, args.out, args.context, args.seed)
         except (ConfigError, RunDirError, CheckpointError, ValueError) as err:
             print(f"wm3c: error: {err}", file=sys.stderr)
@@ -273,7 +287,7 @@ def _adapt(args: argparse.Namespace) -> int:
     import torch
 
     import compenv
-    from compenv.io import atomic_write_text, check_output
+    from compenv.io import atomic_write_text
 
     torch.set_num_threads(args.threads)
     try:
