@@ -29,6 +29,16 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 
+# the lock holds one Python version's wheels: another Python installs without it, and says so
+LOCK_PY=$(sed -n 's/.*with Python \([0-9]*\.[0-9]*\).*/\1/p' "$LOCK" | head -n 1)
+VENV_PY=$(.venv/bin/python -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+CONSTRAINTS=(-c "$LOCK")
+if [ "$LOCK_PY" != "$VENV_PY" ]; then
+    echo "setup: warning: $LOCK pins the versions for Python $LOCK_PY, this is Python $VENV_PY:" \
+         "installing the newest versions pyproject.toml allows (scripts/lock.sh makes a lock for it)" >&2
+    CONSTRAINTS=()
+fi
+
 stamp=.venv/.compenv-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ] || [ "$LOCK" -nt "$stamp" ]; then
     echo "setup: installing compenv into .venv"
@@ -39,9 +49,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
         else
             # without a GPU, a bare `torch` requirement would pull a multi-GB CUDA build
             echo "setup: no NVIDIA GPU: installing torch's CPU build"
-            .venv/bin/python -m pip install -q -c "$LOCK" "torch==2.13.0"
+            .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} "torch==2.13.0"
         fi
     fi
-    .venv/bin/python -m pip install -q -c "$LOCK" -e ".[test,agents,experiments]"
+    .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} -e ".[test,agents,experiments]"
     touch "$stamp"
 fi
