@@ -103,7 +103,8 @@ class WM3CAgent:
         )
         adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
-        policy = "" if self.deterministic else ", policy=sample"  # greedy (mode), as before the setting: unstamped
+        # greedy (the default) is unstamped, so its reports merge with those of runs made before the key
+        policy = "" if self.deterministic else ", policy=sample"
         return f"{self.cfg.variant}({keys}{zero_shot}{adapted}{policy})"
 
     def clone(self) -> WM3CAgent:
