@@ -137,7 +137,7 @@ def test_tokens_control_only_their_own_component():
 
 def test_action_binding_zero_is_the_process_without_it():
     # transition means of the control process (process_seed 2, action_strength 2.0) computed by the
-    # code before action_binding existed (commit bfed0e0): the setting's default changes nothing
+    # the process without action_binding: the setting's default changes nothing
     process = S.SynthProcess(2, {"action_strength": 2.0})
     latents = np.array([[0.5, -1.0, 0.2, 0.0, 1.5, -0.3], [-0.7, 0.1, 0.9, -1.2, 0.4, 0.8]])
     mean = process.transition_mean(latents, np.array([2, 0]), np.array([[0, 1, 2], [2, 2, 1]]))
@@ -147,8 +147,7 @@ def test_action_binding_zero_is_the_process_without_it():
     ]
     # the hidden layer runs in float32 (unit roundoff u = 6e-8): the worst-case rounding of its two dot
     # products, 7 u (|s| |W_s| + |offset|) and 32 u |W_out| summed over terms of size ~5, is ~2e-5;
-    # kernels of other CPUs differ by ~1e-7 (1.2e-7 on an AMD EPYC), and an action_binding of 0.01
-    # would move these means by 0.2
+    # kernels of other CPUs differ by ~1e-7, and an action_binding of 0.01 would move these means by 0.2
     np.testing.assert_allclose(mean, before, rtol=0, atol=2e-5)
 
 
