@@ -81,8 +81,9 @@ echo "$(wc -l <"$jobs_file") runs to do, $JOBS at a time (logs: $OUT/logs/)"
 # each line is one run; xargs keeps JOBS of them going
 tr '\n' '\0' <"$jobs_file" | xargs -0 -r -P "$JOBS" -I{} bash -c '{} && echo "done: {}" | sed "s/ .*--out / /; s/ >.*//"'
 
+# the summaries are the script's own, rewritten as the grid grows: --force replaces them
 for draw in $DRAWS; do
-    "$PY" -m agents.wm3c.cli summarize "$OUT"/*-p"$draw"-s* --out "$OUT/summary-p$draw.json" \
+    "$PY" -m agents.wm3c.cli summarize "$OUT"/*-p"$draw"-s* --out "$OUT/summary-p$draw.json" --force \
         --figure "$OUT/figure3-p$draw.png" >/dev/null
 done
-"$PY" -m agents.wm3c.cli summarize "$OUT"/*-p*-s* --out "$OUT/summary.json"
+"$PY" -m agents.wm3c.cli summarize "$OUT"/*-p*-s* --out "$OUT/summary.json" --force
