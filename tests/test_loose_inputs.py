@@ -111,3 +111,9 @@ def test_evaluate_privileged_must_be_a_bool(bad, capsys):
     cli_value = {"yes": "maybe"}.get(bad, bad)  # YAML reads --env privileged=yes as true
     assert _exit_status(compenv_main, [*args, "--episodes", "1", "--env", f"privileged={cli_value}"]) == 2
     assert "privileged must be True or False" in capsys.readouterr().err
+
+
+def test_privileged_is_checked_before_the_agent_loads(tmp_path):
+    missing = f"mtsac:{tmp_path / 'no-such-run'}"  # loading it would fail with another error
+    with pytest.raises(ValueError, match="privileged must be True or False, got 'maybe'"):
+        compenv.evaluate(missing, "synthetic", phase="test", tasks=["synth-012"], episodes=1, privileged="maybe")

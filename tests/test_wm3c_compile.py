@@ -115,7 +115,7 @@ def test_compiled_updates_give_the_eager_losses_and_gradients(compile_enabled, o
     assert not eager_model.compiled
     # float32 kernels fused and ordered differently: every metric to 1e-4 relative, every gradient to
     # 1e-3 of its own largest entry (the MINE estimators' differ most, after their own steps), over
-    # three updates (what was measured: docs/notebook/2026-12-23-compiled-update.md)
+    # three updates
     for (c_metrics, c_grads), (e_metrics, e_grads) in zip(compiled_runs, eager_runs, strict=True):
         assert c_metrics.keys() == e_metrics.keys()
         for key, value in e_metrics.items():

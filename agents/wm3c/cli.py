@@ -161,11 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--force", action="store_true", help="replace existing --out / --figure files")
     args = parser.parse_args(argv)
     if args.command == "plot":
-        from agents.wm3c.curves import plot_runs
+        from agents.wm3c.curves import plot_runs, tasks_figure_path
 
         try:
-            out = Path(args.out)
-            for path in (out, out.with_name(out.stem + "-tasks" + out.suffix)):  # before any run is read
+            for path in (args.out, tasks_figure_path(args.out)):  # before any run is read
                 check_output(path, folder=False, force=args.force)
             written = plot_runs(args.runs, args.out, args.metric)
         except (RunDirError, ValueError) as err:
@@ -176,11 +175,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("adapt", "adapt-all"):
         return _adapt(args)
     if args.command == "summarize":
-        from agents.wm3c.summarize import figure, load_runs, markdown, summarize, write
+        from agents.wm3c.summarize import figure, load_runs, markdown, summarize, write, written_files
 
         try:
-            out = Path(args.out)
-            for path in (out, out.with_suffix(".md"), *([Path(args.figure)] if args.figure else [])):
+            for path in (*written_files(args.out), *([Path(args.figure)] if args.figure else [])):
                 option = "--figure" if str(path) == args.figure else "--out"
                 check_output(path, folder=False, force=args.force, option=option)
             summary = summarize(load_runs(args.runs))

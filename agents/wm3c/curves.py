@@ -84,6 +84,12 @@ def _metric(specs: list[str], metric: str) -> str:
     return "return" if reports[0][2]["split"]["family"] == "synthetic" else "success"
 
 
+def tasks_figure_path(out: str | os.PathLike) -> Path:
+    """Where :func:`plot_runs` draws the per-task curves of the figure ``out``: ``NAME-tasks.png`` beside it."""
+    out = Path(out)
+    return out.with_name(out.stem + "-tasks" + out.suffix)
+
+
 def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") -> list[Path]:
     """Draw the mean train/test curve (``out``) and the per-task curves (``out`` with ``-tasks``)."""
     plt = pyplot()
@@ -130,5 +136,5 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
             ax.set_visible(False)
         axes.flat[0].legend(fontsize=7)
         fig.tight_layout()
-        written.append(write_png(fig, out.with_name(out.stem + "-tasks" + out.suffix)))
+        written.append(write_png(fig, tasks_figure_path(out)))
     return written

@@ -194,11 +194,17 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def written_files(out: str | Path) -> tuple[Path, Path]:
+    """What :func:`write` writes for ``out``: the JSON file and the same name with ``.md``."""
+    out = Path(out)
+    return out, out.with_suffix(".md")
+
+
 def write(summary: dict[str, Any], out: str | Path) -> None:
     """``out`` (JSON) and the same name with ``.md``."""
-    out = Path(out)
-    atomic_write_text(out, json.dumps(summary, indent=2) + "\n")
-    atomic_write_text(out.with_suffix(".md"), markdown(summary))
+    json_path, md_path = written_files(out)
+    atomic_write_text(json_path, json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(md_path, markdown(summary))
 
 
 def figure(summary: dict[str, Any], out: str | Path) -> Path:

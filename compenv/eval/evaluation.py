@@ -239,9 +239,9 @@ def evaluate(
     sp = load_split(split)
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
-    bool_value("privileged", env_kwargs.get("privileged", False))  # before the agent loads
+    asked_privileged = bool_value("privileged", env_kwargs.pop("privileged", False))  # before the agent loads
     agent = as_agent(agent, seed=seed, env_kwargs=resolved)
-    privileged = is_privileged(agent) or bool_value("privileged", env_kwargs.pop("privileged", False))
+    privileged = is_privileged(agent) or asked_privileged
     check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
     run = run_id(agent) if run is None else str(run)
     stepping = resolve_stepping(agent, vectorization_mode, stepping, batched)
