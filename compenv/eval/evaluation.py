@@ -300,7 +300,7 @@ def evaluate(
                 run=run,
                 privileged=privileged,
                 stepping=stepping,
-                skip=frozenset((r.task, r.episode) for r in kept),
+                skip=frozenset(log.done()) if log is not None else frozenset(),
                 on_episode=ended,
                 **env_kwargs,
             )
