@@ -31,6 +31,7 @@ __all__ = [
     "Report",
     "evaluate",
     "evaluate_adaptation",
+    "ConstantAgent",
     "ExpertAgent",
     "PlannerAgent",
     "RandomAgent",
@@ -69,7 +70,7 @@ def __getattr__(name: str) -> Any:
         )
         return getattr(importlib.import_module(_MOVED[name]), name)
     # the reference agents import Meta-World's scripted policies: load them only when asked for
-    if name in ("ExpertAgent", "PlannerAgent", "RandomAgent"):
+    if name in ("ConstantAgent", "ExpertAgent", "PlannerAgent", "RandomAgent"):
         from compenv import reference
 
         return getattr(reference, name)

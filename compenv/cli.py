@@ -354,8 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--agent",
         required=True,
-        help="random, expert (CompMW), planner or planner:H (CompSynth), PLUGIN:ARG (an installed agent plugin, "
-        "e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
+        help="random, expert (CompMW), planner, planner:H or constant:K (CompSynth), PLUGIN:ARG (an installed "
+        "agent plugin, e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
     )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))

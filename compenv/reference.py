@@ -1,4 +1,4 @@
-"""Reference agents: uniformly random actions, Meta-World's scripted experts, and CompSynth's planner.
+"""Reference agents: uniformly random actions, Meta-World's scripted experts, CompSynth's planner and constant actions.
 
 All follow the agent protocol of the suite: ``reset(task)`` at each episode start, then
 ``act(obs, info) -> action``. The expert and the planner are *privileged* (``privileged = True``):
@@ -56,6 +56,72 @@ class RandomAgent:
 
     def adapt(self, task: TaskSpec, env: gym.Env, steps: int) -> None:
         """Nothing to learn: the random agent stays random (a baseline for adaptation curves)."""
+
+
+class ConstantAgent:
+    """The same action at every step: a reference for CompSynth, whose actions are one of 3.
+
+    On a process where what an action does depends on the task (``action_binding`` > 0), the best
+    *single* constant action and each task's best constant action (:func:`best_constant_actions`)
+    bound what a policy that reads the task but not the state can reach: an agent above them uses
+    the state. ``compenv eval --agent constant:K`` evaluates it from the command line.
+    """
+
+    def __init__(self, action: int):
+        from compenv.envs.synthetic.config import N_ACTIONS
+
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < N_ACTIONS:
+            raise ValueError(f"the constant action must be an int in [0, {N_ACTIONS}), got {action!r}")
+        self.action = int(action)
+        self.name = f"constant:{self.action}"
+
+    def describe(self) -> str:
+        return f"constant(action={self.action})"
+
+    def clone(self) -> ConstantAgent:
+        return copy.copy(self)
+
+    def reset(self, task: TaskSpec | str) -> None:
+        from compenv.envs.synthetic.config import FAMILY
+
+        spec = get_task(task)
+        if spec.family != FAMILY:
+            raise ValueError(
+                f"the constant agent acts in CompSynth's Discrete(3); task {spec.name!r} is of family {spec.family!r}"
+            )
+
+    def act(self, obs: Any, info: dict[str, Any]) -> int:
+        return self.action
+
+
+def best_constant_actions(reports: Mapping[int, Any]) -> dict[str, Any]:
+    """The best single constant action and each task's best one, from reports of :class:`ConstantAgent`.
+
+    ``reports`` maps each action to the report of ``constant:K`` on the same tasks and episodes.
+    Returns ``{"single": K, "per_task": {task: K}, "report": Report}``: ``single`` has the highest
+    mean over tasks of the per-task mean score; ``per_task`` is each task's best action (ties go to
+    the lowest action); ``report`` holds, for each task, the episodes of its best action (agent
+    ``constant:per-task``), so that it normalizes and compares like any report. The per-task choice
+    sees the evaluation episodes: it bounds what a task-reading, state-blind policy scores on them.
+    """
+    from compenv.eval.report import Report
+
+    if not reports:
+        raise ValueError("best_constant_actions needs the report of at least one constant action")
+    reports = {int(k): r for k, r in sorted(reports.items())}
+    scores = {k: {t: float(v.mean()) for t, v in r.score_matrix().items()} for k, r in reports.items()}
+    first = next(iter(reports))
+    tasks = sorted(scores[first])
+    for k, by_task in scores.items():
+        if sorted(by_task) != tasks:
+            raise ValueError(
+                f"the report of constant:{k} has tasks {sorted(by_task)}, that of constant:{first} {tasks}"
+            )
+    single = max(scores, key=lambda k: (np.mean([scores[k][t] for t in tasks]), -k))
+    best = {t: max(scores, key=lambda k: (scores[k][t], -k)) for t in tasks}
+    episodes = [e for t in tasks for e in reports[best[t]].episodes if e.task == t]
+    stamp = {**reports[first].stamp, "agent": "constant:per-task", "per_task_action": best}
+    return {"single": single, "per_task": best, "report": Report(dict(reports[first].split), episodes, stamp)}
 
 
 class ExpertAgent:

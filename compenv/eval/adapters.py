@@ -3,7 +3,7 @@
 An agent is anything with ``act(obs, info) -> action``; its optional abilities are declared in
 :mod:`compenv.eval.agent_api`. :func:`as_agent` turns a
 plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``/``"planner"`` (or
-``"planner:H"``, horizon ``H``), a
+``"planner:H"``, horizon ``H``), ``"constant:K"`` (CompSynth's action ``K`` at every step), a
 ``"PLUGIN:ARG"`` spec (an installed package's loader, see :data:`PLUGIN_GROUP`) or a
 ``"MODULE:FACTORY"`` spec into such an agent.
 """
@@ -21,7 +21,7 @@ from compenv.eval.agent_api import Agent
 
 __all__ = ["Agent", "AgentSpecError", "BUILTIN_AGENTS", "PLUGIN_GROUP", "as_agent", "load_factory", "load_plugin"]
 
-BUILTIN_AGENTS = ("random", "expert", "planner")
+BUILTIN_AGENTS = ("random", "expert", "planner", "constant:K")
 #: Entry-point group of agent plugins: a package declares ``NAME = "package.module:loader"`` in it,
 #: and the spec ``"NAME:ARG"`` (e.g. ``"mtsac:runs/demo"``) becomes ``loader(ARG)``. The suite
 #: finds agents this way without importing any of them.
@@ -132,6 +132,16 @@ def _planner(spec: str, env_kwargs: dict[str, Any] | None) -> Any:
         raise AgentSpecError(f"agent spec {spec!r}: {err}") from err
 
 
+def _constant(spec: str) -> Any:
+    from compenv.reference import ConstantAgent
+
+    action = spec.partition(":")[2]
+    try:
+        return ConstantAgent(int(action) if action.isdigit() else action)
+    except ValueError as err:
+        raise AgentSpecError(f"agent spec {spec!r}: {err} ('constant:0', 'constant:1' or 'constant:2')") from err
+
+
 def as_agent(obj: Any, seed: int | None = 0, env_kwargs: dict[str, Any] | None = None) -> Any:
     """An object following the agent protocol, from an agent, a callable, an SB3 model or a spec.
 
@@ -146,6 +156,8 @@ def as_agent(obj: Any, seed: int | None = 0, env_kwargs: dict[str, Any] | None =
             return ExpertAgent()
         if obj == "planner" or obj.startswith("planner:"):
             return _planner(obj, env_kwargs)
+        if obj.startswith("constant:"):
+            return _constant(obj)
         if obj.partition(":")[0] in agent_plugins():
             return as_agent(load_plugin(obj), seed=seed)
         return as_agent(load_factory(obj), seed=seed)
