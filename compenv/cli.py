@@ -168,6 +168,24 @@ def _evaluate_kwargs(args: argparse.Namespace) -> dict:
     )
 
 
+REFERENCE_FILES = ("references.json", ("references.json", "references.md", "*-train.json", "*-test.json"))
+
+
+def _cmd_references(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from compenv.eval.references import evaluate_references, write_references
+
+    marker, own = REFERENCE_FILES
+    check_output(args.out, marker=marker, own=own, force=args.force)
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None
+    references = evaluate_references(args.split, args.episodes, args.seed, tasks=tasks, **parse_env_kwargs(args.env))
+    written = write_references(references, args.out)
+    print(Path(written[-1]).read_text())
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from compenv.eval.plots import write_report
     from compenv.eval.report import Report
@@ -398,6 +416,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser(
+        "references",
+        help="the split's reference agents on the protocol's episodes (CompSynth: random, each constant action, "
+        "the best single and per-task constant action, the planner; CompMW: random, expert)",
+    )
+    p.add_argument("--split", default="synthetic", help="split name or YAML path (default synthetic)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per task (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed: the episodes (default 0)")
+    p.add_argument("--tasks", help="comma-separated subset of the split's tasks (default: all)")
+    p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. process_seed=5")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder of the reports and references.{json,md}")
+    p.add_argument("--force", action="store_true", help="write into an --out folder that holds other files")
+    p.set_defaults(func=_cmd_references)
 
     p = sub.add_parser(
         "report", help="merge report JSON files into markdown and plots; with a second agent's, compare the two"
