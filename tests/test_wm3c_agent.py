@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -533,3 +534,32 @@ def test_gap_left_measures_how_far_a_swap_moved_toward_the_other_task():
     assert gap_left(original[::-1], original) == {"column 0": 0.0, "column 1": 0.0}  # each drew the other
     half = np.stack([(original[0] + original[1]) / 2, original[1]])  # column 0 halfway, column 1 unmoved
     assert gap_left(half, original) == pytest.approx({"column 0": 0.5, "column 1": 1.0})
+
+
+def test_plot_draws_the_reference_agents_as_lines_checked_against_the_runs_episodes(tiny_run, tmp_path, monkeypatch):
+    import agents.wm3c.curves as curves
+    from compenv.cli import main
+    from compenv.eval.report import Report
+
+    test_tasks = sorted(
+        {e["task"] for e in json.loads(next((tiny_run / "evals").glob("*-test.json")).read_text())["episodes"]}
+    )
+    refs = tmp_path / "refs"
+    common = ["references", "--split", "synthetic", "--episodes", "2", "--tasks", ",".join([TWO, *test_tasks])]
+    assert main([*common, "--out", str(refs)]) == 0
+    lines = curves.load_reference_lines(refs, [str(tiny_run)])
+    planner = Report.from_json(refs / "planner-train.json")
+    by_task = {t: np.mean([e.episode_return for e in planner.episodes if e.task == t]) for t in TWO.split(",")}
+    assert lines["train"]["planner"] == pytest.approx(np.mean(list(by_task.values())), rel=1e-6)
+    assert lines["task/synth-000"]["planner"] == pytest.approx(by_task["synth-000"], rel=1e-6)
+    assert set(lines["test"]) == {"random", "constant:single", "constant:per-task", "planner"}
+    figures = []
+    monkeypatch.setattr(curves, "write_png", lambda fig, path: figures.append(fig) or Path(path))
+    curves.plot_runs([str(tiny_run)], tmp_path / "c.png", references=refs)
+    labels = [line.get_label() for line in figures[0].axes[0].get_lines()]
+    assert {"random", "constant:single", "constant:per-task", "planner"} <= set(labels)
+    # references of another process are refused, naming the settings
+    other = tmp_path / "other"
+    assert main([*common, "--env", "process_seed=5", "--out", str(other)]) == 0
+    with pytest.raises(ValueError, match="other environment settings"):
+        curves.load_reference_lines(other, [str(tiny_run)])

@@ -4,7 +4,7 @@ wm3c identify --preset synthetic --out DIR [--seed S] [--set key=value ...] [--r
 wm3c train --split wm3c --preset tiny --steps N --out DIR [--env obs_mode=state] [--resume]
 wm3c adapt --checkpoint RUN --task TASK --steps N --out DIR [--budgets ...] [--full]
 wm3c adapt-all --checkpoint RUN --budgets 0 1000 5000 --out DIR [--full]
-wm3c plot RUN [RUN ...] --out curves.png
+wm3c plot RUN [RUN ...] --out curves.png [--references DIR]
 """
 
 from __future__ import annotations
@@ -151,6 +151,12 @@ def main(argv: list[str] | None = None) -> int:
         choices=("auto", "success", "return"),
         help="what is drawn (auto: return for CompSynth, success otherwise)",
     )
+    p.add_argument(
+        "--references",
+        metavar="DIR",
+        help="draw the reference agents of a `compenv references` folder as lines (random, the best single "
+        "and per-task constant action, the planner; CompMW: random, expert)",
+    )
     p = sub.add_parser("summarize", help="mean and spread of several identify runs (JSON + markdown)")
     p.add_argument("runs", nargs="+", help="identify run folders")
     p.add_argument("--out", required=True, help="JSON file (a .md file of the same name is written too)")
@@ -166,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for path in (args.out, tasks_figure_path(args.out)):  # before any run is read
                 check_output(path, folder=False, force=args.force)
-            written = plot_runs(args.runs, args.out, args.metric)
+            written = plot_runs(args.runs, args.out, args.metric, references=args.references)
         except (RunDirError, ValueError) as err:
             print(f"wm3c: error: {err}", file=sys.stderr)
             return 2

@@ -4,7 +4,9 @@ train and test tasks, per task, from the runs' periodic evaluation reports.
 Runs are grouped by label (``LABEL=RUN``; without a label, the run's variant from its config, e.g.
 ``wm3c`` or ``dreamerv3``); a group's curve is the mean over its runs at each evaluated step with a
 band from the lowest to the highest run, so several seeds of one agent draw as one line with
-its spread and several agents overlay.
+its spread and several agents overlay. ``references`` (a folder written by ``compenv references``)
+adds the reference agents as horizontal lines: random, the best single and per-task constant
+action and the planner on CompSynth, random and the expert on CompMW.
 """
 
 from __future__ import annotations
@@ -20,7 +22,16 @@ from agents.common import RunDir
 from agents.wm3c.config import wm3c_config_from_dict
 from compenv.io import pyplot, write_png
 
-__all__ = ["load_curves", "plot_runs"]
+__all__ = ["REFERENCE_LINES", "load_curves", "load_reference_lines", "plot_runs"]
+
+#: the references drawn as lines (of those a ``compenv references`` folder holds), with their style
+REFERENCE_LINES: dict[str, tuple[str, str]] = {
+    "random": ("dimgray", ":"),
+    "constant:single": ("tab:brown", "--"),
+    "constant:per-task": ("tab:olive", "--"),
+    "planner": ("black", "-."),
+    "expert": ("black", "-."),
+}
 
 
 def _label(spec: str) -> tuple[str, Path]:
@@ -71,6 +82,45 @@ def load_curves(specs: list[str], metric: str) -> dict[str, dict[str, dict[int, 
     return out
 
 
+def load_reference_lines(folder: str | os.PathLike, specs: list[str]) -> dict[str, dict[str, float]]:
+    """``{key: {name: value}}`` for keys ``train``, ``test`` and ``task/NAME``, from ``compenv references``.
+
+    Each line is the reference's mean over the phase's tasks of its per-task mean score (as the
+    curves are). The references must have met the runs' evaluation episodes: the same split,
+    environment settings and evaluation seed (checked against each run's first evaluation report).
+    """
+    from compenv.eval.report import Report, ReportError, check_compatible
+
+    folder = Path(folder)
+    index_path = folder / "references.json"
+    if not index_path.is_file():
+        raise ValueError(f"{str(folder)!r} holds no references.json: write it with `compenv references --out DIR`")
+    index = json.loads(index_path.read_text())
+    runs = {phase: report for spec in specs for _, phase, report in _evaluations(_label(spec)[1])}
+    out: dict[str, dict[str, float]] = defaultdict(dict)
+    for phase, files in index["files"].items():
+        for name, file in files.items():
+            if name not in REFERENCE_LINES:
+                continue
+            ref = Report.from_json(folder / file)
+            if phase in runs:
+                run = Report.from_dict(runs[phase], source=f"the runs' {phase} evaluation")
+                try:
+                    check_compatible(run, ref, "normalize", role=name)
+                except ReportError as err:
+                    raise ValueError(f"{folder / file}: {err}") from None
+                if ref.seeds != run.seeds:
+                    raise ValueError(
+                        f"{folder / file}: the {name} reference ran on evaluation seeds {ref.seeds}, the runs' "
+                        f"evaluations on {run.seeds}: rerun `compenv references --seed {run.seeds[0]}`"
+                    )
+            per_task = {t: float(v.mean()) for t, v in ref.score_matrix().items()}
+            out[phase][name] = float(np.mean(list(per_task.values())))
+            for task, value in per_task.items():
+                out["task/" + task][name] = value
+    return out
+
+
 def _metric(specs: list[str], metric: str) -> str:
     """``auto``: return for CompSynth runs (no success there), success for Meta-World."""
     if metric != "auto":
@@ -90,11 +140,19 @@ def tasks_figure_path(out: str | os.PathLike) -> Path:
     return out.with_name(out.stem + "-tasks" + out.suffix)
 
 
-def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") -> list[Path]:
-    """Draw the mean train/test curve (``out``) and the per-task curves (``out`` with ``-tasks``)."""
+def plot_runs(
+    specs: list[str], out: str | os.PathLike, metric: str = "auto", references: str | os.PathLike | None = None
+) -> list[Path]:
+    """Draw the mean train/test curve (``out``) and the per-task curves (``out`` with ``-tasks``).
+
+    ``references``: a ``compenv references`` folder, drawn as horizontal lines in every panel.
+    """
     plt = pyplot()
     metric = _metric(specs, metric)
     curves = load_curves(specs, metric)
+    lines = load_reference_lines(references, specs) if references is not None else {}
+    if lines and metric != _metric(specs, "auto"):
+        raise ValueError(f"the references score the runs' own metric; drawn by {metric!r} they would not match")
     out = Path(out)
     written = []
 
@@ -106,6 +164,11 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
         if max(len(v) for v in vals) > 1:
             ax.fill_between(steps, [v.min() for v in vals], [v.max() for v in vals], color=color, alpha=0.2)
 
+    def reference(ax, key: str, legend: bool) -> None:
+        for name, value in lines.get(key, {}).items():
+            color, style = REFERENCE_LINES[name]
+            ax.axhline(value, color=color, ls=style, lw=1.0, label=name if legend else None)
+
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     phases = [p for p in ("train", "test") if any(p in c for c in curves.values())]
     fig, axes = plt.subplots(1, len(phases), figsize=(5 * len(phases), 3.4), squeeze=False)
@@ -114,6 +177,7 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
             if phase in keys:
                 n = max(len(v) for v in keys[phase].values())
                 band(ax, keys[phase], f"{label} ({n} run{'s' * (n > 1)})", colors[i % len(colors)])
+        reference(ax, phase, legend=True)
         ax.set_title(f"{phase} tasks: mean {metric}")
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
@@ -129,6 +193,7 @@ def plot_runs(specs: list[str], out: str | os.PathLike, metric: str = "auto") ->
             for i, (label, keys) in enumerate(curves.items()):
                 if f"task/{task}" in keys:
                     band(ax, keys[f"task/{task}"], label, colors[i % len(colors)])
+            reference(ax, f"task/{task}", legend=ax is axes.flat[0])
             ax.set_title(task, fontsize=9)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
