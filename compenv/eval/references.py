@@ -147,6 +147,11 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"not JSON: {type(value).__name__}")
 
 
+def _number(value: float) -> str:
+    """Three decimals, without the sign of a rounded zero."""
+    return f"{value:.3f}".replace("-0.000", "0.000")
+
+
 def references_markdown(scores: dict[str, dict[str, dict[str, Any]]]) -> str:
     """A table per phase: each reference's mean score per group (and normalized score on CompSynth)."""
     lines = ["# Reference agents", ""]
@@ -156,9 +161,9 @@ def references_markdown(scores: dict[str, dict[str, dict[str, Any]]]) -> str:
         head = [f"{g} score" for g in groups] + ([f"{g} normalized" for g in groups] if normalized else [])
         lines += [f"## {phase} tasks", "", "| reference | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
         for name, row in rows.items():
-            cells = [f"{row['score'][g]:.3f}" for g in groups]
+            cells = [_number(row["score"][g]) for g in groups]
             if normalized:
-                cells += [f"{row['normalized'][g]:.3f}" if row["normalized"] else "-" for g in groups]
+                cells += [_number(row["normalized"][g]) if row["normalized"] else "-" for g in groups]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     lines.append(
