@@ -8,15 +8,17 @@ PYTEST_WORKERS ?= 2
 setup:
 	@bash scripts/setup.sh
 
-# the agent part of the demo: WM3C learns CompSynth's control task (24 tasks at once, a few CPU minutes)
-DEMO_ENV := --env process_seed=2 --env "process_config={action_strength: 2.0}"
+# the agent part of the demo: WM3C learns CompSynth's control task with bound actions (24 tasks at
+# once, a few CPU minutes), drawn against random, the best constant actions and the planner
+DEMO_ENV := --env process_seed=5 --env "process_config={action_strength: 2.0, action_binding: 0.8}"
 
 demo: setup
 	$(VENV)/bin/compenv demo --out results/demo
-	rm -rf results/demo/wm3c
+	rm -rf results/demo/wm3c results/demo/references
+	$(VENV)/bin/compenv references --split synthetic --episodes 5 --seed 0 $(DEMO_ENV) --out results/demo/references
 	$(VENV)/bin/wm3c train --split synthetic --preset control --steps 6000 --set eval_every=2000 $(DEMO_ENV) \
 		--out results/demo/wm3c
-	$(VENV)/bin/wm3c plot results/demo/wm3c --out results/demo/wm3c/curves.png
+	$(VENV)/bin/wm3c plot results/demo/wm3c --references results/demo/references --out results/demo/wm3c/curves.png
 
 test: setup
 	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q

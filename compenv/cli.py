@@ -54,7 +54,7 @@ EXPERIMENT_FILES = (
     ("experiment.yaml", "plan.json", "jobs", "outputs.json", "reports", "comparisons", "figures", "results.*",
      "README.md"),
 )  # fmt: skip
-DEMO_FILES = ("expert", ("expert", "random", "wm3c", "*_tasks.png"))
+DEMO_FILES = ("expert", ("expert", "random", "wm3c", "references", "*_tasks.png"))
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
