@@ -78,6 +78,11 @@ def __getattr__(name: str) -> Any:
         import importlib
 
         return importlib.import_module("compenv.synthetic")
+    # offline datasets (Minari): loaded when first used
+    if name == "datasets":
+        import importlib
+
+        return importlib.import_module("compenv.datasets")
     if name == "identification":
         from compenv.eval import identification
 

@@ -1,4 +1,5 @@
-"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, record
+and load datasets, demo."""
 
 from __future__ import annotations
 
@@ -458,6 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outputs-only", action="store_true", help="rewrite the outputs of a finished experiment")
     p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
     p.set_defaults(func=_cmd_experiment)
+
+    from compenv.datasets.cli import add_parser as add_dataset_parser
+
+    add_dataset_parser(sub, parse_env_kwargs)
 
     p = sub.add_parser("demo", help="the README's main job: expert and random agents evaluated on wm3c, with reports")
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")

@@ -27,7 +27,7 @@ else
     "$PYTHON" -m venv "$venv"
     "$venv/bin/python" -m pip install -q --upgrade pip
     "$venv/bin/python" -m pip install -q "$TORCH"
-    "$venv/bin/python" -m pip install -q -e ".[test,agents,experiments]"
+    "$venv/bin/python" -m pip install -q -e ".[test,agents,experiments,datasets]"
 fi
 
 tmp=$(mktemp "$LOCK.XXXXXX")

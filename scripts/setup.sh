@@ -52,6 +52,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
             .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} "torch==2.13.0"
         fi
     fi
-    .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} -e ".[test,agents,experiments]"
+    .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} -e ".[test,agents,experiments,datasets]"
     touch "$stamp"
 fi
