@@ -161,3 +161,44 @@ def test_load_refuses_what_is_not_a_compenv_dataset(tiny_split, tmp_path):
     meta_file.write_text(json.dumps(meta))
     with pytest.raises(datasets.DatasetError, match="not one of compenv"):
         list(datasets.episodes(datasets.load(out)))
+
+
+def test_wm3c_pretrains_from_a_dataset_and_refuses_a_mismatched_one(tiny_split, tmp_path, capsys):
+    from agents.wm3c.cli import main as wm3c
+
+    pixels = tmp_path / "pix16"
+    record = ["dataset", "record", "--agent", "expert", "--split", str(tiny_split), "--episodes", "1", "--no-progress"]
+    assert main([*record, "--max-steps", "10", "--env", "size=16", "--out", str(pixels)]) == 0
+    run = tmp_path / "run"
+    pretrain = ["pretrain", "--preset", "tiny", "--split", str(tiny_split), "--no-progress"]
+    assert wm3c([*pretrain, "--dataset", str(pixels), "--set", "steps=3", "--out", str(run)]) == 0
+    assert "trained on 2 episodes" in capsys.readouterr().out
+    meta = json.loads((run / "split.json").read_text())
+    assert meta["dataset"] == str(pixels.absolute()) and not (run / "episodes.npz").exists()
+    assert len((run / "metrics.jsonl").read_text().splitlines()) >= 1
+    # observations the preset's encoder does not take: refused before a run folder is made
+    state = tmp_path / "state"
+    assert main([*record, "--max-steps", "2", "--obs-mode", "state", "--out", str(state)]) == 0
+    assert wm3c([*pretrain, "--dataset", str(state), "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err
+    assert "Box(" in err and "(16, 16, 3)" in err and "--obs-mode pixels --env size=16" in err
+    assert not (tmp_path / "r2").exists()
+    # tasks outside the split's train tasks
+    other = ["pretrain", "--preset", "tiny", "--split", "wm3c", "--dataset", str(pixels), "--out", str(tmp_path / "r3")]
+    assert wm3c(other) == 2
+    assert "window-open" in capsys.readouterr().err
+
+
+def test_tokens_from_the_dataset_reach_the_model(tiny_split, tmp_path):
+    """The sequences carry the dataset's token ids, not the catalog's (changed here to tell them apart)."""
+    from agents.wm3c.pretrain import to_sequences
+
+    data = {
+        "obs": np.zeros((2, 3, 16, 16, 3), np.uint8),
+        "actions": np.zeros((2, 2, 4), np.float32),
+        "rewards": np.zeros((2, 2), np.float32),
+        "tasks": np.asarray(["door-close", "window-open"]),
+        "tokens": np.asarray([[5, 6], [7, 8]]),
+    }
+    seq = to_sequences(data, {"door-close": 0, "window-open": 1})
+    assert seq.tokens.tolist() == [[5, 6], [7, 8]] and seq.task.tolist() == [0, 1]

@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("compenv", "agents")
 #: The suite's modules that an agent may import: its public face and the shared file utilities.
-AGENT_VISIBLE = ("compenv", "compenv.io", "compenv.synthetic")
+AGENT_VISIBLE = ("compenv", "compenv.datasets", "compenv.io", "compenv.synthetic")
 
 
 def _modules() -> dict[str, Path]:

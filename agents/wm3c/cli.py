@@ -2,6 +2,7 @@
 
 wm3c identify --preset synthetic --out DIR [--seed S] [--set key=value ...] [--resume]
 wm3c train --split wm3c --preset tiny --steps N --out DIR [--env obs_mode=state] [--resume]
+wm3c pretrain --split wm3c --preset tiny --out DIR [--dataset DATASET_DIR] [--resume]
 wm3c adapt --checkpoint RUN --task TASK --steps N --out DIR [--budgets ...] [--full]
 wm3c adapt-all --checkpoint RUN --budgets 0 1000 5000 --out DIR [--full]
 wm3c plot RUN [RUN ...] --out curves.png
@@ -62,10 +63,17 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("identify", help="train on CompSynth and measure block / imagination R^2")
     _common(p, "synthetic")
-    p = sub.add_parser("pretrain", help="collect Meta-World pixel episodes (expert + random) and train offline")
+    p = sub.add_parser(
+        "pretrain", help="collect Meta-World pixel episodes (expert + random), or read a dataset, and train offline"
+    )
     _common(p, "tiny")
     p.add_argument("--split", default="wm3c", help="Meta-World split whose train tasks are collected (default wm3c)")
     p.add_argument("--episodes", type=int, default=None, help="episodes to collect (same as --set episodes=N)")
+    p.add_argument(
+        "--dataset",
+        metavar="DIR",
+        help="train on this dataset (`compenv dataset record --obs-mode pixels`) instead of collecting episodes",
+    )
     p = sub.add_parser("intervene", help="swap the verb / object latents of two tasks and decode (image grid)")
     p.add_argument("run", help="a `wm3c train` (pixels) or `wm3c pretrain` run folder")
     p.add_argument("task_a")
@@ -266,8 +274,17 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "pretrain":
             from agents.wm3c.pretrain import pretrain
 
+            if args.dataset is not None and args.episodes is not None:
+                raise ValueError("--episodes sets the episodes to collect; with --dataset every episode of it is used")
+
             result = pretrain(
-                cfg, args.out, split=args.split, resume=args.resume, progress=not args.no_progress, force=args.force
+                cfg,
+                args.out,
+                split=args.split,
+                resume=args.resume,
+                progress=not args.no_progress,
+                force=args.force,
+                dataset=args.dataset,
             )
             m = result["metrics"]
             print(
