@@ -29,9 +29,9 @@ def _no_home_writes(tmp_path, monkeypatch):
     assert "MINARI_DATASETS_PATH" not in os.environ
 
 
-def _expert_frames(split, task, seed, steps, size):
+def _expert_frames(split, task, seed, steps, size, obs_mode="pixels"):
     """What the env itself shows the expert for the dataset's first episode of ``task``."""
-    env = compenv.make(task, obs_mode="pixels", size=size, privileged=True, max_episode_steps=steps)
+    env = compenv.make(task, obs_mode=obs_mode, size=size, privileged=True, max_episode_steps=steps)
     expert = compenv.ExpertAgent()
     expert.reset(task)
     try:
@@ -76,9 +76,28 @@ def test_pixels_round_trip_bit_exact_with_tokens_task_and_success(tiny_split, tm
     assert ds.total_episodes == 2 and ds.total_steps == 8
 
 
+def test_state_episodes_and_success_flags_are_the_envs(tiny_split, tmp_path):
+    """The expert solves both tasks within 60 steps: the success flags, step by step, are the env's."""
+    out = tmp_path / "state"
+    kwargs = dict(episodes=1, max_steps=60, obs_mode="state", progress=False)
+    datasets.record("expert", str(tiny_split), out=out, tasks=["window-open", "door-close"], **kwargs)
+    ds = datasets.load(out)
+    assert [e.task for e in datasets.episodes(ds)] == ["door-close", "window-open"]  # the split's order
+    split = compenv.load_split(tiny_split)
+    for ep in datasets.episodes(ds):
+        states, actions, successes = _expert_frames(split, ep.task, 0, 60, 64, obs_mode="state")
+        assert successes.any() and not successes.all()
+        np.testing.assert_array_equal(ep.observations, states)  # float64 copies of the same simulation
+        np.testing.assert_array_equal(ep.actions, actions)
+        assert ep.success.tolist() == successes.tolist() and ep.solved
+    info = datasets.summary(ds)
+    assert info["success_rate"] == 1.0 and info["tasks"]["window-open"]["solved"] == 1
+
+
 def test_cli_record_and_load_state_with_the_random_agent(tiny_split, tmp_path, capsys):
     out = tmp_path / "state"
     args = ["dataset", "record", "--agent", "random", "--split", str(tiny_split), "--phase", "test", "--episodes", "2"]
+    args += ["--tasks", "door-open"]
     assert main([*args, "--obs-mode", "state", "--max-steps", "3", "--out", str(out), "--no-progress"]) == 0
     assert f"wrote {out}" in capsys.readouterr().out
     assert main(["dataset", "load", str(out), "--json"]) == 0
@@ -135,6 +154,7 @@ def test_out_folder_guards(tiny_split, tmp_path):
         ({"max_steps": 0}, "max_steps"),
         ({"action_repeat": 2, "max_episode_steps": 3}, "max_episode_steps are set by the recording itself"),
         ({"split": "synthetic"}, "family 'synthetic'"),
+        ({"tasks": ["door-open"]}, "tasks door-open are not train tasks of split 'wm3c'; its train tasks: "),
     ],
 )
 def test_bad_arguments_are_refused_naming_the_value(tmp_path, kwargs, message):

@@ -30,6 +30,7 @@ def add_parser(sub: Any, parse_env: Callable[[Sequence[str]], dict]) -> None:
     )
     r.add_argument("--split", default="wm3c", help="Meta-World split name or YAML file (default wm3c)")
     r.add_argument("--phase", default="train", choices=PHASES, help="whose tasks are recorded (default train)")
+    r.add_argument("--tasks", metavar="A,B", help="only these tasks of the phase, comma-separated (default all)")
     r.add_argument("--episodes", type=int, required=True, help="episodes per task")
     r.add_argument("--out", required=True, metavar="DIR", help="the dataset folder (DIR/data holds Minari's files)")
     r.add_argument("--seed", type=int, default=0, help="fixes the episodes (and the random agent's actions); default 0")
@@ -57,6 +58,7 @@ def _cmd_record(args: argparse.Namespace, parse_env: Callable[[Sequence[str]], d
         args.split,
         out=args.out,
         phase=args.phase,
+        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None,
         episodes=args.episodes,
         seed=args.seed,
         obs_mode=args.obs_mode,

@@ -18,7 +18,7 @@ import re
 import shutil
 import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -139,6 +139,7 @@ def record(
     *,
     out: str | os.PathLike,
     phase: str = "train",
+    tasks: Sequence[str] | None = None,
     episodes: int = 1,
     seed: int = 0,
     obs_mode: str = "pixels",
@@ -154,7 +155,8 @@ def record(
     Minari dataset folder ``out`` (``out/data``), and return ``out``.
 
     ``agent`` is what ``compenv.evaluate`` takes (``"expert"``, ``"random"``, a plugin or factory spec,
-    an agent object); the random agent is seeded with ``seed``. Episode ``i`` of task ``t`` is reset
+    an agent object); the random agent is seeded with ``seed``. ``tasks``: only these tasks of the
+    phase (default all), in the split's order. Episode ``i`` of task ``t`` is reset
     with a seed drawn from ``(split digest, "dataset|t", i, seed)``: never one of an evaluation's
     episodes, so a dataset can be trained on without meeting the evaluation's goals. ``max_steps``
     cuts episodes short (default: the env's whole episode); ``env_kwargs`` are the envs' settings
@@ -187,12 +189,21 @@ def record(
     out = Path(out)
     replace = _check_out(out, force)
 
-    agent_obj = as_agent(agent, seed=seed)
-    privileged = is_privileged(agent_obj)
     specs = sp.tasks(phase)
+    if tasks is not None:
+        names = [s.name for s in specs]
+        unknown = [t for t in tasks if t not in names]
+        if unknown or not tasks:
+            raise DatasetError(
+                f"tasks {', '.join(unknown) or '(none)'} are not {phase} tasks of split {sp.name!r}; "
+                f"its {phase} tasks: {', '.join(names)}"
+            )
+        specs = [s for s in specs if s.name in set(tasks)]
+    settings = dict(env_kwargs)
+    agent_obj = as_agent(agent, seed=seed, env_kwargs=settings)
+    privileged = is_privileged(agent_obj)
     task_names = [s.name for s in specs]
     callback = step_data_callback({name: i for i, name in enumerate(task_names)})
-    settings = dict(env_kwargs)
     meta = {
         "format_version": FORMAT_VERSION,
         "split": sp.name,
