@@ -36,6 +36,8 @@ NOTEBOOK = sorted((ROOT / "docs" / "notebook").glob("*.md"))
 README_LIMIT = 8 * 1024  # bytes
 NOT_RUN = re.compile(r"^#\s*docs:\s*not run\s*\((?P<reason>[^)]*)\)")
 CLIS = ("compenv", "wm3c", "mtsac")
+#: Subcommands with subcommands of their own (`compenv dataset record`): their help is the second's.
+NESTED = {"compenv": {("dataset",)}}
 SHELL_WORDS = {"do", "then", "else", "time", "!"}
 FENCE = re.compile(r"^(?P<indent>\s*)(?P<fence>```+|~~~+)\s*(?P<lang>[\w+-]*)")
 
@@ -158,8 +160,9 @@ def help_check(words: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
     """The command that shows this command's help (``None``: not one of ours) and its flags."""
     prog = words[0].rsplit("/", 1)[-1]  # .venv/bin/compenv is compenv; the folder compenv/ is not
     if prog in CLIS:
-        sub = next((w for w in words[1:] if not w.startswith("-")), None)
-        return (prog, *([sub] if sub else []), "--help"), flags(words[1:])
+        positional = [w for w in words[1:] if not w.startswith("-")]
+        subs = positional[:2] if tuple(positional[:1]) in NESTED.get(prog, ()) else positional[:1]
+        return (prog, *subs, "--help"), flags(words[1:])
     if prog == "make":
         targets = [w for w in words[1:] if not w.startswith("-") and "=" not in w]
         return ("make", "-n", *targets), []
@@ -299,7 +302,7 @@ def test_the_docs_name_the_commands_of_each_program():
     subcommands = {key[:2] for key in COMMANDS}
     for sub in ("train", "adapt", "adapt-all", "plot", "identify", "pretrain", "intervene", "summarize"):
         assert ("wm3c", sub) in subcommands, f"docs show no `wm3c {sub}` command"
-    for sub in ("list", "show", "check-split", "eval", "report", "render", "demo"):
+    for sub in ("list", "show", "check-split", "eval", "report", "render", "demo", "dataset"):
         assert ("compenv", sub) in subcommands, f"docs show no `compenv {sub}` command"
     assert ("make", "-n", "demo") in COMMANDS and ("make", "-n", "test") in COMMANDS
 
