@@ -149,7 +149,6 @@ def test_out_folder_guards(tiny_split, tmp_path):
     [
         ({"phase": "all"}, "unknown phase 'all'; allowed: train, test"),
         ({"obs_mode": "pixels+state"}, "unknown obs_mode 'pixels+state'; allowed: pixels, state"),
-        ({"data_format": "npz"}, "unknown data format 'npz'; allowed: hdf5, arrow"),
         ({"episodes": 0}, "episodes"),
         ({"max_steps": 0}, "max_steps"),
         ({"action_repeat": 2, "max_episode_steps": 3}, "max_episode_steps are set by the recording itself"),

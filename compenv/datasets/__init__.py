@@ -7,10 +7,10 @@ and tokens decoded, ``summary(dataset)`` what ``compenv dataset load`` prints. S
 """
 
 from compenv.datasets.read import Episode, data_path, episodes, load, metadata, summary
-from compenv.datasets.record import DATA_FORMATS, FORMAT_VERSION, OBS_MODES, DatasetError, record
+from compenv.datasets.record import DATA_FORMAT, FORMAT_VERSION, OBS_MODES, DatasetError, record
 
 __all__ = [
-    "DATA_FORMATS",
+    "DATA_FORMAT",
     "FORMAT_VERSION",
     "OBS_MODES",
     "DatasetError",

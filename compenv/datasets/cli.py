@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from compenv.datasets.read import load, summary
-from compenv.datasets.record import DATA_FORMATS, OBS_MODES, record
+from compenv.datasets.record import OBS_MODES, record
 from compenv.tasks.catalog import PHASES
 
 __all__ = ["add_parser", "format_summary"]
@@ -36,7 +36,6 @@ def add_parser(sub: Any, parse_env: Callable[[Sequence[str]], dict]) -> None:
     r.add_argument("--seed", type=int, default=0, help="fixes the episodes (and the random agent's actions); default 0")
     r.add_argument("--obs-mode", default="pixels", choices=OBS_MODES, help="observations stored (default pixels)")
     r.add_argument("--max-steps", type=int, help="cut each episode after this many steps (default: the whole episode)")
-    r.add_argument("--format", default="hdf5", choices=DATA_FORMATS, help="Minari's storage back end (default hdf5)")
     r.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. size=64")
     r.add_argument("--author", help="the dataset's author (Minari metadata)")
     r.add_argument("--description", help="the dataset's description (Minari metadata)")
@@ -63,7 +62,6 @@ def _cmd_record(args: argparse.Namespace, parse_env: Callable[[Sequence[str]], d
         seed=args.seed,
         obs_mode=args.obs_mode,
         max_steps=args.max_steps,
-        data_format=args.format,
         force=args.force,
         progress=not args.no_progress,
         author=args.author,

@@ -11,7 +11,6 @@ onto it when complete.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -36,7 +35,7 @@ from compenv.tasks.splits import load_split
 
 __all__ = [
     "DATA_FOLDER",
-    "DATA_FORMATS",
+    "DATA_FORMAT",
     "FORMAT_VERSION",
     "METADATA_KEY",
     "OBS_MODES",
@@ -49,10 +48,9 @@ __all__ = [
 FORMAT_VERSION = 1
 #: The key of compenv's own entry in the dataset's Minari metadata.
 METADATA_KEY = "compenv"
-#: Minari's storage back ends this command writes (``h5py`` is installed with compenv; arrow needs pyarrow).
-DATA_FORMATS = ("hdf5", "arrow")
+#: Minari's storage back end the datasets are written in (its default; h5py comes with the datasets extra).
+DATA_FORMAT = "hdf5"
 OBS_MODES = ("pixels", "state")
-_FORMAT_LIBRARIES = {"hdf5": "h5py", "arrow": "pyarrow"}
 #: The folder of a Minari dataset's files inside its main folder (``DIR/data``), as Minari names it.
 DATA_FOLDER = "data"
 #: Env settings that ``record`` sets itself: given as ``env_kwargs`` they are refused.
@@ -144,7 +142,6 @@ def record(
     seed: int = 0,
     obs_mode: str = "pixels",
     max_steps: int | None = None,
-    data_format: str = "hdf5",
     force: bool = False,
     progress: bool = True,
     author: str | None = None,
@@ -171,8 +168,6 @@ def record(
         raise DatasetError(f"unknown phase {phase!r}; allowed: {', '.join(PHASES)}")
     if obs_mode not in OBS_MODES:
         raise DatasetError(f"unknown obs_mode {obs_mode!r}; allowed: {', '.join(OBS_MODES)}")
-    if data_format not in DATA_FORMATS:
-        raise DatasetError(f"unknown data format {data_format!r}; allowed: {', '.join(DATA_FORMATS)}")
     episodes = int_at_least("episodes", episodes, 1)
     seed = int_at_least("seed", seed, 0)
     if max_steps is not None:
@@ -181,11 +176,6 @@ def record(
     if taken:
         raise DatasetError(f"env settings {', '.join(taken)} are set by the recording itself; give the others only")
     minari = _minari()
-    library = _FORMAT_LIBRARIES[data_format]
-    if importlib.util.find_spec(library) is None:
-        raise DatasetError(
-            f"Minari's {data_format!r} storage needs {library}, which is not installed: pip install {library}"
-        )
     out = Path(out)
     replace = _check_out(out, force)
 
@@ -236,7 +226,7 @@ def record(
                     kwargs["max_episode_steps"] = max_steps
                 env = make(spec.name, **kwargs)
                 collector = minari.DataCollector(
-                    env, step_data_callback=callback, record_infos=True, data_format=data_format, jpeg_encoding=False
+                    env, step_data_callback=callback, record_infos=True, data_format=DATA_FORMAT, jpeg_encoding=False
                 )
                 try:
                     bar.set_postfix_str(spec.name)
