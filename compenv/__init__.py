@@ -18,6 +18,7 @@ from typing import Any
 from compenv.envs.vector import make_split_vec, make_task_vec
 from compenv.eval.adaptation import AdaptationReport
 from compenv.eval.evaluation import evaluate, evaluate_adaptation
+from compenv.eval.references import reference_lines
 from compenv.eval.report import Report
 from compenv.registration import ENTRY_POINTS, make, register_envs  # noqa: F401 - ENTRY_POINTS: read by tests and tools
 from compenv.tasks.catalog import TaskSpec, UnknownTaskError, get_family, get_task
@@ -50,6 +51,7 @@ __all__ = [
     "make",
     "make_split_vec",
     "make_task_vec",
+    "reference_lines",
     "register_envs",
     "synthetic",
     "tasks",

@@ -85,40 +85,13 @@ def load_curves(specs: list[str], metric: str) -> dict[str, dict[str, dict[int, 
 def load_reference_lines(folder: str | os.PathLike, specs: list[str]) -> dict[str, dict[str, float]]:
     """``{key: {name: value}}`` for keys ``train``, ``test`` and ``task/NAME``, from ``compenv references``.
 
-    Each line is the reference's mean over the phase's tasks of its per-task mean score (as the
-    curves are). The references must have met the runs' evaluation episodes: the same split,
-    environment settings and evaluation seed (checked against each run's first evaluation report).
+    The references must have met the runs' evaluation episodes (:func:`compenv.reference_lines`
+    checks them against each phase's first evaluation report of the runs).
     """
-    from compenv.eval.report import Report, ReportError, check_compatible
+    import compenv
 
-    folder = Path(folder)
-    index_path = folder / "references.json"
-    if not index_path.is_file():
-        raise ValueError(f"{str(folder)!r} holds no references.json: write it with `compenv references --out DIR`")
-    index = json.loads(index_path.read_text())
     runs = {phase: report for spec in specs for _, phase, report in _evaluations(_label(spec)[1])}
-    out: dict[str, dict[str, float]] = defaultdict(dict)
-    for phase, files in index["files"].items():
-        for name, file in files.items():
-            if name not in REFERENCE_LINES:
-                continue
-            ref = Report.from_json(folder / file)
-            if phase in runs:
-                run = Report.from_dict(runs[phase], source=f"the runs' {phase} evaluation")
-                try:
-                    check_compatible(run, ref, "normalize", role=name)
-                except ReportError as err:
-                    raise ValueError(f"{folder / file}: {err}") from None
-                if ref.seeds != run.seeds:
-                    raise ValueError(
-                        f"{folder / file}: the {name} reference ran on evaluation seeds {ref.seeds}, the runs' "
-                        f"evaluations on {run.seeds}: rerun `compenv references --seed {run.seeds[0]}`"
-                    )
-            per_task = {t: float(v.mean()) for t, v in ref.score_matrix().items()}
-            out[phase][name] = float(np.mean(list(per_task.values())))
-            for task, value in per_task.items():
-                out["task/" + task][name] = value
-    return out
+    return compenv.reference_lines(folder, runs, names=tuple(REFERENCE_LINES))
 
 
 def _metric(specs: list[str], metric: str) -> str:

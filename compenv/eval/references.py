@@ -5,24 +5,25 @@ best single constant action and each task's best constant action
 (:func:`compenv.reference.best_constant_actions`). On a process whose actions act through the
 task (``action_binding`` > 0) an agent above the best single constant action reads the task and
 one above each task's best constant action also reads the state. On CompMW: random and the
-scripted expert. ``compenv references`` writes them; ``wm3c plot --reference`` draws them.
+scripted expert. ``compenv references`` writes them (:func:`write_references`), :func:`reference_lines`
+reads them back as the lines ``wm3c plot --references`` draws.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import Report
+from compenv.eval.report import Report, ReportError, check_compatible
 from compenv.io import atomic_write_text
 from compenv.tasks.splits import Split, load_split
 
-__all__ = ["REFERENCE_AGENTS", "evaluate_references", "reference_scores", "write_references"]
+__all__ = ["REFERENCE_AGENTS", "evaluate_references", "reference_lines", "reference_scores", "write_references"]
 
 #: the reference agents evaluated for each family, by name (``compenv eval --agent`` specs)
 REFERENCE_AGENTS: dict[str, tuple[str, ...]] = {
@@ -51,7 +52,7 @@ def evaluate_references(
     :data:`PER_TASK` (each task's best), both chosen on these episodes: upper bounds of a
     state-blind policy, not agents. ``tasks`` restricts each phase to those of its tasks.
     """
-    import compenv
+    from compenv.eval.evaluation import evaluate
     from compenv.reference import best_constant_actions
 
     sp = split if isinstance(split, Split) else load_split(split)
@@ -67,7 +68,7 @@ def evaluate_references(
         if not chosen:
             continue
         reports = {
-            name: compenv.evaluate(
+            name: evaluate(
                 name, sp, phase=phase, episodes=episodes, seed=seed, tasks=chosen, progress=progress, **env_kwargs
             )
             for name in REFERENCE_AGENTS[sp.family]
@@ -171,3 +172,45 @@ def references_markdown(scores: dict[str, dict[str, dict[str, Any]]]) -> str:
         "chosen on these episodes (upper bounds of a policy that does not read the state, not agents)."
     )
     return "\n".join(lines) + "\n"
+
+
+def reference_lines(
+    folder: str | os.PathLike,
+    runs: Mapping[str, Report | dict[str, Any]] | None = None,
+    names: Sequence[str] | None = None,
+) -> dict[str, dict[str, float]]:
+    """``{key: {name: value}}`` for keys ``train``, ``test`` and ``task/NAME`` of a :func:`write_references` folder.
+
+    Each value is the reference's mean over the phase's tasks of its per-task mean score (``task/NAME``:
+    that task's). ``runs`` (``{phase: report or its dict}``, e.g. a training run's evaluation
+    reports) must have met the same episodes: the same split, environment settings and evaluation
+    seeds, or a clear error says what differs. ``names`` keeps only those references.
+    """
+    folder = Path(folder)
+    index_path = folder / "references.json"
+    if not index_path.is_file():
+        raise ValueError(f"{str(folder)!r} holds no references.json: write it with `compenv references --out DIR`")
+    index = json.loads(index_path.read_text())
+    out: dict[str, dict[str, float]] = {}
+    for phase, files in index["files"].items():
+        for name, file in files.items():
+            if names is not None and name not in names:
+                continue
+            ref = Report.from_json(folder / file)
+            run = (runs or {}).get(phase)
+            if run is not None:
+                run = run if isinstance(run, Report) else Report.from_dict(run, source=f"the {phase} evaluation")
+                try:
+                    check_compatible(run, ref, "normalize", role=name)
+                except ReportError as err:
+                    raise ValueError(f"{folder / file}: {err}") from None
+                if ref.seeds != run.seeds:
+                    raise ValueError(
+                        f"{folder / file}: the {name} reference ran on evaluation seeds {ref.seeds}, the "
+                        f"{phase} evaluation on {run.seeds}: rerun `compenv references --seed {run.seeds[0]}`"
+                    )
+            per_task = {t: float(v.mean()) for t, v in ref.score_matrix().items()}
+            out.setdefault(phase, {})[name] = float(np.mean(list(per_task.values())))
+            for task, value in per_task.items():
+                out.setdefault("task/" + task, {})[name] = value
+    return out
