@@ -203,11 +203,16 @@ def test_require_at_least_names_the_key_and_its_bound():
 def test_a_checkpoint_that_would_run_code_is_refused_and_runs_nothing(tmp_path, crafted_checkpoint):
     import random
 
+    from agents.common.migrate import MigrationError, plan_migration
+    from agents.mtsac.migrate import MIGRATION
+
     marker = tmp_path / "written-by-the-checkpoint"
-    for fmt, name in ((2, "evil.pt"), (1, "evil1.pt")):  # format 1 loads NumPy arrays, never this
+    for fmt, name in ((3, "evil.pt"), (1, "evil1.pt")):  # the migration reads format 1's NumPy arrays, never this
         path = crafted_checkpoint(tmp_path / name, marker, fmt)
         with pytest.raises(CheckpointError, match=r"was not loaded: it needs objects .*\(io\.open\).*could run code"):
             load_checkpoint(path, agent="mtsac")
+        with pytest.raises(MigrationError, match=r"was not loaded: it needs objects .*\(io\.open\).*could run code"):
+            plan_migration(path, MIGRATION)
         assert not marker.exists()
     torch.load(path, weights_only=False)  # the file is live: a plain unpickling writes the file
     assert marker.exists()
@@ -226,36 +231,54 @@ def test_a_checkpoint_that_would_run_code_is_refused_and_runs_nothing(tmp_path, 
     assert np.random.random() == want[2]
 
 
-def test_a_format_1_checkpoint_still_loads_its_numpy_state_and_spaces_as_data(tmp_path):
+def test_a_format_1_checkpoint_is_refused_naming_the_migration_which_brings_its_state_and_spaces(tmp_path, capsys):
     """As the code before format 2 wrote it: NumPy's RNG tuple (an array), torch's version object and,
     for MT-SAC, pickled Gymnasium spaces (a seeded one holds a NumPy Generator)."""
     import random
 
     import gymnasium as gym
 
+    from agents.common import restore_rng_state
+    from agents.common.migrate import MigrationError, plan_migration, read_checkpoint
+    from agents.mtsac.cli import main as mtsac
+    from agents.mtsac.migrate import MIGRATION
     from agents.mtsac.spaces import space_from_data
+    from agents.wm3c.migrate import MIGRATION as WM3C_MIGRATION
 
     box = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
     box.seed(0)
     tokens = gym.spaces.MultiDiscrete([20, 22])
     obs_space = gym.spaces.Dict({"pixels": gym.spaces.Box(0, 255, (3, 8, 8), np.uint8), "tokens": tokens})
     np.random.seed(5)
-    payload = {"format": 1, "agent": "mtsac", "config": {}, "step": 3, "modules": {}, "optimizers": {},
+    payload = {"format": 1, "agent": "mtsac", "config": {"steps": 10}, "step": 3, "modules": {}, "optimizers": {},
                "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()},
                "extra": {"observation_space": obs_space, "action_space": box},
                "versions": {"torch": torch.__version__}}  # fmt: skip
     path = tmp_path / "old.pt"
     torch.save(payload, path)
     want = np.random.random(4)
+    original = path.read_bytes()
+    with pytest.raises(CheckpointError, match=r"as checkpoints of format 1 did: run `mtsac migrate .*old\.pt`"):
+        load_checkpoint(path, agent="mtsac")
+    assert mtsac(["migrate", "--dry-run", str(path)]) == 0
+    assert "would rewrite" in capsys.readouterr().out and path.read_bytes() == original  # a dry run writes nothing
+    assert mtsac(["migrate", str(path)]) == 0
+    assert (tmp_path / "old.pt.bak").read_bytes() == original
     loaded = load_checkpoint(path, agent="mtsac")
-    from agents.common import LegacyObject, restore_rng_state
-
-    assert isinstance(loaded["extra"]["action_space"], LegacyObject)  # read as data, not built
+    assert torch.load(path, weights_only=True)["format"] == loaded["format"] == 3  # plain data now
     assert space_from_data(loaded["extra"]["action_space"]) == box
     assert space_from_data(loaded["extra"]["observation_space"]) == obs_space
+    assert loaded["config"]["steps"] == 10 and loaded["config"]["obs_mode"] == "pixels"  # every key, as it ran
     restore_rng_state(loaded["rng"])
     np.testing.assert_array_equal(np.random.random(4), want)
-    # a file with these legacy objects that claims the present format is refused
+    assert plan_migration(path, MIGRATION) == []  # up to date: a second run changes nothing
+    torch.save(payload, path)
+    assert mtsac(["migrate", str(path)]) == 2  # the first migration's backup is in the way
+    assert "--force" in capsys.readouterr().err and read_checkpoint(path)["format"] == 1  # refused before writing
+    assert mtsac(["migrate", "--force", str(path)]) == 0 and load_checkpoint(path, agent="mtsac")["step"] == 3
+    # a file with these legacy objects that claims a later format is refused
     torch.save({**payload, "format": 2}, tmp_path / "claims2.pt")
-    with pytest.raises(CheckpointError, match="only checkpoints of format 1 may hold, and has format 2"):
-        load_checkpoint(tmp_path / "claims2.pt", agent="mtsac")
+    with pytest.raises(MigrationError, match="only checkpoints of format 1 may hold, and has format 2"):
+        plan_migration(tmp_path / "claims2.pt", MIGRATION)
+    with pytest.raises(MigrationError, match=r"is a checkpoint of agent 'mtsac': run `mtsac migrate"):
+        plan_migration(path, WM3C_MIGRATION)

@@ -297,8 +297,9 @@ GROUPS = sorted({key[0] for key in COMMANDS})
 def test_the_docs_name_the_commands_of_each_program():
     assert {"compenv", "wm3c", "mtsac", "make", "python"} <= set(GROUPS), GROUPS
     subcommands = {key[:2] for key in COMMANDS}
-    for sub in ("train", "adapt", "adapt-all", "plot", "identify", "pretrain", "intervene", "summarize"):
+    for sub in ("train", "adapt", "adapt-all", "plot", "identify", "pretrain", "intervene", "summarize", "migrate"):
         assert ("wm3c", sub) in subcommands, f"docs show no `wm3c {sub}` command"
+    assert ("mtsac", "migrate") in subcommands, "docs show no `mtsac migrate` command"
     for sub in ("list", "show", "check-split", "eval", "report", "render", "demo"):
         assert ("compenv", sub) in subcommands, f"docs show no `compenv {sub}` command"
     assert ("make", "-n", "demo") in COMMANDS and ("make", "-n", "test") in COMMANDS

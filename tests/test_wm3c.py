@@ -522,6 +522,8 @@ def test_summaries_never_pool_runs_of_different_process_draws():
 
 
 def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tmp_path):
+    from agents.common import RunDirError
+    from agents.wm3c.cli import main as wm3c
     from agents.wm3c.summarize import load_runs, summarize
 
     def run(folder, seed, off, **keys):
@@ -534,6 +536,7 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
         path.mkdir()
         (path / "identification.json").write_text(json.dumps(r))  # a run from before the summary kept its config
         (path / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cfg)))
+        (path / "run.json").write_text(json.dumps({"agent": "wm3c"}))  # of the older layout: no format
         return path
 
     paths = [run("a", 0, 0.1), run("b", 1, 0.3), run("c", 0, 0.5, gate_init=1.0), run("d", 1, 0.7, gate_init=1.0)]
@@ -545,6 +548,9 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
     old = json.loads((paths[1] / "identification.json").read_text())  # a summary that kept its config,
     old["config"] = {k: v for k, v in load_wm3c_config("synthetic", {"seed": 1}).flat().items() if k != "actor_grad"}
     (paths[1] / "identification.json").write_text(json.dumps(old))  # from before actor_grad existed
+    with pytest.raises(RunDirError, match="wm3c migrate"):
+        load_runs(paths)
+    assert wm3c(["migrate", *map(str, paths)]) == 0  # each summary gets its run's config, complete
     out = summarize(load_runs(paths))
     assert sorted(out) == ["factorized, gate_init=0.0", "factorized, gate_init=1.0"]
     assert out["factorized, gate_init=0.0"]["seeds"] == [0, 1, 2]

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import compenv
-from agents.common import ConfigError
+from agents.common import CheckpointError, ConfigError
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
 from agents.wm3c.config import load_wm3c_config
@@ -345,7 +345,6 @@ def test_an_evaluation_gives_the_same_episodes_whatever_drew_random_numbers_befo
 def test_a_checkpoint_that_would_run_code_is_refused_on_load_and_resume(tiny_run, tmp_path, crafted_checkpoint):
     import shutil
 
-    from agents.common import CheckpointError
     from agents.wm3c.agent import load_agent
 
     hostile, marker = tmp_path / "run", tmp_path / "written-by-the-checkpoint"
@@ -358,14 +357,16 @@ def test_a_checkpoint_that_would_run_code_is_refused_on_load_and_resume(tiny_run
     assert not marker.exists()
 
 
-def test_a_run_written_with_the_flat_config_of_older_versions_loads(tiny_run, tmp_path):
-    """Runs saved before the config had sections (flat config.yaml and checkpoint config) load, act,
-    stamp and plot as they did."""
+def test_a_run_written_with_the_flat_config_of_older_versions_loads_after_migration(tiny_run, tmp_path):
+    """Runs saved before the config had sections (flat config.yaml and checkpoint config) are refused
+    naming ``wm3c migrate``; migrated, they load, act, stamp and plot as the run itself."""
+    import json
     import shutil
 
     import yaml
 
     from agents.wm3c.agent import load_agent
+    from agents.wm3c.cli import main as wm3c
     from agents.wm3c.curves import load_curves
 
     new = load_agent(tiny_run)
@@ -373,10 +374,16 @@ def test_a_run_written_with_the_flat_config_of_older_versions_loads(tiny_run, tm
     shutil.copytree(tiny_run, old_run)
     flat = new.cfg.flat()
     assert "deter" in flat and "model" not in flat
-    payload = torch.load(old_run / "checkpoint.pt", weights_only=False)
-    payload["config"] = flat
+    payload = torch.load(old_run / "checkpoint.pt", weights_only=True)
+    payload["config"], payload["format"] = flat, 2
     torch.save(payload, old_run / "checkpoint.pt")
     (old_run / "config.yaml").write_text(yaml.safe_dump(flat, sort_keys=False))
+    info = json.loads((old_run / "run.json").read_text())
+    del info["format"]
+    (old_run / "run.json").write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="wm3c migrate"):
+        load_agent(old_run)
+    assert wm3c(["migrate", str(old_run)]) == 0
     old = load_agent(old_run)
     assert old.cfg == new.cfg and old.describe() == new.describe()
     env = compenv.make("synth-000")

@@ -1,4 +1,5 @@
-"""WM3C's config by sections: presets, flat and dotted overrides, errors, and configs of older runs.
+"""WM3C's config by sections: presets, flat and dotted overrides, errors, and the migration of saved
+configs of the older layouts.
 
 ``data/wm3c-control-s1/`` holds what an older version (the flat config, before the sections) wrote
 and stamped: ``config.yaml`` of the run ``wm3c train --split synthetic --preset control --steps 36000
@@ -25,6 +26,7 @@ from agents.wm3c.config import (
     nest_keys,
     wm3c_config_from_dict,
 )
+from agents.wm3c.migrate import upgrade_config
 
 DATA = Path(__file__).parent / "data" / "wm3c-control-s1"
 
@@ -32,7 +34,7 @@ DATA = Path(__file__).parent / "data" / "wm3c-control-s1"
 def test_a_flat_config_of_an_older_run_loads_into_the_sections():
     flat = yaml.safe_load((DATA / "config.yaml").read_text())
     assert "model" not in flat and flat["deter"] == 32  # the old layout: every key at the top
-    cfg = wm3c_config_from_dict(flat)
+    cfg = wm3c_config_from_dict(upgrade_config(flat))
     # the run was made with: --preset control --steps 36000 --seed 1 --set eval_every=6000, when the
     # masks' gate keys did not exist: the config lacks them and loads their older behaviour
     legacy = ["gate_init=1.0", "gate_lr=null"]
@@ -71,7 +73,7 @@ def test_the_agent_stamp_is_the_one_older_versions_wrote():
     from agents.wm3c.agent import WM3CAgent
     from agents.wm3c.loop import build_agent_parts
 
-    cfg = wm3c_config_from_dict(yaml.safe_load((DATA / "config.yaml").read_text()))
+    cfg = wm3c_config_from_dict(upgrade_config(yaml.safe_load((DATA / "config.yaml").read_text())))
     tasks = [t.name for t in compenv.load_split("synthetic").tasks("train")]
     env = compenv.make(tasks[0], process_seed=2, process_config={"action_strength": 2.0})
     try:
@@ -144,7 +146,8 @@ def test_a_key_in_two_sections_must_be_dotted():
 
 
 def test_every_key_is_in_one_section_and_listed_once_in_flat_keys():
-    """What keeps flat keys (``--set deter=64``) and the old flat configs loading: no key in two sections."""
+    """What keeps keys by themselves (``--set deter=64``) and the flat layout's migration working: no key in two
+    sections."""
     keys = [f.name for cls in SECTIONS.values() for f in dataclasses.fields(cls)]
     assert len(keys) == len(set(keys)) == len(FLAT_KEYS) and set(FLAT_KEYS) == set(keys)
     assert not set(SECTIONS) & set(keys)  # a section's name is never a key's
@@ -164,12 +167,18 @@ def test_replace_takes_keys_by_themselves_or_dotted_and_checks_them():
         cfg.replace(sparsity_rate=1.5)
 
 
-def _flatten_run(run: RunDir) -> None:
-    """Make ``run`` look as an older version wrote it: flat config.yaml and checkpoint config."""
+def _as_older_version_wrote(run: RunDir) -> None:
+    """Make ``run`` look as an older version wrote it: run.json without a format, flat config.yaml and a
+    checkpoint of format 2 with the flat config."""
+    import json
+
     flat = wm3c_config_from_dict(run.config()).flat()
     run.config_path.write_text(yaml.safe_dump(flat, sort_keys=False))
-    payload = torch.load(run.checkpoint_path, weights_only=False)
-    payload["config"] = flat
+    info = run.info()
+    del info["format"]
+    run.info_path.write_text(json.dumps(info))
+    payload = torch.load(run.checkpoint_path, weights_only=True)
+    payload["config"], payload["format"] = flat, 2
     torch.save(payload, run.checkpoint_path)
 
 
@@ -187,7 +196,8 @@ def _sequences(e=6, t=10):
     )
 
 
-def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
+def test_a_run_folder_of_the_flat_layout_is_refused_until_migrated_then_resumes_as_if_never_stopped(tmp_path):
+    from agents.wm3c.cli import main as wm3c
     from agents.wm3c.fit import RESUMABLE_KEYS, create_run, fit, load_model
     from agents.wm3c.world_model import WorldModel
 
@@ -202,7 +212,15 @@ def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
     first, cfg10 = model("steps=10")
     run = create_run(tmp_path / "r", cfg10, False, RESUMABLE_KEYS)
     fit(first, data, cfg10, run, progress=False)
-    _flatten_run(run)
+    _as_older_version_wrote(run)
+    resumed, _ = model("steps=20")
+    with pytest.raises(RunDirError, match=r"run folder of format 1.*run `wm3c migrate .*r` to bring it"):
+        create_run(tmp_path / "r", cfg20, True, RESUMABLE_KEYS)
+    with pytest.raises(CheckpointError, match=r"has checkpoint format 2.*run `wm3c migrate .*checkpoint\.pt`"):
+        load_model(run.checkpoint_path, resumed, cfg20)
+    assert "model" not in run.config()  # refused: the old folder is as it was
+    assert wm3c(["migrate", str(run.path)]) == 0
+    assert run.config() == config_to_dict(cfg10)  # by sections now
     other, cfg_other = model("steps=20", "deter=8")
     with pytest.raises(
         RunDirError,
@@ -211,41 +229,44 @@ def test_a_run_folder_with_a_flat_config_resumes_and_loads(tmp_path):
         create_run(tmp_path / "r", cfg_other, True, RESUMABLE_KEYS)
     with pytest.raises(CheckpointError, match=r"mismatched keys: model\.deter$"):
         load_model(run.checkpoint_path, other, cfg_other)
-    assert "model" not in run.config()  # a refused resume leaves the old folder as it was
-    resumed, _ = model("steps=20")
-    assert load_model(run.checkpoint_path, resumed, cfg20) == 10  # the flat checkpoint loads
+    assert load_model(run.checkpoint_path, resumed, cfg20) == 10
     again = create_run(tmp_path / "r", cfg20, True, RESUMABLE_KEYS)
-    assert again.config() == config_to_dict(cfg20)  # by sections now
     fit(resumed, data, cfg20, again, resume=True, progress=False)
     assert int(resumed.step) == 20
     for (name, a), (_, b) in zip(straight.state_dict().items(), resumed.state_dict().items(), strict=True):
-        assert torch.equal(a, b), name  # resumed from the flat checkpoint as if never stopped
+        assert torch.equal(a, b), name  # resumed from the migrated checkpoint as if never stopped
 
 
-def test_a_run_saved_before_a_key_existed_resumes_at_that_keys_legacy_value():
-    from agents.common import config_to_dict
-    from agents.wm3c.config import config_mismatch
+def test_the_migration_fills_each_added_key_at_the_value_the_run_had():
+    from agents.wm3c.migrate import upgrade_config
 
+    current = config_to_dict(load_wm3c_config("tiny"))
     saved = config_to_dict(load_wm3c_config("tiny"))
     del saved["behavior"]["actor_grad"], saved["mine"]["mine_max_input"]  # as written before these keys
     kept = {name: dict(values) for name, values in saved.items()}
-    assert config_mismatch(config_to_dict(load_wm3c_config("tiny")), saved) == []
+    assert upgrade_config(saved) == current and upgrade_config(current) == current
     assert saved == kept  # the saved config is not filled in place
-    now = config_to_dict(
-        load_wm3c_config("tiny", ["actor_grad=dynamics", "mine_max_input=stoch", "mine_features=state"])
+    assert upgrade_config(load_wm3c_config("tiny", ["actor_grad=dynamics"]).flat())["behavior"]["actor_grad"] == (
+        "dynamics"  # a key that is there keeps its value
     )
-    assert config_mismatch(now, saved) == ["behavior.actor_grad", "mine.mine_features", "mine.mine_max_input"]
 
 
-def test_a_run_folder_written_before_a_key_existed_resumes_and_a_changed_key_is_refused(tmp_path):
+def test_a_run_folder_written_before_a_key_existed_resumes_after_migration_and_a_changed_key_is_refused(tmp_path):
+    import json
+
     from agents.common import RunDir, RunDirError, config_to_dict
+    from agents.wm3c.cli import main as wm3c
     from agents.wm3c.fit import create_run
 
     cfg = load_wm3c_config("tiny")
     old = config_to_dict(cfg)
     del old["behavior"]["actor_grad"]  # the run's config.yaml, as written before the key existed
-    RunDir.create(tmp_path / "run", agent="wm3c", config=old)
+    run = RunDir.create(tmp_path / "run", agent="wm3c", config=old)
+    run.info_path.write_text(json.dumps({k: v for k, v in run.info().items() if k != "format"}))
+    with pytest.raises(RunDirError, match="wm3c migrate"):
+        create_run(tmp_path / "run", cfg, True, ())
+    assert wm3c(["migrate", str(run.path)]) == 0
     with pytest.raises(RunDirError, match="actor_grad"):
         create_run(tmp_path / "run", load_wm3c_config("tiny", ["actor_grad=dynamics"]), True, ())
     run = create_run(tmp_path / "run", cfg, True, ())
-    assert run.config()["behavior"]["actor_grad"] == "reinforce"  # rewritten at the behaviour it had
+    assert run.config()["behavior"]["actor_grad"] == "reinforce"  # the behaviour it had

@@ -7,7 +7,6 @@ a TensorBoard log is written.
 
 from agents.common.checkpoint import (
     CheckpointError,
-    LegacyObject,
     load_checkpoint,
     restore_rng_state,
     rng_state,
@@ -36,7 +35,6 @@ __all__ = [
     "config_diff",
     "config_from_dict",
     "config_to_dict",
-    "LegacyObject",
     "load_checkpoint",
     "load_config",
     "load_presets",

@@ -3,11 +3,10 @@
 A checkpoint is one ``torch.save`` file written atomically (temporary file + rename), so an
 interrupted save leaves the previous checkpoint intact. It holds tensors and plain Python values
 only (RNG states as tensors), and loads with ``torch.load(weights_only=True)``: a file that needs
-any other object is refused, naming the objects, and nothing in it runs. Checkpoints of format 1
-(before RNG states were tensors) pickled NumPy arrays and, for MT-SAC, Gymnasium spaces; they load
-with NumPy's array reconstruction allowed and every other object they hold read as an inert
-:class:`LegacyObject` record. Loading also checks that the file was written by the expected agent,
-and (when a config is given) by the same config, naming every mismatched key.
+any other object is refused, naming the objects, and nothing in it runs. Loading also checks that
+the file was written by the expected agent, and (when a config is given) by the same config, naming
+every mismatched key. This module reads :data:`FORMAT_VERSION` only; a checkpoint of an older format
+is brought up to date by ``AGENT migrate PATH`` (:mod:`agents.common.migrate`).
 """
 
 from __future__ import annotations
@@ -25,107 +24,29 @@ import compenv
 from agents.common.config import config_diff
 from compenv.io import atomic_path
 
-FORMAT_VERSION = 2
-#: Formats this version reads: 1 pickled NumPy's RNG state (an array) and, for MT-SAC, spaces.
-READABLE_FORMATS = (1, 2)
+#: The checkpoint layout this version writes and reads (:mod:`agents.common.migrate` lists the older ones).
+FORMAT_VERSION = 3
 
 __all__ = [
+    "FORMAT_VERSION",
     "CheckpointError",
-    "LegacyObject",
     "load_checkpoint",
     "restore_rng_state",
     "rng_state",
     "save_checkpoint",
 ]
 
+#: Where the globals of a checkpoint of format 1 (NumPy arrays and generators, Gymnasium spaces) live.
+_OLDER_FORMAT_GLOBALS = ("numpy.", "gymnasium.", "torch.torch_version.")
+
 
 class CheckpointError(ValueError):
-    """A missing, foreign, mismatched or unsafe checkpoint."""
+    """A missing, foreign, mismatched, unsafe or older-format checkpoint."""
 
 
-class LegacyObject:
-    """An object a format-1 checkpoint pickled (a Gymnasium space, a NumPy generator), read as data.
-
-    ``name`` is the class or function the file named, ``args`` what it passed, ``state`` the state
-    pickle would have set on it; none of that code runs. Agents rebuild what they need from it.
-    """
-
-    def __init__(self, name: str, args: tuple = (), state: Any = None) -> None:
-        self.name, self.args, self.state = name, args, state
-
-    def __setstate__(self, state: Any) -> None:
-        self.state = state
-
-    def __repr__(self) -> str:
-        return f"LegacyObject({self.name!r})"
-
-
-def _legacy_class(name: str) -> type:
-    """A stand-in class for ``name``: pickle's NEWOBJ makes an inert :class:`LegacyObject` of it."""
-
-    def new(cls: type, *args: Any) -> LegacyObject:
-        record = object.__new__(cls)
-        LegacyObject.__init__(record, name, args)
-        return record
-
-    return type(name.rsplit(".", 1)[-1], (LegacyObject,), {"__new__": new, "__init__": lambda self, *a: None})
-
-
-def _legacy_function(name: str) -> Any:
-    """A stand-in function for ``name``: pickle's REDUCE records the call instead of making it."""
-
-    def call(*args: Any) -> LegacyObject:
-        return LegacyObject(name, args)
-
-    call.__name__ = call.__qualname__ = name.rsplit(".", 1)[-1]
-    return call
-
-
-def _numpy_array_globals() -> list[Any]:
-    """The globals of a pickled NumPy array (and scalar), under NumPy 2's and NumPy 1's names."""
-    try:
-        from numpy._core import multiarray
-    except ImportError:  # NumPy 1
-        from numpy.core import multiarray
-
-    allowed: list[Any] = [np.ndarray, np.dtype]
-    allowed += [type(np.dtype(code)) for code in "?bBhHiIlLqQefdgFDG"]  # numpy.dtypes.*DType
-    for module in ("numpy._core.multiarray", "numpy.core.multiarray"):
-        allowed += [(multiarray._reconstruct, f"{module}._reconstruct"), (multiarray.scalar, f"{module}.scalar")]
-    return allowed
-
-
-#: What format-1 checkpoints pickled besides arrays: read as LegacyObject records, never run.
-_LEGACY_CLASSES = (
-    "gymnasium.spaces.box.Box",
-    "gymnasium.spaces.dict.Dict",
-    "gymnasium.spaces.discrete.Discrete",
-    "gymnasium.spaces.multi_discrete.MultiDiscrete",
-    "numpy.random._pcg64.PCG64",
-    "numpy.random.bit_generator.SeedSequence",
-)
-_LEGACY_FUNCTIONS = (
-    "numpy.random._pickle.__generator_ctor",
-    "numpy.random._pickle.__bit_generator_ctor",
-    "numpy.random.bit_generator.__pyx_unpickle_SeedSequence",
-)
-
-
-def _legacy_globals() -> list[Any]:
-    """Everything a format-1 checkpoint may name, each mapped to something that runs no code of its."""
-    from torch.torch_version import TorchVersion  # a str: torch.__version__ as pickled
-
-    legacy: list[Any] = [TorchVersion, LegacyObject, *_numpy_array_globals()]
-    legacy += [(_legacy_class(name), name) for name in _LEGACY_CLASSES]
-    legacy += [(_legacy_function(name), name) for name in _LEGACY_FUNCTIONS]
-    return legacy
-
-
-def _legacy_names() -> set[str]:
-    names = {"torch.torch_version.TorchVersion", "numpy.ndarray", "numpy.dtype", *_LEGACY_CLASSES, *_LEGACY_FUNCTIONS}
-    names |= {f"numpy.dtypes.{type(np.dtype(c)).__name__}" for c in "?bBhHiIlLqQefdgFDG"}
-    names |= {f"numpy.{m}.multiarray.{f}" for m in ("_core", "core") for f in ("_reconstruct", "scalar")}
-    return names
+def migrate_hint(agent: str, path: str | os.PathLike) -> str:
+    """The sentence that tells how to bring ``path`` (of ``agent``) up to date."""
+    return f"run `{agent} migrate {path}` to bring it to the current layout (it keeps a backup of each file)"
 
 
 def rng_state() -> dict[str, Any]:
@@ -155,19 +76,19 @@ def rng_state() -> dict[str, Any]:
 
 
 def restore_rng_state(state: Mapping[str, Any]) -> None:
-    """Restore what :func:`rng_state` saved (the tuple of NumPy's state in format-1 checkpoints too)."""
+    """Restore what :func:`rng_state` saved."""
     import torch
 
     random.setstate(state["python"])
     numpy_state = state["numpy"]
-    if isinstance(numpy_state, Mapping):
-        numpy_state = {
+    np.random.set_state(
+        {
             "bit_generator": numpy_state["bit_generator"],
             "state": {"key": np.asarray(numpy_state["key"]).astype(np.uint32), "pos": numpy_state["pos"]},
             "has_gauss": numpy_state["has_gauss"],
             "gauss": numpy_state["gauss"],
         }
-    np.random.set_state(numpy_state)
+    )
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -223,13 +144,19 @@ def load_checkpoint(
         )
     if not path.exists():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
-    payload = _load_safely(path, map_location)
+    payload = _load_safely(path, map_location, agent)
     if not isinstance(payload, dict) or "format" not in payload or "agent" not in payload:
         raise CheckpointError(f"{str(path)!r} is not a compenv agent checkpoint")
-    if payload["format"] not in READABLE_FORMATS:
+    found = payload["format"]
+    if found != FORMAT_VERSION:
+        if isinstance(found, int) and found < FORMAT_VERSION:
+            raise CheckpointError(
+                f"{str(path)!r} has checkpoint format {found}, an older layout than this version's "
+                f"{FORMAT_VERSION}: {migrate_hint(payload['agent'], path)}"
+            )
         raise CheckpointError(
-            f"{str(path)!r} has checkpoint format {payload['format']!r}; this version reads formats "
-            f"{', '.join(map(str, READABLE_FORMATS))}"
+            f"{str(path)!r} has checkpoint format {found!r}; this version reads format {FORMAT_VERSION} "
+            "(a file of a newer version?)"
         )
     if payload["agent"] != agent:
         raise CheckpointError(f"{str(path)!r} is a checkpoint of agent {payload['agent']!r}, not of {agent!r}")
@@ -241,11 +168,10 @@ def load_checkpoint(
     return payload
 
 
-def _load_safely(path: Path, map_location: Any) -> Any:
-    """``torch.load(weights_only=True)``; a format-1 file with the legacy globals only (see module doc).
-
-    Refuses, naming them, a file that needs any other global: unpickling it could run code.
-    """
+def _load_safely(path: Path, map_location: Any, agent: str) -> Any:
+    """``torch.load(weights_only=True)``. A file that needs other globals is refused, naming them
+    (unpickling it could run code); one of an older format's NumPy and Gymnasium objects only is named
+    as such, with the command that migrates it."""
     import zipfile
 
     import torch
@@ -262,24 +188,17 @@ def _load_safely(path: Path, map_location: Any) -> Any:
     except Exception as err:  # a truncated or foreign file: say which
         raise CheckpointError(f"{str(path)!r} is not a readable checkpoint ({type(err).__name__}: {err})") from None
     try:
-        needed = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+        needed = sorted(torch.serialization.get_unsafe_globals_in_checkpoint(path))
     except Exception as err:
         raise CheckpointError(f"{str(path)!r} is not a readable checkpoint ({type(err).__name__}: {err})") from None
-    unsafe = sorted(needed - _legacy_names())
-    if unsafe:
+    if needed and all(name.startswith(_OLDER_FORMAT_GLOBALS) for name in needed):
         raise CheckpointError(
-            f"{str(path)!r} was not loaded: it needs objects that no compenv checkpoint holds "
-            f"({', '.join(unsafe)}), and unpickling them could run code. A checkpoint holds tensors and "
-            "plain values; load only files you made"
+            f"{str(path)!r} holds NumPy or Gymnasium objects ({', '.join(needed)}), as checkpoints of format 1 "
+            f"did: {migrate_hint(agent, path)}"
         )
-    try:
-        with torch.serialization.safe_globals(_legacy_globals()):
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:
-        raise CheckpointError(f"{str(path)!r} is not a readable checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(payload, dict) or payload.get("format") != 1:
-        raise CheckpointError(
-            f"{str(path)!r} was not loaded: it holds NumPy or Gymnasium objects, which only checkpoints "
-            f"of format 1 may hold, and has format {payload.get('format') if isinstance(payload, dict) else None!r}"
-        )
-    return payload
+    unsafe = [name for name in needed if not name.startswith(_OLDER_FORMAT_GLOBALS)]
+    raise CheckpointError(
+        f"{str(path)!r} was not loaded: it needs objects that no compenv checkpoint holds "
+        f"({', '.join(unsafe)}), and unpickling them could run code. A checkpoint holds tensors and "
+        "plain values; load only files you made"
+    )

@@ -2,7 +2,8 @@
 
 A run folder holds::
 
-    run.json         agent name, creation date, versions, command line, the git commit of the code
+    run.json         the folder's format (RUN_FORMAT), agent name, creation date, versions, command
+                     line, the git commit of the code
     config.yaml      the full resolved config
     metrics.jsonl    one JSON object per logged row: {"step": ..., "<group>/<name>": ...}
     metrics.csv      the same rows as a table (rewritten from the JSONL on close)
@@ -11,7 +12,9 @@ A run folder holds::
     plots/           learning curves (agents.common.plots)
 
 ``RunDir.create`` refuses a folder that already holds a run unless ``resume=True``, in which case
-the config must match (names the mismatched keys).
+the config must match (names the mismatched keys). ``RunDir.open`` and a resume read only folders of
+:data:`RUN_FORMAT`; one of an older layout is brought up to date by ``AGENT migrate PATH``
+(:mod:`agents.common.migrate`).
 """
 
 from __future__ import annotations
@@ -34,7 +37,10 @@ import compenv
 from agents.common.config import config_diff
 from compenv.io import OutputError, atomic_write_text, check_output
 
-__all__ = ["ADAPT_FILES", "MetricLogger", "RunDir", "RunDirError"]
+__all__ = ["ADAPT_FILES", "RUN_FORMAT", "MetricLogger", "RunDir", "RunDirError"]
+
+#: The run-folder layout this version writes and reads (``run.json``'s ``"format"``; without one: 1).
+RUN_FORMAT = 2
 
 #: What ``wm3c adapt`` and ``mtsac adapt`` write into their --out folder, the first one first
 #: (compenv.io.check_output: any other file there is refused without --force).
@@ -116,6 +122,7 @@ class RunDir:
             raise RunDirError(f"cannot resume: {str(run.path)!r} holds no run (no run.json)")
         if exists:
             info = run.info()
+            run._check_format(info)
             if info.get("agent") != agent:
                 raise RunDirError(f"{str(run.path)!r} is a run of agent {info.get('agent')!r}, not of {agent!r}")
             stored = run.config()
@@ -124,6 +131,7 @@ class RunDir:
                 raise resume_mismatch(run.path, mismatched, stored, config)
         run.path.mkdir(parents=True, exist_ok=True)
         info = {
+            "format": RUN_FORMAT,
             "agent": agent,
             "created": run.info().get("created") if exists else _dt.datetime.now(_dt.timezone.utc).isoformat(),
             "command": sys.argv,
@@ -141,10 +149,25 @@ class RunDir:
         run = cls(path)
         if not run.info_path.exists():
             raise RunDirError(f"{str(run.path)!r} is not a run folder (no run.json)")
-        found = run.info().get("agent")
+        info = run.info()
+        found = info.get("agent")
         if agent is not None and found != agent:
             raise RunDirError(f"{str(run.path)!r} is a run of agent {found!r}, not of {agent!r}")
+        run._check_format(info)
         return run
+
+    def _check_format(self, info: Mapping[str, Any]) -> None:
+        """A :class:`RunDirError` unless ``run.json`` (``info``) is of :data:`RUN_FORMAT`."""
+        found = info.get("format", 1)
+        if found == RUN_FORMAT:
+            return
+        if isinstance(found, int) and found < RUN_FORMAT:
+            raise RunDirError(
+                f"{str(self.path)!r} is a run folder of format {found}, an older layout than this version's "
+                f"{RUN_FORMAT}: run `{info.get('agent')} migrate {self.path}` to bring it to the current layout "
+                "(it keeps a backup of each file)"
+            )
+        raise RunDirError(f"{str(self.path)!r} has run format {found!r}; this version reads format {RUN_FORMAT}")
 
     def stamp(self, key: str, value: Any) -> None:
         """Set ``run.json``'s ``key`` to ``value`` (JSON), e.g. how a run was executed (compiled, threads)."""

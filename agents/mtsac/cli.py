@@ -3,6 +3,7 @@
 mtsac train --split wm3c --preset tiny --steps 400 --out runs/mtsac-tiny [--set k=v ...] [--resume]
 mtsac adapt --checkpoint runs/mtsac-tiny --task door-open --steps 1000 [--episodes 10]
 mtsac adapt-all --checkpoint runs/mtsac-tiny --steps 1000 [--budgets 0 500 1000]
+mtsac migrate PATH [PATH ...] [--dry-run] [--force]
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 from pathlib import Path
 
 from agents.common import CheckpointError, ConfigError, RunDirError, load_config
+from agents.common.migrate import add_migrate_parser, migrate_command
 from agents.mtsac.config import PRESETS, PRESETS_FILE, MTSACConfig
 
 
@@ -89,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", default=None, help="folder for the report (default: RUN/adapt/TASK or RUN/adapt/all)")
         p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
+    add_migrate_parser(sub, "mtsac")
     return parser
 
 
@@ -97,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "train":
             return _train(args)
+        if args.command == "migrate":
+            from agents.mtsac.migrate import MIGRATION
+
+            return migrate_command(args, MIGRATION)
         if args.command == "adapt":
             return _adapt(args, [args.task])
         return _adapt(args, None)

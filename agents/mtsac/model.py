@@ -160,10 +160,7 @@ def restore(model: MultiTaskSAC, payload: dict[str, Any], run: RunDir) -> None:
 
 
 def read_checkpoint(source: str | os.PathLike) -> tuple[dict[str, Any], MTSACConfig, RunDir | None]:
-    """A checkpoint of MT-SAC from a run folder or a checkpoint file (clear errors otherwise).
-
-    Checkpoints written before ``obs_mode`` existed are of pixel runs: their config reads as
-    ``obs_mode="pixels"`` (the default)."""
+    """A checkpoint of MT-SAC from a run folder or a checkpoint file (clear errors otherwise)."""
     path = Path(source)
     run = None
     if path.is_dir():

@@ -245,12 +245,10 @@ class FrameReplayBuffer(BaseBuffer):
         return out
 
     def load_state(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state` returned (shapes must match); also the states saved before the
-        observation arrays were renamed from ``pixels`` (``pixels``, ``final_pixels``, ``pending_pixels``)."""
+        """Restore what :meth:`state` returned (shapes must match)."""
         for name in self._ARRAYS:
             current = getattr(self, name)
-            legacy = name.replace("observations", "pixels")
-            value = np.asarray(state[name] if name in state else state[legacy])
+            value = np.asarray(state[name])
             if value.shape != current.shape:
                 raise ValueError(f"replay state {name!r} has shape {value.shape}, this buffer {current.shape}")
             current[...] = value

@@ -2,8 +2,7 @@
 
 A checkpoint records the policy's observation and action spaces to rebuild it without an env;
 :func:`space_to_data` writes them in a form ``torch.load(weights_only=True)`` reads, and
-:func:`space_from_data` rebuilds them, from that form or from the inert records
-(:class:`agents.common.LegacyObject`) that format-1 checkpoints, which pickled the spaces, load as.
+:func:`space_from_data` rebuilds them.
 """
 
 from __future__ import annotations
@@ -14,7 +13,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from agents.common.checkpoint import CheckpointError, LegacyObject
+from agents.common.checkpoint import CheckpointError
 
 __all__ = ["space_from_data", "space_to_data"]
 
@@ -45,9 +44,7 @@ def space_to_data(space: spaces.Space) -> dict[str, Any]:
 
 
 def space_from_data(data: Any) -> spaces.Space:
-    """The space :func:`space_to_data` recorded, or the space of a format-1 checkpoint's record."""
-    if isinstance(data, LegacyObject):
-        return _from_legacy(data)
+    """The space :func:`space_to_data` recorded."""
     kind = data.get("type") if isinstance(data, dict) else None
     if kind == "box":
         dtype = np.dtype(data["dtype"])
@@ -60,19 +57,3 @@ def space_from_data(data: Any) -> spaces.Space:
     if kind == "dict":
         return spaces.Dict({key: space_from_data(sub) for key, sub in data["spaces"].items()})
     raise CheckpointError(f"the checkpoint's space record {data!r} is none of {ALLOWED}")
-
-
-def _from_legacy(record: LegacyObject) -> spaces.Space:
-    state = record.state if isinstance(record.state, dict) else {}
-    kind = record.name.rsplit(".", 1)[-1]
-    if kind == "Box":
-        return spaces.Box(np.asarray(state["low"]), np.asarray(state["high"]), dtype=state["dtype"])
-    if kind == "MultiDiscrete":
-        start = state.get("start")
-        start = None if start is None else np.asarray(start)
-        return spaces.MultiDiscrete(np.asarray(state["nvec"]), dtype=state["dtype"], start=start)
-    if kind == "Discrete":
-        return spaces.Discrete(int(state["n"]), start=int(state.get("start", 0)))
-    if kind == "Dict":
-        return spaces.Dict({key: _from_legacy(sub) for key, sub in state["spaces"].items()})
-    raise CheckpointError(f"the checkpoint records a space of {record.name!r}; allowed: {ALLOWED}")

@@ -94,16 +94,16 @@ class WM3CAgent:
     def describe(self) -> str:
         """The variant and every config key that shapes the policy (so reports of ablations never merge).
 
-        Keys by themselves (unique across the config's sections) in :data:`agents.wm3c.config.FLAT_KEYS` order, as
-        before the config had sections, so that reports of older evaluations merge with new ones."""
+        Keys by themselves (unique across the config's sections) in :data:`agents.wm3c.config.FLAT_KEYS`
+        order; a key of :data:`~agents.wm3c.config.LEGACY_VALUES` only at another value than its default."""
         items = self.cfg.flat()
-        legacy = LEGACY_VALUES  # keys added since: listed only when they differ from the older behaviour
+        added = LEGACY_VALUES
         keys = ", ".join(
-            f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED and not (k in legacy and v == legacy[k])
+            f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED and not (k in added and v == added[k])
         )
         adapted = f", adapted={'full' if self.full else 'dynamics'}:{self.adapted_steps}" if self.adapted_steps else ""
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
-        # greedy (the default) is unstamped, so its reports merge with those of runs made before the key
+        # greedy (the default) is unstamped, as the added keys at their defaults are
         policy = "" if self.deterministic else ", policy=sample"
         return f"{self.cfg.variant}({keys}{zero_shot}{adapted}{policy})"
 
@@ -201,7 +201,7 @@ def load_run(arg: str | os.PathLike, device: str = "cpu") -> tuple[dict[str, Any
             f"{str(ckpt)!r} is a WM3C world model without a policy (from wm3c identify or pretrain); "
             "compenv eval and adapt need a `wm3c train` run"
         )
-    cfg = wm3c_config_from_dict(payload["config"]).replace(device=device)  # flat configs of older runs too
+    cfg = wm3c_config_from_dict(payload["config"]).replace(device=device)
     return payload, cfg
 
 
@@ -217,8 +217,7 @@ def load_agent(
     ``arg`` may carry options after ``?``: ``full`` (``adapt`` fine-tunes everything), ``mean``
     (a task without a row acts with the mean train ``z``), ``policy=sample`` or ``policy=mode`` (how
     it acts; ``stochastic`` is ``policy=sample``), e.g. ``compenv eval --agent "wm3c:runs/NAME?mean"``.
-    ``deterministic`` None (and no ``policy`` option): the run's ``eval_policy`` (``mode`` for runs
-    from before the setting).
+    ``deterministic`` None (and no ``policy`` option): the run's ``eval_policy``.
     """
     text, _, query = str(arg).partition("?")
     for option in filter(None, query.split("&")):

@@ -5,6 +5,7 @@ wm3c train --split wm3c --preset tiny --steps N --out DIR [--env obs_mode=state]
 wm3c adapt --checkpoint RUN --task TASK --steps N --out DIR [--budgets ...] [--full]
 wm3c adapt-all --checkpoint RUN --budgets 0 1000 5000 --out DIR [--full]
 wm3c plot RUN [RUN ...] --out curves.png
+wm3c migrate PATH [PATH ...] [--dry-run] [--force]
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 from agents.common import ConfigError, RunDirError
 from agents.common.checkpoint import CheckpointError
+from agents.common.migrate import add_migrate_parser, migrate_command
 from agents.common.run import ADAPT_FILES
 from compenv.io import check_output
 
@@ -159,7 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also draw the paper's figure 3 (block R^2, identification over training, imagination) as this PNG",
     )
     p.add_argument("--force", action="store_true", help="replace existing --out / --figure files")
+    add_migrate_parser(sub, "wm3c")
     args = parser.parse_args(argv)
+    if args.command == "migrate":
+        from agents.wm3c.migrate import MIGRATION
+
+        return migrate_command(args, MIGRATION)
     if args.command == "plot":
         from agents.wm3c.curves import plot_runs, tasks_figure_path
 

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from tqdm import tqdm
 
 from agents.common import (
@@ -25,12 +24,10 @@ from agents.common import (
     config_to_dict,
     load_checkpoint,
     restore_rng_state,
-    resume_mismatch,
     save_checkpoint,
 )
-from agents.wm3c.config import WM3CConfig, config_mismatch, nest_keys, with_legacy_keys
+from agents.wm3c.config import WM3CConfig, config_mismatch
 from agents.wm3c.world_model import WorldModel
-from compenv.io import atomic_write_text
 
 AGENT = "wm3c"
 #: keys a resumed run may change (a longer budget, how often it logs)
@@ -53,18 +50,7 @@ __all__ = [
 def create_run(
     out: str | Path, cfg: WM3CConfig, resume: bool, ignore_keys: tuple[str, ...], force: bool = False
 ) -> RunDir:
-    """:meth:`RunDir.create` for ``cfg``. A run folder written before the config had sections (a flat
-    ``config.yaml``) or before a key of :data:`LEGACY_VALUES` existed resumes too: its config is
-    compared by sections with such keys at their legacy values, and rewritten so when it matches."""
-    run = RunDir(out)
-    if resume and run.info_path.exists() and run.config_path.exists():
-        saved = run.config()
-        nested = with_legacy_keys(saved)
-        if nested != saved:  # the flat layout, or keys added since the run was written
-            mismatched = config_mismatch(config_to_dict(cfg), saved, ignore_keys)
-            if mismatched:
-                raise resume_mismatch(run.path, mismatched, nest_keys(saved), config_to_dict(cfg))
-            atomic_write_text(run.config_path, yaml.safe_dump(nested, sort_keys=False))
+    """:meth:`RunDir.create` for ``cfg``."""
     return RunDir.create(
         out, agent=AGENT, config=config_to_dict(cfg), resume=resume, ignore_keys=ignore_keys, force=force
     )
@@ -73,8 +59,7 @@ def create_run(
 def load_wm3c_checkpoint(
     path: str | Path, cfg: WM3CConfig, ignore_keys: tuple[str, ...], map_location: Any = "cpu"
 ) -> dict[str, Any]:
-    """A WM3C checkpoint written with ``cfg`` (except the dotted ``ignore_keys``); the checkpoint's config
-    may be of the flat layout before the sections."""
+    """A WM3C checkpoint written with ``cfg`` (except the dotted ``ignore_keys``)."""
     payload = load_checkpoint(path, agent=AGENT, map_location=map_location)
     mismatched = config_mismatch(config_to_dict(cfg), payload["config"], ignore_keys)
     if mismatched:

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from compenv.io import atomic_write_text
 
@@ -27,23 +26,17 @@ RUN_KEYS = frozenset({"seed", "device", "log_every", "eval_every", "checkpoint_e
 
 
 def load_runs(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """The ``identification.json`` summary of each run folder (a clear error for a folder without one),
-    with the run's flat ``config`` (read from its ``config.yaml`` for runs from before the summary kept it;
-    keys added since take the values that reproduce those runs)."""
-    from agents.wm3c.config import LEGACY_VALUES, wm3c_config_from_dict
+    """The ``identification.json`` summary of each run folder (a clear error for a folder without one,
+    or of an older layout: ``wm3c migrate`` brings it up to date)."""
+    from agents.common import RunDir
 
     out = []
     for path in paths:
         file = Path(path) / "identification.json"
         if not file.exists():
             raise ValueError(f"{str(path)!r} holds no identification.json (not a finished `wm3c identify` run)")
-        run = json.loads(file.read_text())
-        config_file = Path(path) / "config.yaml"
-        if "config" not in run and config_file.exists():
-            run["config"] = wm3c_config_from_dict(yaml.safe_load(config_file.read_text())).flat()
-        if "config" in run:  # a summary written before a key existed: the run had its legacy value
-            run["config"] = {**LEGACY_VALUES, **run["config"]}
-        out.append(run)
+        RunDir.open(path, agent="wm3c")
+        out.append(json.loads(file.read_text()))
     return out
 
 
