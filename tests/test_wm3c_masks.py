@@ -15,7 +15,7 @@ import torch
 import compenv
 from agents.common import ConfigError
 from agents.wm3c import WorldModel, load_wm3c_config
-from agents.wm3c.config import LEGACY_VALUES, wm3c_config_from_dict
+from agents.wm3c.config import ADDED_KEYS, wm3c_config_from_dict
 from agents.wm3c.fit import sample_batch
 from agents.wm3c.identify import rollouts_to_sequences
 from agents.wm3c.masks import cosine_schedule
@@ -101,7 +101,7 @@ def test_configs_without_the_gate_keys_keep_the_older_gates_and_stamp():
     from agents.wm3c.behavior import Behavior
 
     flat = load_wm3c_config("tiny", ["encoder=mlp"]).flat()
-    for key in LEGACY_VALUES:
+    for key in ADDED_KEYS:
         del flat[key]  # a config written before the keys
     old = wm3c_config_from_dict(flat)
     assert (old.sparsity.gate_init, old.sparsity.gate_lr) == (1.0, None)

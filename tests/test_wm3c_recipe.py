@@ -14,7 +14,7 @@ import yaml
 import compenv
 from agents.common import ConfigError
 from agents.wm3c.behavior import ReturnNormalizer, lambda_returns
-from agents.wm3c.config import LEGACY_VALUES, WM3CConfig, load_wm3c_config
+from agents.wm3c.config import ADDED_KEYS, WM3CConfig, load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.world_model import State
 
@@ -44,7 +44,7 @@ def _starts(model, n=6, seed=0):
 def test_every_recipe_key_defaults_to_the_behaviour_before_it():
     """A config saved before the keys lacks them and must load as it ran: each default is its legacy value."""
     cfg = WM3CConfig()
-    for key, value in LEGACY_VALUES.items():
+    for key, value in ADDED_KEYS.items():
         assert cfg.flat()[key] == value, key
 
 

@@ -28,7 +28,7 @@ from agents.common import load_checkpoint
 from agents.wm3c.acting import PolicyState, stream_seed
 from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
-from agents.wm3c.config import LEGACY_VALUES, WM3CConfig, wm3c_config_from_dict
+from agents.wm3c.config import ADDED_KEYS, WM3CConfig, wm3c_config_from_dict
 from agents.wm3c.loop import AGENT, build_agent_parts
 from agents.wm3c.world_model import WorldModel
 
@@ -95,9 +95,9 @@ class WM3CAgent:
         """The variant and every config key that shapes the policy (so reports of ablations never merge).
 
         Keys by themselves (unique across the config's sections) in :data:`agents.wm3c.config.FLAT_KEYS`
-        order; a key of :data:`~agents.wm3c.config.LEGACY_VALUES` only at another value than its default."""
+        order; a key of :data:`~agents.wm3c.config.ADDED_KEYS` only at another value than its default."""
         items = self.cfg.flat()
-        added = LEGACY_VALUES
+        added = ADDED_KEYS
         keys = ", ".join(
             f"{k}={v}" for k, v in items.items() if k not in NOT_DESCRIBED and not (k in added and v == added[k])
         )

@@ -14,9 +14,8 @@ Sections (each its own dataclass; ``cfg.model.deter``, ``cfg.behavior.horizon``,
   normalization and scoring.
 
 Every key name is unique across the sections, so a key may be given by itself (``--set deter=64``,
-YAML ``deter: 64`` in an old flat config) as well as dotted (``--set model.deter=64``). Configs
-written before the sections (flat ``config.yaml`` and checkpoint configs) load through
-:func:`nest_keys`.
+YAML ``deter: 64``) as well as dotted (``--set model.deter=64``): :func:`nest_keys`. Saved configs of
+older layouts are brought up to date by ``wm3c migrate`` (:mod:`agents.wm3c.migrate`).
 
 Model sizes are *per component*: with ``factorized: true`` and ``m`` language components the latent
 has ``m`` components of ``deter`` deterministic units and ``stoch x classes`` categorical variables
@@ -39,8 +38,8 @@ from agents.common import ConfigError, config_diff, config_from_dict, load_prese
 PRESETS_FILE = Path(__file__).with_name("presets.yaml")
 
 __all__ = [
+    "ADDED_KEYS",
     "FLAT_KEYS",
-    "LEGACY_VALUES",
     "PRESETS_FILE",
     "SECTIONS",
     "WM3CConfig",
@@ -48,7 +47,6 @@ __all__ = [
     "load_wm3c_config",
     "nest_keys",
     "wm3c_config_from_dict",
-    "with_legacy_keys",
 ]
 
 
@@ -419,9 +417,8 @@ def _owners(sections: Mapping[str, type]) -> dict[str, list[str]]:
 
 _SECTION_OF = {name: owners[0] for name, owners in _owners(SECTIONS).items()}
 
-#: every key, in the order of the flat config that came before the sections (config.yaml and
-#: checkpoint configs of older runs list them so): :meth:`WM3CConfig.flat` and the agent's
-#: ``describe()`` (the report stamp) keep it, so that reports of old and new evaluations merge.
+#: every key, in the order :meth:`WM3CConfig.flat` and the agent's ``describe()`` (the report stamp)
+#: list them: a fixed order, so that stamps of one config are one string whatever the sections' order.
 #: A new key goes at the end (tests check that this lists every key once).
 FLAT_KEYS: tuple[str, ...] = tuple(
     """
@@ -441,10 +438,11 @@ FLAT_KEYS: tuple[str, ...] = tuple(
 )
 
 
-#: keys added since that change what is learned, each with the value that reproduces the behaviour
-#: before it existed (its dataclass default, so a config of an older run, which lacks the key, loads
-#: with it): the agent's stamp lists such a key only at another value, so older runs stamp as they did
-LEGACY_VALUES: dict[str, Any] = {
+#: keys added to the config after its first layout that change what is learned, each at the value
+#: that reproduces the behaviour without it (its default): a saved config that lacks one ran at that
+#: value (``wm3c migrate`` fills it in), and the agent's stamp names one only at another value, so
+#: that a run's stamp does not change when a key is added
+ADDED_KEYS: dict[str, Any] = {
     "gate_init": 1.0,
     "gate_lr": None,
     "mine_max_input": "features",
@@ -471,10 +469,9 @@ def nest_keys(
     """``data`` by section: ``{"deter": 8, "run": {"seed": 1}}`` -> ``{"model": {"deter": 8}, "run": {"seed": 1}}``.
 
     A top-level key is a section name (its value a mapping of that section's keys), a dotted
-    ``section.key``, or a key by itself, which goes to the one section that has it. So a flat config
-    of the layout before the sections loads unchanged. Unknown keys, a key of two sections given by
-    itself (write it dotted), a key given twice and a section given a plain value are
-    :class:`ConfigError`\\ s naming the key.
+    ``section.key``, or a key by itself, which goes to the one section that has it. Unknown keys, a
+    key of two sections given by itself (write it dotted), a key given twice and a section given a
+    plain value are :class:`ConfigError`\\ s naming the key.
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f"expected a mapping of {what} keys, got {type(data).__name__}")
@@ -527,24 +524,14 @@ def nest_keys(
 
 
 def wm3c_config_from_dict(data: Mapping[str, Any]) -> WM3CConfig:
-    """A config from a dict by sections, of keys by themselves (the flat layout of older runs) or mixed."""
+    """A config from a dict by sections, of keys by themselves or mixed (:func:`nest_keys`)."""
     return config_from_dict(WM3CConfig, nest_keys(data))
 
 
 def config_mismatch(expected: Mapping[str, Any], saved: Mapping[str, Any], ignore_keys=()) -> list[str]:
-    """Dotted keys whose values differ between config dict ``expected`` and a ``saved`` one (flat or by
-    sections), except ``ignore_keys`` (dotted). A key of :data:`LEGACY_VALUES` that ``saved`` lacks
-    (a run from before the key existed) counts at its legacy value, the behaviour that run had."""
-    return [k for k in config_diff(dict(expected), with_legacy_keys(saved)) if k not in ignore_keys]
-
-
-def with_legacy_keys(saved: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """A saved config (flat or by sections) by sections, with each key of :data:`LEGACY_VALUES` that
-    it lacks at its legacy value (a new dict: ``saved`` stays as it was)."""
-    nested = {name: dict(values) for name, values in nest_keys(saved).items()}
-    for key, value in LEGACY_VALUES.items():
-        nested.setdefault(_SECTION_OF[key], {}).setdefault(key, value)
-    return nested
+    """Dotted keys whose values differ between config dicts ``expected`` and ``saved`` (both by
+    sections), except ``ignore_keys`` (dotted)."""
+    return [k for k in config_diff(dict(expected), dict(saved)) if k not in ignore_keys]
 
 
 def load_wm3c_config(preset: str = "tiny", overrides=None) -> WM3CConfig:

@@ -2,7 +2,7 @@
 
 - the flat config (every key at the top of ``config.yaml`` and of checkpoint configs, before the
   sections) becomes the config by sections;
-- a saved config that lacks a key of :data:`agents.wm3c.config.LEGACY_VALUES` gets it at the value
+- a saved config that lacks a key of :data:`agents.wm3c.config.ADDED_KEYS` gets it at the value
   that run had;
 - an ``identification.json`` (``wm3c identify``) without its run's ``config``, or one that lacks
   such keys in it, gets them (``wm3c summarize`` groups runs by it).
@@ -17,7 +17,7 @@ from typing import Any
 
 from agents.common.config import config_to_dict
 from agents.common.migrate import AgentMigration
-from agents.wm3c.config import LEGACY_VALUES, nest_keys, wm3c_config_from_dict
+from agents.wm3c.config import ADDED_KEYS, nest_keys, wm3c_config_from_dict
 from agents.wm3c.fit import AGENT
 
 __all__ = ["MIGRATION", "upgrade_config"]
@@ -29,7 +29,7 @@ def upgrade_config(saved: Mapping[str, Any]) -> dict[str, Any]:
     """A saved WM3C config (flat or by sections, with or without the added keys) as the current
     layout writes it: by sections, every key, checked."""
     nested = {section: dict(values) for section, values in nest_keys(saved).items()}
-    for section, values in nest_keys(LEGACY_VALUES).items():
+    for section, values in nest_keys(ADDED_KEYS).items():
         nested.setdefault(section, {})
         for key, value in values.items():
             nested[section].setdefault(key, value)
@@ -44,7 +44,7 @@ def upgrade_files(folder: Path, config: Mapping[str, Any]) -> dict[str, bytes]:
     summary = json.loads(path.read_text())
     flat = wm3c_config_from_dict(config).flat()
     saved = summary.get("config")
-    complete = flat if saved is None else {**{k: v for k, v in LEGACY_VALUES.items() if k not in saved}, **saved}
+    complete = flat if saved is None else {**{k: v for k, v in ADDED_KEYS.items() if k not in saved}, **saved}
     if saved is not None and complete == saved:
         return {}
     return {path.name: (json.dumps({**summary, "config": complete}, indent=2) + "\n").encode()}
