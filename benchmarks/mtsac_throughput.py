@@ -91,7 +91,7 @@ def measure(preset: str, seconds: float, threads: int | None = None) -> dict:
             cfg.buffer_size,
             model.observation_space,
             model.action_space,
-            "cpu",
+            device="cpu",
             n_envs=n,
             min_episode_length=500 // cfg.action_repeat,
         ).bytes_per_transition,

@@ -65,7 +65,7 @@ def label(agent: str, overrides: dict[str, Any]) -> str:
     return agent + "[" + ",".join(f"{k}={v}" for k, v in sorted(overrides.items())) + "]"
 
 
-def eval_rows(report: Any, name: str, task: str, seed: int, step: int, wall: float, sha: str) -> dict[str, Any]:
+def eval_rows(report: Any, name: str, task: str, *, seed: int, step: int, wall: float, sha: str) -> dict[str, Any]:
     episodes = report.episodes
     return {
         "agent": name,
@@ -112,7 +112,8 @@ def run_mtsac(task: str, seed: int, args: argparse.Namespace, overrides: dict[st
     for path in sorted((run.path / "evals").glob("step*-train.json")):
         step = int(path.name[4:13])
         report = compenv.Report.from_json(path)
-        rows.append(eval_rows(report, label("mtsac", overrides), task, seed, step, wall, args.commit))
+        name = label("mtsac", overrides)
+        rows.append(eval_rows(report, name, task, seed=seed, step=step, wall=wall, sha=args.commit))
     return rows
 
 
@@ -155,7 +156,8 @@ def run_sac(task: str, seed: int, args: argparse.Namespace, overrides: dict[str,
                     progress=False,
                     **env_kwargs,
                 )
-                rows.append(eval_rows(report, name, task, seed, step, time.perf_counter() - t0, args.commit))
+                wall = time.perf_counter() - t0
+                rows.append(eval_rows(report, name, task, seed=seed, step=step, wall=wall, sha=args.commit))
             return True
 
         def _on_training_end(self) -> None:

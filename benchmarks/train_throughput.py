@@ -153,6 +153,7 @@ def agent_rows(
     repeats: int,
     device: str,
     batch: tuple[int, int] | None,
+    *,
     variants: list[str] | None = None,
     compile_modes: tuple[bool, ...] = (False,),
     precision: str = "float32",
@@ -236,7 +237,8 @@ def main_agent(args: argparse.Namespace, results: dict) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for obs in args.obs:
         for r in agent_rows(
-            args.agent_preset, obs, args.repeats, args.device, batch, args.variants, modes, args.precision
+            args.agent_preset, obs, args.repeats, args.device, batch, variants=args.variants, compile_modes=modes,
+            precision=args.precision,
         ):
             speedup = (
                 f"{r['cpu_speedup_median']:.2f}x / {r['wall_speedup_median']:.2f}x" if "cpu_speedup_median" in r else ""

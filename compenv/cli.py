@@ -1,4 +1,9 @@
-"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, demo.
+
+Over 400 lines, for a reason: one thin handler and one parser entry per subcommand, each handing its
+work to the module that does it; split into one module per subcommand, a reader would jump files
+to see what a flag becomes.
+"""
 
 from __future__ import annotations
 

@@ -32,6 +32,7 @@ def first_frames(
 def render_grid(
     tasks: Sequence[str | TaskSpec],
     path: str | os.PathLike,
+    *,
     size: int = 128,
     columns: int = 10,
     seed: int = 0,

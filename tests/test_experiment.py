@@ -245,6 +245,11 @@ def _write(tmp_path: Path, **changes) -> Path:
         ({"agents__wm3c__adapt": "everything"}, r"wm3c adapts by dynamics, full, not 'everything'"),
         ({"agents__wm3c__set": {"steps": 5}}, r"'steps' is set by the experiment"),
         ({"agents__mtsac": {"kind": "mtsac", "preset": "tiny"}}, r"agent kind 'mtsac' runs on families metaworld"),
+        (
+            {"split": "wm3c", "train_tasks": ["button-press"], "test_tasks": None, "env": {"camera": "corner"},
+             "agents": {"mtsac": {"kind": "mtsac", "preset": "tiny", "adapt": "full"}}},
+            r"env: MT-SAC takes only the env settings obs_mode, size, action_repeat; got \['camera'\]",
+        ),  # fmt: skip
         ({"split": "synthetik"}, r"split 'synthetik'"),
         ({"test_tasks": ["synth-011"]}, r"test_tasks: 'synth-011' is not a test task of split 'synthetic'"),
         ({"train_tasks": ["synth-999"]}, r"train_tasks: 'synth-999' is not a train task"),

@@ -9,7 +9,8 @@ import pytest
 
 import compenv
 from compenv import synthetic as S
-from compenv.eval.identification import BlockR2, ImaginationR2, _select_and_fit, block_r2, imagination_r2
+from compenv.eval.identification import BlockR2, ImaginationR2, block_r2, imagination_r2
+from compenv.eval.regression import select_and_fit
 
 SMALL = {"fit_size": 700, "eval_size": 500}  # small subsamples keep each call around a second
 
@@ -71,7 +72,7 @@ def test_the_fast_search_is_gridsearchcv(train_blocks):
     x = (x - x.mean(0)) / x.std(0)
     y = np.sin(2 * x[:, :1]) + 0.3 * rng.normal(size=(300, 1))
     alphas, scales = (1e-3, 1e-2, 1e-1, 1.0), (0.1, 0.5, 2.0)
-    [(model, best)] = _select_and_fit(x, [y], alphas, scales, cv=3, seed=4)
+    [(model, best)] = select_and_fit(x, [y], alphas, scales, cv=3, seed=4)
     reference = GridSearchCV(
         KernelRidge(kernel="rbf"),
         {"alpha": list(alphas), "gamma": [s / 2 for s in scales]},
@@ -145,11 +146,11 @@ def test_grouped_splits_keep_episodes_whole_and_remove_the_leak():
     data = S.rollouts("synthetic", "train", episodes=240, length=S.DEFAULT_LENGTH, seed=0)
     blocks, ids = data.blocks(), data.episode_ids()
     assert ids.shape == (240 * 51,) and np.array_equal(np.unique(ids), np.arange(240))
-    from compenv.eval.identification import _group_folds, _grouped_fit_and_eval_indices
+    from compenv.eval.regression import group_folds, grouped_fit_and_eval_indices
 
-    fit, held_out = _grouped_fit_and_eval_indices(ids, 700, 500, 3, np.random.default_rng(0))
+    fit, held_out = grouped_fit_and_eval_indices(ids, 700, 500, 3, np.random.default_rng(0))
     assert not set(ids[fit]) & set(ids[held_out]) and (len(fit), len(held_out)) == (700, 500)
-    for train, test in _group_folds(ids[fit], 3, seed=0):
+    for train, test in group_folds(ids[fit], 3, seed=0):
         assert not set(ids[fit][train]) & set(ids[fit][test])
     # a per-episode tag says nothing about the latents of another episode; split by sample, the
     # regressor learns each episode's (task's) mean from its neighbouring steps and scores > 0

@@ -49,6 +49,7 @@ class FrameReplayBuffer(BaseBuffer):
         buffer_size: int,
         observation_space: spaces.Dict,
         action_space: spaces.Box,
+        *,
         device: th.device | str = "auto",
         n_envs: int = 1,
         optimize_memory_usage: bool = False,

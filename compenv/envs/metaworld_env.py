@@ -100,6 +100,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40}
 
+    # More than six positional parameters, for a reason: gymnasium.make passes these settings by keyword,
+    # and gym.utils.EzPickle rebuilds the env from them in this order (pickled envs of worker pools).
     def __init__(
         self,
         task: str,

@@ -15,7 +15,7 @@ import numpy as np
 from compenv.eval.plots import KIND_COLOURS
 from compenv.eval.report import METRIC_AXIS_LABELS, Report
 from compenv.eval.stats import std_over_seeds
-from compenv.experiment.spec import Experiment
+from compenv.experiment.schema import Experiment
 from compenv.io import pyplot, write_png
 
 AGENT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink")

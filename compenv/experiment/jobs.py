@@ -31,7 +31,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from compenv.experiment.spec import DRIVERS, Experiment
+from compenv.experiment.drivers import DRIVERS
+from compenv.experiment.schema import Experiment
 from compenv.io import atomic_write_text
 
 DONE = "DONE.json"

@@ -35,7 +35,7 @@ from compenv.eval.stats import iqm_with_ci, spread
 from compenv.eval.tables import markdown_table
 from compenv.experiment.figures import adaptation_figures, aggregate_figure, metric_label, training_figures
 from compenv.experiment.jobs import DONE, Job
-from compenv.experiment.spec import Experiment
+from compenv.experiment.schema import Experiment
 from compenv.io import atomic_write_text
 
 OUTPUTS_VERSION = 1

@@ -20,7 +20,7 @@ from typing import Any
 import yaml
 
 from compenv.experiment.jobs import Job, plan, run_job
-from compenv.experiment.spec import Experiment
+from compenv.experiment.schema import Experiment
 from compenv.io import atomic_write_text
 
 RAY_INSTALL = "pip install 'ray>=2.40'  (or: pip install -e '.[experiments]')"
@@ -82,6 +82,7 @@ def _write_if_changed(path: Path, text: str) -> None:
 def run_experiment(
     exp: Experiment,
     out: str | os.PathLike,
+    *,
     address: str | None = None,
     num_cpus: float | None = None,
     num_gpus: float | None = None,

@@ -56,6 +56,7 @@ class CompSynthEnv(gym.Env):
         length: int = DEFAULT_LENGTH,
         process_seed: int = 0,
         process_config: Mapping[str, Any] | None = None,
+        *,
         include_tokens: bool = False,
         render_mode: str | None = None,
         privileged: bool = False,
