@@ -3,7 +3,7 @@
 VENV := .venv
 PYTEST_WORKERS ?= 2
 
-.PHONY: setup demo test mutate bench lint lock simulate-cpus clean
+.PHONY: setup demo test test-quick mutate bench lint lock simulate-cpus clean
 
 setup:
 	@bash scripts/setup.sh
@@ -20,6 +20,10 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q
+
+# the edit loop: every test but those marked slow (a training run, an experiment; pyproject.toml)
+test-quick: setup
+	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q -m "not slow"
 
 # mutation testing of the core modules against a fast test subset (docs/mutation.md)
 mutate: setup

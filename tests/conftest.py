@@ -44,6 +44,17 @@ def pytest_configure(config):
     _pin_torch_threads(interop=True)
 
 
+#: module fixtures that train an agent or run an experiment (tens of seconds each): a test that uses
+#: one is ``slow`` (``make test-quick`` leaves it out), whichever test of the module builds it first
+SLOW_FIXTURES = frozenset({"smoke", "tiny_run", "run_dir", "mtsac_run", "state_run"})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(autouse=True)
 def _pinned_threads():
     """Every test starts with torch on one thread (a previous test may have changed it)."""

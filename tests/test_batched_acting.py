@@ -32,6 +32,7 @@ class BatchedZeros:
         return np.zeros((len(infos), 4), dtype=np.float32)
 
 
+@pytest.mark.slow
 def test_batched_agent_gets_one_call_per_step_for_all_envs(tiny_split):
     BatchedZeros.calls, BatchedZeros.starts = [], []
     agent = BatchedZeros()

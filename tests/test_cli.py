@@ -77,6 +77,7 @@ def test_eval_tasks_restricts_the_phase_and_names_a_task_outside_it(tiny_split, 
     assert "not train tasks of split 'tiny': ['door-open']" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_report_refuses_mixed_splits(tiny_split, tmp_path, capsys):
     import compenv
 

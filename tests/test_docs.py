@@ -360,6 +360,7 @@ def test_the_readme_has_a_python_quickstart_with_the_main_guard():
     assert 'if __name__ == "__main__":' in readme[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where,text", PYTHON_BLOCKS, ids=[w for w, _ in PYTHON_BLOCKS])
 def test_python_blocks_run_as_scripts(where, text, tmp_path):
     first = text.lstrip().splitlines()[0] if text.strip() else ""

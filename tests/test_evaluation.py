@@ -318,6 +318,7 @@ def test_a_task_ci_depends_on_its_own_episodes_only():
     assert ab.aggregates() == ba.aggregates()
 
 
+@pytest.mark.slow
 def test_evaluation_copies_stateful_agents_and_seeds_the_adaptation_env(tiny_split):
     class Counting:
         def __init__(self):

@@ -29,6 +29,7 @@ test:
 """
 
 
+@pytest.mark.slow
 def test_compenv_demo_runs_the_main_job(write_split, tmp_path, monkeypatch, capsys):
     path = write_split(DEMO_SPLIT, name="demo.yaml")
     asked = []

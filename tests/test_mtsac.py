@@ -158,6 +158,7 @@ def test_tokens_reach_the_policy(run_dir):
     np.testing.assert_allclose(agent.act(dict_obs, {}), actions["door-open"], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_resume_continues_and_refuses_another_config(run_dir, tmp_path):
     run_dir = shutil.copytree(run_dir, tmp_path / "resumed")  # the other tests keep the 160-step run
     args = ["train", "--preset", "tiny", "--steps", "200", "--out", str(run_dir), "--resume"]
@@ -175,6 +176,7 @@ def test_resume_continues_and_refuses_another_config(run_dir, tmp_path):
         train(cfg, run_dir)
 
 
+@pytest.mark.slow
 def test_a_run_stopped_before_its_final_evaluation_resumes_into_that_evaluation_only(run_dir, tmp_path):
     run_dir = shutil.copytree(run_dir, tmp_path / "stopped")
     before = json.loads((run_dir / "eval" / "test.json").read_text())
@@ -202,6 +204,7 @@ def _same(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
     return all(th.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_adapt_fine_tunes_every_parameter(run_dir):
     base = load_agent(run_dir)
     before = _state(base.policy)
@@ -256,6 +259,7 @@ def test_adapt_follows_the_env_seed_not_the_config_seed(run_dir):
     assert not np.allclose(actions1, actions2)
 
 
+@pytest.mark.slow
 def test_adapt_cli_runs_the_adaptation_protocol(run_dir, tmp_path):
     out = tmp_path / "adapt"
     args = ["adapt", "--checkpoint", str(run_dir), "--task", "door-open", "--steps", "40", "--episodes", "1"]

@@ -184,6 +184,7 @@ def _agent_cli(*args):
                           env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
 
 
+@pytest.mark.slow
 def test_training_commands_refuse_a_folder_of_other_files_unless_forced(tmp_path):
     foreign = _foreign_folder(tmp_path / "foreign")
     wm3c = ["agents.wm3c.cli", "train", "--split", "synthetic", "--tasks", "synth-000", "--preset", "tiny",

@@ -25,6 +25,7 @@ def _records(agent, **kwargs):
     return compenv.evaluate(agent, "wm3c", **kwargs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("agent", ["expert", "random"])
 def test_episodes_in_workers_give_the_sync_records_to_the_last_digit(agent):
     # known answer: the sync run's records (the random agent's per-task copy carries its generator

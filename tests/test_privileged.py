@@ -74,6 +74,7 @@ class Peeker:
         return 0 if self.discrete else np.zeros(4, np.float32)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_evaluate_gives_the_true_state_only_to_privileged_agents_in_every_mode(mode):
     kwargs = {"phase": "all", "episodes": 1, "progress": False, "vectorization_mode": mode, "num_envs": 2}

@@ -28,6 +28,7 @@ class Recording:
         return np.zeros(4, dtype=np.float32) if self.action is None else self.action
 
 
+@pytest.mark.slow
 def test_an_unprivileged_agent_never_sees_the_true_state(tiny_split):
     agent = Recording()
     report = compenv.evaluate(agent, tiny_split, episodes=1, progress=False, size=16)

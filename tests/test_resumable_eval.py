@@ -69,6 +69,7 @@ def _uninterrupted(mode: str = "sync") -> Report:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("mode", "sig"), [("sync", signal.SIGINT), ("async", signal.SIGTERM)])
 def test_compenv_eval_interrupted_keeps_its_episodes_and_resume_runs_only_the_missing(tmp_path, mode, sig):
     out = tmp_path / "r.json"
@@ -95,6 +96,7 @@ def test_compenv_eval_interrupted_keeps_its_episodes_and_resume_runs_only_the_mi
     assert "Traceback" not in refused.stderr
 
 
+@pytest.mark.slow
 def test_interrupted_worker_evaluation_resumes_to_the_same_report(tmp_path):
     """stepping="episodes" in spawned worker processes: the workers' finished episodes are kept too."""
     script = tmp_path / "evaluate_me.py"

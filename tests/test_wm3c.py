@@ -347,6 +347,7 @@ def _mine_estimate(rho: float, steps: int = 1500, n: int = 512) -> float:
     return float(np.mean(estimates))
 
 
+@pytest.mark.slow
 def test_mine_separates_correlated_from_independent_gaussians():
     rho = 0.8
     analytic = -0.5 * math.log(1 - rho**2)  # 0.511 nats
@@ -438,6 +439,7 @@ def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp
         fit(other, data, cfg_other, run, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_identify_on_tiny_sizes_completes(tmp_path, monkeypatch):
     from agents.wm3c.cli import main
 
@@ -564,6 +566,7 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
     assert sorted(summarize(load_runs(paths[:2]))) == ["factorized"]
 
 
+@pytest.mark.slow
 def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):
     from agents.wm3c.cli import main
 
@@ -679,6 +682,7 @@ def test_reference_floors_of_the_true_process_match_a_direct_computation():
     assert refs["action_only_imagination"][0] < refs["oracle_imagination"][0] - 0.2
 
 
+@pytest.mark.slow
 def test_heldout_identification_script_runs_its_grid_once_and_refuses_a_draw_without_assumption5(tmp_path):
     import subprocess
     import sys

@@ -465,6 +465,7 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
         build_agent_parts(cfg, env.observation_space, env.action_space, 1, "synthetic")
 
 
+@pytest.mark.slow
 def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
     args = _tiny_args(out, 1200)
@@ -497,6 +498,7 @@ def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 1200
 
 
+@pytest.mark.slow
 def test_intervene_on_a_trained_pixel_run(tmp_path):
     out = tmp_path / "pix"
     done = _wm3c(

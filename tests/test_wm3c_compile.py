@@ -103,6 +103,7 @@ def _updates(model, behavior, batches, seed=0):
     ],
     ids=["wm3c-reinforce", "dreamerv3-dynamics-box"],
 )
+@pytest.mark.slow
 def test_compiled_updates_give_the_eager_losses_and_gradients(compile_enabled, overrides, env):
     cfg, model, behavior = _parts(overrides, **env)
     # three updates: a short training run

@@ -51,6 +51,7 @@ def _window(log, end, width=10):
     return float(ratio), float(np.mean([m["mask/threshold"] for m in rows]))
 
 
+@pytest.mark.slow
 def test_the_closed_fraction_follows_the_cosine_threshold():
     torch.set_num_threads(1)
     log, cfg = _train()

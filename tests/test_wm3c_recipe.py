@@ -234,6 +234,7 @@ def test_the_learned_initial_state_is_tanh_of_a_trained_vector_and_the_priors_mo
 
 
 # ------------------------------------------------------------------ 4. sampled or greedy evaluation, a run
+@pytest.mark.slow
 def test_a_run_with_the_reference_recipe_trains_and_its_reports_say_it_samples(tmp_path):
     out = tmp_path / "run"
     sets = [
