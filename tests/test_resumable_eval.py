@@ -199,7 +199,7 @@ def test_group_intervals_of_one_episode_per_task_are_not_computed_and_targets_ju
 
 def test_sigterm_is_caught_only_while_a_record_is_kept(tmp_path):
     """Without a record file nothing can be kept, so SIGTERM keeps its own meaning (a training loop's
-    periodic evaluation is killed as before); with one, it ends the evaluation cleanly."""
+    periodic evaluation is killed by it); with one, it ends the evaluation cleanly."""
     seen = []
 
     def agent(obs, info):

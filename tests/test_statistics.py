@@ -26,14 +26,14 @@ def _report(scores: dict[str, dict[str | None, list[float]]], kinds: dict[str, s
 
 
 def test_three_runs_get_a_run_level_ci():
-    """Issue 16's example: runs at 10/10, 0/10, 0/10 are one success in three runs, not 10 in 30 episodes."""
+    """Runs at 10/10, 0/10, 0/10 are one success in three runs, not 10 in 30 episodes."""
     kinds = {"door-open": "train"}
     runs = _report({"door-open": {"r1": [1] * 10, "r2": [0] * 10, "r3": [0] * 10}}, kinds)
     row = runs.per_task()["door-open"]
     assert row["score"] == pytest.approx(1 / 3) and row["runs"] == 3 and row["ci_method"] == "bootstrap-runs"
     assert row["ci"] == (0.0, 1.0)  # resampling 3 runs: 0, 1, 2 or 3 of them at 10/10
     assert runs.aggregates()["train"]["mean_ci"] == (0.0, 1.0)
-    # pooled as 30 episodes of one run (the old behaviour), the interval is far narrower
+    # pooled as 30 episodes of one run, the interval is far narrower
     pooled = _report({"door-open": {None: [1] * 10 + [0] * 20}}, kinds)
     lo, hi = pooled.per_task()["door-open"]["ci"]
     assert 0.15 < lo < 0.2 and 0.5 < hi < 0.55

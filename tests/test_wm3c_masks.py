@@ -1,9 +1,9 @@
 """The gated masks reach the scheduled sparsity: the closed fraction follows the cosine threshold.
 
-Issue 17: with ``b_gate`` started at 1.0 and trained at the model's learning rate no gate ever
-closed (ratio 0.0 in every control run). :mod:`agents.wm3c.masks` explains the fix (``gate_init``
-0, ``b_gate`` at its own ``gate_lr``); these tests train a small world model on CompSynth episodes
-and check the ratio against the threshold, and that older configs keep the older gates.
+:mod:`agents.wm3c.masks` says where the gates start and how fast they move (``gate_init`` 0,
+``b_gate`` at its own ``gate_lr``); these tests train a small world model on CompSynth episodes and
+check the ratio against the threshold, and that a config without the keys keeps the gates at 1.0 and
+the model's lr.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def test_the_gates_are_a_parameter_group_of_their_own_at_gate_lr():
         before = [g.detach().clone() for g in gates]
         weight = model.post_embed.weight.detach().clone()
         model.update(sample_batch(data, 8, 10, np.random.default_rng(0)), {"model": opt})
-        want = gate_lr if gate_lr is not None else 3e-4  # None: the model's lr, as before the key
+        want = gate_lr if gate_lr is not None else 3e-4  # None: the model's lr
         # the obs gates all get a gradient on the first update (the zero-initialized output layers of
         # the reward and continuation heads pass none back yet); a moved gate moves by its group's lr
         obs_step = (gates[0].detach() - before[0]).abs()

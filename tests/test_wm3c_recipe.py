@@ -1,4 +1,4 @@
-"""WM3C's keys for DreamerV3's recipe (issue 30): each does what the reference does, and is off in old runs."""
+"""WM3C's keys for DreamerV3's recipe: each does what the reference does, and is off by default."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def _starts(model, n=6, seed=0):
 
 
 def test_every_recipe_key_defaults_to_the_behaviour_before_it():
-    """A config saved before the keys lacks them and must load as it ran: each default is its legacy value."""
+    """Each default is the value in ADDED_KEYS: a config without the key (migrated) runs as it ran."""
     cfg = WM3CConfig()
     for key, value in ADDED_KEYS.items():
         assert cfg.flat()[key] == value, key
@@ -263,7 +263,7 @@ def test_a_run_with_the_reference_recipe_trains_and_its_reports_say_it_samples(t
 
     assert not load_agent(out).deterministic  # the run's own setting
     greedy = load_agent(f"{out}?policy=mode")
-    assert greedy.deterministic and "policy=" not in greedy.describe()  # greedy, unstamped as before
+    assert greedy.deterministic and "policy=" not in greedy.describe()  # greedy, unstamped
     assert "policy=sample" in load_agent(f"{out}?stochastic").describe()
     with pytest.raises(ValueError, match="option 'policy=argmax'.*allowed: full, mean, policy=sample"):
         load_agent(f"{out}?policy=argmax")

@@ -16,26 +16,19 @@ added only while that ratio is below the current threshold; the threshold rises 
 
 **Where the gates start and how fast they move** (``sparsity.gate_init``, ``sparsity.gate_lr``;
 the paper gives neither). A gate entry is closed where ``b_gate < -|x|``, and ``x``, a GRU state, is
-small (median ``|x|`` 0.43 on the control preset without the penalty). Adam moves a parameter by
-about its learning rate per update at most, so ``b_gate`` started at 1.0 and trained at the model's
-lr (3e-4; 1e-4 under ``paper``) had to travel more than 1 before any entry closed: none did in
-the 2,553 updates of the control runs, and the L1 term only shrank ``|h|`` (median 0.015 after
-300 updates in the measurements below). Now:
+small. Adam moves a parameter by about its learning rate per update at most, so a gate started at
+1.0 and trained at the model's lr has to travel more than 1 before any entry closes. So:
 
 - ``gate_init = 0``: every gate starts open at the edge (``|x| + 0 > 0``), so entries close as soon
   as ``b_gate < 0``, smallest ``|x|`` first;
 - ``b_gate`` is an Adam parameter group of its own at ``gate_lr = 1e-3``
   (:meth:`agents.wm3c.world_model.WorldModel.make_optimizers`), so the gates, not a shrinking
-  ``|h|``, carry the sparsity whatever the model's lr: with ``gate_init = 0`` at lr 1e-4 the ratio
-  lagged (0.05 at threshold 0.12) and median ``|h|`` fell to 0.06; with ``gate_lr`` 1e-3 it
-  tracked (0.12) and ``|h|`` kept 0.24. 3e-3 tracks as well with a little more overshoot.
+  ``|h|``, carry the sparsity whatever the model's lr.
 
-Measured in ``runs/masks/explore/README.md`` (warmup 200 updates) and checked by
-``tests/test_wm3c_masks.py``; in a 24k-step control run (docs/wm3c.md, "Masks") the ratio rose
-with the threshold and settled 0.02-0.06 above 0.25 (Adam's momentum carries the gates past the
-threshold, and nothing but the decoders' gradient reopens them). The
-dataclass defaults (1.0, ``None``: the model's lr) are the behaviour before the keys, what configs
-of older runs load (and resume and stamp) with; every preset sets 0.0 and 1e-3.
+Every preset sets 0.0 and 1e-3; the dataclass defaults (1.0, ``None``: the model's lr) are the
+behaviour without the keys (:data:`agents.wm3c.config.ADDED_KEYS`). Checked by
+``tests/test_wm3c_masks.py``; the measurements behind these values:
+``docs/notebook/2026-12-23-mask-gates.md``.
 """
 
 from __future__ import annotations
