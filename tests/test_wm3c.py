@@ -507,19 +507,18 @@ def test_identify_on_tiny_sizes_completes(tmp_path, monkeypatch):
 def test_summaries_never_pool_runs_of_different_process_draws():
     from agents.wm3c.summarize import summarize
 
-    def run(seed, draw=None, off=0.1):
+    def run(seed, draw=0, off=0.1):
         r = {"run": f"r{seed}", "factorized": True, "seed": seed, "steps": 10, "block_features": "state",
              "block_r2": np.eye(3).tolist(), "diagonal": [1.0, 1.0, 1.0], "diagonal_min": 1.0,
              "off_diagonal_mean": off, "off_diagonal_max": off, "imagination_r2_mean": [0.5, 0.4],
              "target_met": True}  # fmt: skip
-        if draw is not None:
-            r["process_seed"] = draw
+        r["process_seed"] = draw
         return r
 
     out = summarize([run(0), run(1, 0, 0.3), run(0, 2, 0.5), run(1, 2, 0.7)])
     assert sorted(out) == ["factorized", "factorized, process 2"]
     assert out["factorized"]["process_seed"] == 0 and out["factorized, process 2"]["process_seed"] == 2
-    assert out["factorized"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)  # runs without the key: draw 0
+    assert out["factorized"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)
     assert out["factorized, process 2"]["off_diagonal_mean"]["mean"] == pytest.approx(0.6)
 
 
@@ -550,6 +549,9 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
     old = json.loads((paths[1] / "identification.json").read_text())  # a summary that kept its config,
     old["config"] = {k: v for k, v in load_wm3c_config("synthetic", {"seed": 1}).flat().items() if k != "actor_grad"}
     (paths[1] / "identification.json").write_text(json.dumps(old))  # from before actor_grad existed
+    older = json.loads((paths[3] / "identification.json").read_text())
+    del older["process_seed"]  # from before the key: of draw 0
+    (paths[3] / "identification.json").write_text(json.dumps(older))
     with pytest.raises(RunDirError, match="wm3c migrate"):
         load_runs(paths)
     assert wm3c(["migrate", *map(str, paths)]) == 0  # each summary gets its run's config, complete

@@ -5,7 +5,8 @@
 - a saved config that lacks a key of :data:`agents.wm3c.config.ADDED_KEYS` gets it at the value
   that run had;
 - an ``identification.json`` (``wm3c identify``) without its run's ``config``, or one that lacks
-  such keys in it, gets them (``wm3c summarize`` groups runs by it).
+  such keys in it, gets them (``wm3c summarize`` groups runs by it); one without ``process_seed``
+  or ``block_features`` was of draw 0, scored on the probabilities (``probs``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ from agents.wm3c.fit import AGENT
 
 __all__ = ["MIGRATION", "upgrade_config"]
 
+#: the keys an ``identification.json`` of an early ``wm3c identify`` lacks, at the values it ran with
+OLDER_SUMMARY = {"process_seed": 0, "block_features": "probs"}
+
 
 
 
@@ -37,7 +41,8 @@ def upgrade_config(saved: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def upgrade_files(folder: Path, config: Mapping[str, Any]) -> dict[str, bytes]:
-    """``identification.json`` with its run's flat ``config`` complete, when it lacks keys of it."""
+    """``identification.json`` with its run's flat ``config`` complete and the keys of :data:`OLDER_SUMMARY`,
+    when it lacks any."""
     path = folder / "identification.json"
     if not path.exists():
         return {}
@@ -45,9 +50,10 @@ def upgrade_files(folder: Path, config: Mapping[str, Any]) -> dict[str, bytes]:
     flat = wm3c_config_from_dict(config).flat()
     saved = summary.get("config")
     complete = flat if saved is None else {**{k: v for k, v in ADDED_KEYS.items() if k not in saved}, **saved}
-    if saved is not None and complete == saved:
+    new = {**OLDER_SUMMARY, **summary, "config": complete}
+    if new == summary:
         return {}
-    return {path.name: (json.dumps({**summary, "config": complete}, indent=2) + "\n").encode()}
+    return {path.name: (json.dumps(new, indent=2) + "\n").encode()}
 
 
 MIGRATION = AgentMigration(AGENT, upgrade_config, files=upgrade_files)

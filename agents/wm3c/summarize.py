@@ -52,7 +52,7 @@ def _group_names(runs: Sequence[dict[str, Any]]) -> list[str]:
         name = "factorized" if run["factorized"] else "unfactorized"
         if not run["factorized"] and run.get("config", {}).get("baseline_tokens"):
             name += " with tokens"  # the token-conditioned baseline
-        draw = int(run.get("process_seed", 0))  # runs from before the key trained on draw 0
+        draw = int(run["process_seed"])
         base.append(name if draw == 0 else f"{name}, process {draw}")
     names = []
     for name, run in zip(base, runs, strict=True):
@@ -84,8 +84,7 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         groups.setdefault(name, []).append(run)
     out: dict[str, Any] = {}
     for name, group in groups.items():
-        # runs from before the choice of block features scored the probabilities
-        features = {r.get("block_features", "probs") for r in group}
+        features = {r["block_features"] for r in group}
         if len(features) > 1:
             raise ValueError(f"the {name} runs were scored with different block features {sorted(features)}")
         (chosen,) = features
@@ -97,7 +96,7 @@ def summarize(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "block_features": chosen,
             "runs": [r["run"] for r in group],
             "seeds": [r["seed"] for r in group],
-            "process_seed": int(group[0].get("process_seed", 0)),
+            "process_seed": int(group[0]["process_seed"]),
             "steps": [r["steps"] for r in group],
             "matrix_mean": mats.mean(0).tolist(),
             "matrix_std": mats.std(0).tolist(),
