@@ -143,9 +143,8 @@ class SparsityConfig:
     sparsity_rate: float = 0.25
     sparsity_warmup: int = 10000
     adapt_sparsity_rate: float = 0.35  # the adaptation table's sparsity threshold
-    # the gates' start b_gate and their own Adam learning rate (None: optim.lr). These defaults are
-    # the behaviour before the keys (configs of older runs lack them: they load, resume and stamp as
-    # they did), under which no gate ever closed; every preset sets 0.0 and 1e-3 (see masks.py).
+    # the gates' start b_gate and their own Adam learning rate (None: optim.lr). The defaults are the
+    # behaviour without the keys (ADDED_KEYS); every preset sets 0.0 and 1e-3 (see masks.py).
     gate_init: float = 1.0
     gate_lr: float | None = None
 
