@@ -300,9 +300,10 @@ GROUPS = sorted({key[0] for key in COMMANDS})
 def test_the_docs_name_the_commands_of_each_program():
     assert {"compenv", "wm3c", "mtsac", "make", "python"} <= set(GROUPS), GROUPS
     subcommands = {key[:2] for key in COMMANDS}
-    for sub in ("train", "adapt", "adapt-all", "plot", "identify", "pretrain", "intervene", "summarize"):
+    for sub in ("train", "adapt", "adapt-all", "plot", "identify", "pretrain", "intervene", "summarize", "migrate"):
         assert ("wm3c", sub) in subcommands, f"docs show no `wm3c {sub}` command"
-    for sub in ("list", "show", "check-split", "eval", "report", "render", "demo", "dataset"):
+    assert ("mtsac", "migrate") in subcommands, "docs show no `mtsac migrate` command"
+    for sub in ("list", "show", "check-split", "eval", "report", "render", "demo", "dataset", "references"):
         assert ("compenv", sub) in subcommands, f"docs show no `compenv {sub}` command"
     assert ("make", "-n", "demo") in COMMANDS and ("make", "-n", "test") in COMMANDS
 
@@ -362,6 +363,7 @@ def test_the_readme_has_a_python_quickstart_with_the_main_guard():
     assert 'if __name__ == "__main__":' in readme[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where,text", PYTHON_BLOCKS, ids=[w for w, _ in PYTHON_BLOCKS])
 def test_python_blocks_run_as_scripts(where, text, tmp_path):
     first = text.lstrip().splitlines()[0] if text.strip() else ""

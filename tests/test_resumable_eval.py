@@ -69,6 +69,7 @@ def _uninterrupted(mode: str = "sync") -> Report:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("mode", "sig"), [("sync", signal.SIGINT), ("async", signal.SIGTERM)])
 def test_compenv_eval_interrupted_keeps_its_episodes_and_resume_runs_only_the_missing(tmp_path, mode, sig):
     out = tmp_path / "r.json"
@@ -95,6 +96,7 @@ def test_compenv_eval_interrupted_keeps_its_episodes_and_resume_runs_only_the_mi
     assert "Traceback" not in refused.stderr
 
 
+@pytest.mark.slow
 def test_interrupted_worker_evaluation_resumes_to_the_same_report(tmp_path):
     """stepping="episodes" in spawned worker processes: the workers' finished episodes are kept too."""
     script = tmp_path / "evaluate_me.py"
@@ -197,7 +199,7 @@ def test_group_intervals_of_one_episode_per_task_are_not_computed_and_targets_ju
 
 def test_sigterm_is_caught_only_while_a_record_is_kept(tmp_path):
     """Without a record file nothing can be kept, so SIGTERM keeps its own meaning (a training loop's
-    periodic evaluation is killed as before); with one, it ends the evaluation cleanly."""
+    periodic evaluation is killed by it); with one, it ends the evaluation cleanly."""
     seen = []
 
     def agent(obs, info):

@@ -347,6 +347,7 @@ def _mine_estimate(rho: float, steps: int = 1500, n: int = 512) -> float:
     return float(np.mean(estimates))
 
 
+@pytest.mark.slow
 def test_mine_separates_correlated_from_independent_gaussians():
     rho = 0.8
     analytic = -0.5 * math.log(1 - rho**2)  # 0.511 nats
@@ -438,6 +439,7 @@ def test_checkpoint_resume_gives_identical_parameters_and_continues_the_step(tmp
         fit(other, data, cfg_other, run, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_identify_on_tiny_sizes_completes(tmp_path, monkeypatch):
     from agents.wm3c.cli import main
 
@@ -505,23 +507,24 @@ def test_identify_on_tiny_sizes_completes(tmp_path, monkeypatch):
 def test_summaries_never_pool_runs_of_different_process_draws():
     from agents.wm3c.summarize import summarize
 
-    def run(seed, draw=None, off=0.1):
+    def run(seed, draw=0, off=0.1):
         r = {"run": f"r{seed}", "factorized": True, "seed": seed, "steps": 10, "block_features": "state",
              "block_r2": np.eye(3).tolist(), "diagonal": [1.0, 1.0, 1.0], "diagonal_min": 1.0,
              "off_diagonal_mean": off, "off_diagonal_max": off, "imagination_r2_mean": [0.5, 0.4],
              "target_met": True}  # fmt: skip
-        if draw is not None:
-            r["process_seed"] = draw
+        r["process_seed"] = draw
         return r
 
     out = summarize([run(0), run(1, 0, 0.3), run(0, 2, 0.5), run(1, 2, 0.7)])
     assert sorted(out) == ["factorized", "factorized, process 2"]
     assert out["factorized"]["process_seed"] == 0 and out["factorized, process 2"]["process_seed"] == 2
-    assert out["factorized"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)  # runs without the key: draw 0
+    assert out["factorized"]["off_diagonal_mean"]["mean"] == pytest.approx(0.2)
     assert out["factorized, process 2"]["off_diagonal_mean"]["mean"] == pytest.approx(0.6)
 
 
 def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tmp_path):
+    from agents.common import RunDirError
+    from agents.wm3c.cli import main as wm3c
     from agents.wm3c.summarize import load_runs, summarize
 
     def run(folder, seed, off, **keys):
@@ -534,6 +537,7 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
         path.mkdir()
         (path / "identification.json").write_text(json.dumps(r))  # a run from before the summary kept its config
         (path / "config.yaml").write_text(yaml.safe_dump(config_to_dict(cfg)))
+        (path / "run.json").write_text(json.dumps({"agent": "wm3c"}))  # of the older layout: no format
         return path
 
     paths = [run("a", 0, 0.1), run("b", 1, 0.3), run("c", 0, 0.5, gate_init=1.0), run("d", 1, 0.7, gate_init=1.0)]
@@ -545,6 +549,12 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
     old = json.loads((paths[1] / "identification.json").read_text())  # a summary that kept its config,
     old["config"] = {k: v for k, v in load_wm3c_config("synthetic", {"seed": 1}).flat().items() if k != "actor_grad"}
     (paths[1] / "identification.json").write_text(json.dumps(old))  # from before actor_grad existed
+    older = json.loads((paths[3] / "identification.json").read_text())
+    del older["process_seed"]  # from before the key: of draw 0
+    (paths[3] / "identification.json").write_text(json.dumps(older))
+    with pytest.raises(RunDirError, match="wm3c migrate"):
+        load_runs(paths)
+    assert wm3c(["migrate", *map(str, paths)]) == 0  # each summary gets its run's config, complete
     out = summarize(load_runs(paths))
     assert sorted(out) == ["factorized, gate_init=0.0", "factorized, gate_init=1.0"]
     assert out["factorized, gate_init=0.0"]["seeds"] == [0, 1, 2]
@@ -558,6 +568,7 @@ def test_summaries_keep_runs_of_different_configs_apart_and_name_what_differs(tm
     assert sorted(summarize(load_runs(paths[:2]))) == ["factorized"]
 
 
+@pytest.mark.slow
 def test_pretrain_on_pixels_and_intervene_end_to_end(tmp_path):
     from agents.wm3c.cli import main
 
@@ -673,6 +684,7 @@ def test_reference_floors_of_the_true_process_match_a_direct_computation():
     assert refs["action_only_imagination"][0] < refs["oracle_imagination"][0] - 0.2
 
 
+@pytest.mark.slow
 def test_heldout_identification_script_runs_its_grid_once_and_refuses_a_draw_without_assumption5(tmp_path):
     import subprocess
     import sys

@@ -1,9 +1,9 @@
 """The gated masks reach the scheduled sparsity: the closed fraction follows the cosine threshold.
 
-Issue 17: with ``b_gate`` started at 1.0 and trained at the model's learning rate no gate ever
-closed (ratio 0.0 in every control run). :mod:`agents.wm3c.masks` explains the fix (``gate_init``
-0, ``b_gate`` at its own ``gate_lr``); these tests train a small world model on CompSynth episodes
-and check the ratio against the threshold, and that older configs keep the older gates.
+:mod:`agents.wm3c.masks` says where the gates start and how fast they move (``gate_init`` 0,
+``b_gate`` at its own ``gate_lr``); these tests train a small world model on CompSynth episodes and
+check the ratio against the threshold, and that a config without the keys keeps the gates at 1.0 and
+the model's lr.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import torch
 import compenv
 from agents.common import ConfigError
 from agents.wm3c import WorldModel, load_wm3c_config
-from agents.wm3c.config import LEGACY_VALUES, wm3c_config_from_dict
+from agents.wm3c.config import ADDED_KEYS, wm3c_config_from_dict
 from agents.wm3c.fit import sample_batch
 from agents.wm3c.identify import rollouts_to_sequences
 from agents.wm3c.masks import cosine_schedule
@@ -51,6 +51,7 @@ def _window(log, end, width=10):
     return float(ratio), float(np.mean([m["mask/threshold"] for m in rows]))
 
 
+@pytest.mark.slow
 def test_the_closed_fraction_follows_the_cosine_threshold():
     torch.set_num_threads(1)
     log, cfg = _train()
@@ -84,7 +85,7 @@ def test_the_gates_are_a_parameter_group_of_their_own_at_gate_lr():
         before = [g.detach().clone() for g in gates]
         weight = model.post_embed.weight.detach().clone()
         model.update(sample_batch(data, 8, 10, np.random.default_rng(0)), {"model": opt})
-        want = gate_lr if gate_lr is not None else 3e-4  # None: the model's lr, as before the key
+        want = gate_lr if gate_lr is not None else 3e-4  # None: the model's lr
         # the obs gates all get a gradient on the first update (the zero-initialized output layers of
         # the reward and continuation heads pass none back yet); a moved gate moves by its group's lr
         obs_step = (gates[0].detach() - before[0]).abs()
@@ -101,7 +102,7 @@ def test_configs_without_the_gate_keys_keep_the_older_gates_and_stamp():
     from agents.wm3c.behavior import Behavior
 
     flat = load_wm3c_config("tiny", ["encoder=mlp"]).flat()
-    for key in LEGACY_VALUES:
+    for key in ADDED_KEYS:
         del flat[key]  # a config written before the keys
     old = wm3c_config_from_dict(flat)
     assert (old.sparsity.gate_init, old.sparsity.gate_lr) == (1.0, None)
