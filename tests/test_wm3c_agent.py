@@ -566,7 +566,7 @@ def test_plot_draws_the_reference_agents_as_lines_checked_against_the_runs_episo
     monkeypatch.setattr(curves, "write_png", lambda fig, path: figures.append(fig) or Path(path))
     curves.plot_runs([str(tiny_run)], tmp_path / "c.png", references=refs)
     labels = [line.get_label() for line in figures[0].axes[0].get_lines()]
-    assert {"random", "constant:single", "constant:per-task", "planner"} <= set(labels)
+    assert {"random", "best constant action", "each task's best constant action", "planner"} <= set(labels)
     # references of another process are refused, naming the settings
     other = tmp_path / "other"
     assert main([*common, "--env", "process_seed=5", "--out", str(other)]) == 0

@@ -24,13 +24,13 @@ from compenv.io import pyplot, write_png
 
 __all__ = ["REFERENCE_LINES", "load_curves", "load_reference_lines", "plot_runs"]
 
-#: the references drawn as lines (of those a ``compenv references`` folder holds), with their style
-REFERENCE_LINES: dict[str, tuple[str, str]] = {
-    "random": ("dimgray", ":"),
-    "constant:single": ("tab:brown", "--"),
-    "constant:per-task": ("tab:olive", "--"),
-    "planner": ("black", "-."),
-    "expert": ("black", "-."),
+#: the references drawn as lines (of those a ``compenv references`` folder holds): colour, style, label
+REFERENCE_LINES: dict[str, tuple[str, str, str]] = {
+    "random": ("dimgray", ":", "random"),
+    "constant:single": ("tab:brown", "--", "best constant action"),
+    "constant:per-task": ("tab:olive", "--", "each task's best constant action"),
+    "planner": ("black", "-.", "planner"),
+    "expert": ("black", "-.", "expert"),
 }
 
 
@@ -139,8 +139,8 @@ def plot_runs(
 
     def reference(ax, key: str, legend: bool) -> None:
         for name, value in lines.get(key, {}).items():
-            color, style = REFERENCE_LINES[name]
-            ax.axhline(value, color=color, ls=style, lw=1.0, label=name if legend else None)
+            color, style, label = REFERENCE_LINES[name]
+            ax.axhline(value, color=color, ls=style, lw=1.0, label=label if legend else None)
 
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     phases = [p for p in ("train", "test") if any(p in c for c in curves.values())]
