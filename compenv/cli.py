@@ -129,9 +129,24 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                 "continue that evaluation, --force to replace both, or choose another path"
             )
         check_output(args.out, folder=False, force=args.force or args.resume)
+    if args.video < 0:
+        print(f"--video is a number of episodes per task (>= 0), got {args.video}", file=sys.stderr)
+        return 2
+    videos = None
+    if args.video:
+        if not args.out:
+            print("--video writes the videos beside the report: give --out FILE.json", file=sys.stderr)
+            return 2
+        videos = video_folder(args.out)
+        check_output(videos, folder=True, force=args.force or args.resume, option="--video")
     try:
         report = evaluate(
-            **_evaluate_kwargs(args), record=record, resume=args.resume, replace_record=args.force and not args.resume
+            **_evaluate_kwargs(args),
+            record=record,
+            resume=args.resume,
+            replace_record=args.force and not args.resume,
+            video=args.video,
+            video_dir=videos,
         )
     except EvaluationInterrupted as stop:
         print(stop.summary(), file=sys.stderr)
@@ -139,7 +154,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(report.table())
     if args.out:
         report.stamp["source"] = args.out
+        here = os.path.dirname(os.path.abspath(args.out))
+        report.videos = {t: [os.path.relpath(p, here) for p in paths] for t, paths in report.videos.items()}
         print(f"\nwrote {report.to_json(args.out)} (episodes recorded in {record})")
+        if report.videos:
+            print(f"wrote {sum(map(len, report.videos.values()))} videos in {videos}")
     return 0
 
 
@@ -164,13 +183,37 @@ def _evaluate_kwargs(args: argparse.Namespace) -> dict:
         num_envs=args.num_envs,
         run=args.run,
         stepping=args.stepping,
+        agent_args=parse_agent_args(args.agent_arg),
+        name=args.name,
         **parse_env_kwargs(args.env),
     )
 
 
+def parse_agent_args(pairs: Sequence[str]) -> dict:
+    """``--agent-arg KEY=VALUE`` pairs as keyword arguments of the agent's class or factory (YAML scalars)."""
+    out = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--agent-arg expects KEY=VALUE with KEY a Python name, got {pair!r}")
+        if key in out:
+            raise ValueError(f"--agent-arg {key} is given twice")
+        out[key] = yaml.safe_load(value) if value.strip() else ""
+    return out
+
+
+def video_folder(out: str) -> str:
+    """Where ``compenv eval --out FILE.json --video N`` writes the videos: ``FILE.videos/`` beside it."""
+    from pathlib import Path
+
+    path = Path(out)
+    return str(path.with_name(path.stem + ".videos"))
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from compenv.eval.plots import write_report
-    from compenv.eval.report import Report
+    from compenv.eval.report import Report, agent_label
 
     marker, own = REPORT_FILES
     check_output(args.out, marker=marker, own=own, force=args.force)
@@ -186,7 +229,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     # the files of one agent merge into its report; those of a second agent are compared with it
     by_agent: dict[str, list[str]] = {}
     for path in args.files:
-        by_agent.setdefault(str(Report.from_json(path).stamp.get("agent")), []).append(path)
+        by_agent.setdefault(agent_label(Report.from_json(path)), []).append(path)
     if len(by_agent) > 2:
         print(
             f"report files of {len(by_agent)} agents ({', '.join(by_agent)}): give one agent's, or two", file=sys.stderr
@@ -355,7 +398,28 @@ def build_parser() -> argparse.ArgumentParser:
         "--agent",
         required=True,
         help="random, expert (CompMW), planner or planner:H (CompSynth), PLUGIN:ARG (an installed agent plugin, "
-        "e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
+        "e.g. mtsac:runs/NAME), sb3:ALGO:MODEL.zip (a saved Stable-Baselines3 PPO, SAC, TD3, A2C or DQN model), "
+        "path/to/file.py:NAME or MODULE:NAME (from the current folder): a class, a function returning an agent, "
+        "a function agent fn(obs[, info]) or an agent instance (docs/agents-byo.md)",
+    )
+    p.add_argument(
+        "--agent-arg",
+        action="append",
+        metavar="KEY=VALUE",
+        help="keyword argument of the --agent class or factory (repeatable; values read as YAML: 64, true, a text)",
+    )
+    p.add_argument(
+        "--name",
+        help="the agent's name in the report (default: its describe(), name or class); reports of different "
+        "names never merge",
+    )
+    p.add_argument(
+        "--video",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record the first N episodes of each task as mp4 from the envs' camera, in FILE.videos/ beside --out "
+        "(CompMW, any obs_mode)",
     )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))

@@ -243,10 +243,10 @@ def test_bad_agents_and_arguments(tiny_split):
         compenv.evaluate("randm", tiny_split, progress=False, **STATE)
     with pytest.raises(AgentSpecError, match="cannot import module 'no_such_module'"):
         compenv.evaluate("no_such_module:make", tiny_split, progress=False, **STATE)
-    with pytest.raises(AgentSpecError, match="has no 'Nope'; its callables: .*ExpertAgent"):
+    with pytest.raises(AgentSpecError, match="has no .Nope. .its callables: .*ExpertAgent"):
         compenv.evaluate("compenv.reference:Nope", tiny_split, progress=False, **STATE)
-    with pytest.raises(AgentSpecError, match="the factory raised TypeError"):
-        compenv.evaluate("compenv.reference:run_episode", tiny_split, progress=False, **STATE)
+    with pytest.raises(AgentSpecError, match="the class RandomAgent takes no argument 'nope' .*; it takes: seed"):
+        compenv.evaluate("compenv.reference:RandomAgent", tiny_split, progress=False, agent_args={"nope": 1}, **STATE)
     with pytest.raises(AgentSpecError, match="cannot use int as an agent"):
         compenv.evaluate(3, tiny_split, progress=False, **STATE)
     with pytest.raises(ValueError, match="unknown split 'wm4c'. Did you mean 'wm3c'"):

@@ -14,7 +14,9 @@ contract (``docs/protocol.md``, "What an agent is"):
 - :class:`Adaptable`: ``adapt(task, env, steps)``, the adaptation protocol's learning;
 - :class:`Privileged`: ``privileged = True``: it reads the true state (the expert, the planner);
 - :class:`Identified`: ``run_id`` (the training run it came from) and ``describe()`` or ``name``
-  (the stamp's one-line description).
+  (the stamp's one-line description), and optionally ``fingerprint`` (:mod:`compenv.eval.identity`);
+- :class:`SpaceChecked`: ``check_spaces(observation_space, action_space, env_kwargs)``: refuses envs
+  of other spaces than it was trained on, before any episode.
 """
 
 from __future__ import annotations
@@ -79,6 +81,13 @@ class Identified(Protocol):
     run_id: str
 
 
+@runtime_checkable
+class SpaceChecked(Protocol):
+    """An agent trained on given spaces (a Stable-Baselines3 model) that refuses envs of other spaces."""
+
+    def check_spaces(self, observation_space: Any, action_space: Any, env_kwargs: dict[str, Any]) -> None: ...
+
+
 def _has_method(agent: Any, name: str) -> bool:
     return callable(getattr(agent, name, None))
 
@@ -123,6 +132,12 @@ def describe(agent: Any) -> str:
         return str(agent.describe())
     name = getattr(agent, "name", None)
     return str(name) if name else f"{type(agent).__module__}.{type(agent).__qualname__}"
+
+
+def check_spaces(agent: Any, observation_space: Any, action_space: Any, env_kwargs: dict[str, Any]) -> None:
+    """Let an agent that knows its spaces (:class:`SpaceChecked`) refuse the envs' before any episode."""
+    if _has_method(agent, "check_spaces"):
+        agent.check_spaces(observation_space, action_space, env_kwargs)
 
 
 def copy_of(agent: Any) -> Any:

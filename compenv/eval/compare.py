@@ -103,8 +103,8 @@ def compare(x: Report, y: Report, taus: np.ndarray | None = None) -> dict[str, A
         lo, hi = min(scores_x.min(), scores_y.min()), max(scores_x.max(), scores_y.max())
         taus = np.linspace(lo, hi if hi > lo else lo + 1.0, 21)
     return {
-        "x": x.stamp.get("agent"),
-        "y": y.stamp.get("agent"),
+        "x": x.stamp.get("agent_name", x.stamp.get("agent")),
+        "y": y.stamp.get("agent_name", y.stamp.get("agent")),
         "metric": x.metric,
         "units": unit,
         "tasks": tasks,

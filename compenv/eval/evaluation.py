@@ -32,8 +32,18 @@ from compenv._checks import bool_value, int_at_least
 from compenv.envs.vector import refuse_unguarded_main
 from compenv.eval.adaptation import AdaptationReport, curve_point
 from compenv.eval.adapters import as_agent
-from compenv.eval.agent_api import acts_batched, can_adapt, copy_of, copyable, is_privileged, run_id
-from compenv.eval.loop import AgentActionError, EpisodePlan, episode_seed, run_chunk
+from compenv.eval.agent_api import (
+    acts_batched,
+    can_adapt,
+    check_spaces,
+    copy_of,
+    copyable,
+    describe,
+    is_privileged,
+    run_id,
+)
+from compenv.eval.identity import agent_fingerprint
+from compenv.eval.loop import AgentActionError, EpisodePlan, episode_seed, run_chunk, video_path
 from compenv.eval.record_file import EpisodeLog, EvaluationInterrupted, Terminated, signals_as_interrupts
 from compenv.eval.report import EpisodeRecord, Report, jsonable
 from compenv.eval.stamp import PRIVILEGED_INFO, family_env_kwargs, make_stamp, resolved_env_kwargs
@@ -82,6 +92,8 @@ def run_episodes(
     stepping: str = "lockstep",
     skip: frozenset[tuple[str, int]] = frozenset(),
     on_episode: Callable[[EpisodeRecord], None] | None = None,
+    video: int = 0,
+    video_dir: str | os.PathLike | None = None,
     **env_kwargs: Any,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` episodes of every task, ``num_envs`` tasks side by side (default: all).
@@ -94,7 +106,8 @@ def run_episodes(
     of the agent is asked with ``act``. The agent reads the true state (``PRIVILEGED_INFO``) only
     if ``privileged``. ``stepping`` is one of :data:`STEPPINGS` (:func:`resolve_stepping`); with
     ``"episodes"``, ``num_envs`` is the number of worker processes (default: one per CPU, at most
-    one per task) and every agent acts with ``act``.
+    one per task) and every agent acts with ``act``. The first ``video`` episodes of each task are
+    recorded as mp4 files in ``video_dir`` (:func:`~compenv.eval.loop.video_path`).
     """
     specs = [get_task(t) for t in tasks]
     if len({s.family for s in specs}) > 1:
@@ -111,7 +124,8 @@ def run_episodes(
     total = len(specs) * episodes - sum(1 for t, _ in skip if t in {s.name for s in specs})
     bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress) if own_bar else progress
     records: list[EpisodeRecord] = []
-    plan = EpisodePlan(episodes, seed, digest, kwargs, vectorization_mode, batched, tuple(hide), skip)
+    folder = None if video_dir is None else os.fspath(video_dir)
+    plan = EpisodePlan(episodes, seed, digest, kwargs, vectorization_mode, batched, tuple(hide), skip, video, folder)
     whole = dataclasses.replace(plan, mode="sync", batched=False)  # one task at a time, acting with act
 
     def tell(record: EpisodeRecord) -> None:
@@ -137,10 +151,18 @@ def run_episodes(
     return sorted(records, key=lambda r: (order[r.task], r.episode))
 
 
-def check_env_kwargs(spec: TaskSpec, env_kwargs: dict[str, Any]) -> None:
+def check_env_kwargs(
+    spec: TaskSpec, env_kwargs: dict[str, Any], agent: Any = None, resolved: dict | None = None
+) -> None:
     """Build one env of ``spec`` with ``env_kwargs`` (nothing rendered), so that a bad setting fails here,
-    before any worker process or progress bar starts."""
-    make(spec.name, **env_kwargs).close()
+    before any worker process or progress bar starts; an ``agent`` that checks spaces (a trained model's)
+    is shown the env's (:func:`~compenv.eval.agent_api.check_spaces`)."""
+    env = make(spec.name, **env_kwargs)
+    try:
+        if agent is not None:
+            check_spaces(agent, env.observation_space, env.action_space, resolved or env_kwargs)
+    finally:
+        env.close()
 
 
 def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) -> list[TaskSpec]:
@@ -191,6 +213,10 @@ def evaluate(
     record: str | os.PathLike | None = None,
     resume: bool = False,
     replace_record: bool = False,
+    agent_args: dict[str, Any] | None = None,
+    name: str | None = None,
+    video: int = 0,
+    video_dir: str | os.PathLike | None = None,
     **env_kwargs: Any,
 ) -> Report:
     """Evaluate ``agent`` on the ``phase`` tasks (``"train"``, ``"test"`` or ``"all"``) of ``split``.
@@ -228,6 +254,14 @@ def evaluate(
     episodes with other draws). An existing file is never overwritten without ``resume``, unless
     ``replace_record``: then it is replaced once the arguments have been checked, as the
     evaluation starts. SIGTERM is turned into that clean end only while a record is kept.
+
+    ``agent_args`` go to a class or factory (``"MODULE:NAME"``, ``"FILE.py:NAME"``, or a class given
+    as is). ``name`` names the agent in the report (``stamp["agent_name"]``; default: its
+    ``describe()``, ``name`` or class); ``stamp["agent_fingerprint"]`` is the digest of what was
+    evaluated (:mod:`compenv.eval.identity`). Reports of different names or fingerprints never merge.
+
+    ``video``: the first ``video`` episodes of each task are recorded from the envs' camera as
+    ``video_dir/TASK-EPISODE.mp4`` (CompMW only, whatever ``obs_mode``); ``report.videos`` lists them.
     """
     episodes = int_at_least("episodes", episodes, 1)
     seed = int_at_least("seed", seed, 0)
@@ -240,9 +274,33 @@ def evaluate(
     specs = _phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     asked_privileged = bool_value("privileged", env_kwargs.pop("privileged", False))  # before the agent loads
-    agent = as_agent(agent, seed=seed, env_kwargs=resolved)
+    video = int_at_least("video", video, 0)
+    if video and sp.family != "metaworld":
+        raise ValueError(
+            f"video={video}: split {sp.name!r} is of family {sp.family!r}, which has no camera; "
+            "videos are of CompMW tasks"
+        )
+    if video and video_dir is None:
+        raise ValueError(f"video={video} needs video_dir, the folder the videos are written to")
+    if video and not (resume or replace_record):
+        taken = [
+            str(p)
+            for t in specs
+            for e in range(min(video, episodes))
+            if (p := video_path(video_dir, t.name, e)).exists()
+        ]
+        if taken:
+            raise FileExistsError(
+                f"video files exist already ({', '.join(taken[:3])}{' ...' if len(taken) > 3 else ''}): give another "
+                "video_dir, resume=True (keeping them) or replace_record=True (replacing them)"
+            )
+    if name is not None and (not isinstance(name, str) or not name.strip()):
+        raise ValueError(f"name must be a non-empty string, got {name!r}")
+    given = agent
+    agent = as_agent(agent, seed=seed, env_kwargs=resolved, agent_args=agent_args)
     privileged = is_privileged(agent) or asked_privileged
-    check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged))
+    check_env_kwargs(specs[0], family_env_kwargs(sp.family, env_kwargs, privileged), agent, resolved)
+    fingerprint = agent_fingerprint(given, agent, agent_args)
     run = run_id(agent) if run is None else str(run)
     stepping = resolve_stepping(agent, vectorization_mode, stepping, batched)
     if stepping == "episodes" and vectorization_mode == "async":
@@ -262,11 +320,15 @@ def evaluate(
         num_envs=side_by_side,
         batched_acting=stepping == "lockstep" and batched and acts_batched(agent),
         runs=[] if run is None else [run],
+        agent_name=name.strip() if name is not None else describe(agent),
+        agent_fingerprint=fingerprint,
     )
     header = {
         "split": sp.name,
         "digest": sp.digest,
         "agent": stamp["agent"],
+        "agent_name": stamp["agent_name"],
+        "agent_fingerprint": fingerprint,
         "privileged": privileged,
         "env_kwargs": resolved,
         "seed": seed,
@@ -302,6 +364,8 @@ def evaluate(
                 stepping=stepping,
                 skip=frozenset(log.done()) if log is not None else frozenset(),
                 on_episode=ended,
+                video=video,
+                video_dir=video_dir,
                 **env_kwargs,
             )
     except KeyboardInterrupt as err:
@@ -321,7 +385,13 @@ def evaluate(
             [r for r in kept if r.task in wanted and r.episode < episodes] + records,
             key=lambda r: (order[r.task], r.episode),
         )
-    return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp)
+    videos = {}
+    if video:
+        for spec in specs:
+            paths = [video_path(video_dir, spec.name, e) for e in range(min(video, episodes))]
+            if any(p.is_file() for p in paths):
+                videos[spec.name] = [str(p) for p in paths if p.is_file()]
+    return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp, videos=videos)
 
 
 def evaluate_adaptation(
@@ -358,7 +428,7 @@ def evaluate_adaptation(
     base = as_agent(agent, seed=seed, env_kwargs=resolved)
     privileged = is_privileged(base) or bool_value("privileged", env_kwargs.pop("privileged", False))
     adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
-    check_env_kwargs(specs[0], adapt_env_kwargs)
+    check_env_kwargs(specs[0], adapt_env_kwargs, base, resolved)
     adapted = can_adapt(base)
     plan = budgets if adapted else [0]
     bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -41,7 +42,9 @@ class EpisodePlan:
 
     ``batched``: a batched agent acts for the whole chunk (:func:`~compenv.eval.agent_api.acts_batched`);
     ``hide``: the info keys the agent must not read (the true state of an unprivileged agent);
-    ``skip``: the ``(task, episode)`` pairs already recorded (a resumed evaluation), not run again.
+    ``skip``: the ``(task, episode)`` pairs already recorded (a resumed evaluation), not run again;
+    ``video``: the first ``video`` episodes of each task are recorded (``render()`` frames, the envs'
+    camera) as :func:`video_path` in ``video_dir``.
     """
 
     episodes: int
@@ -52,6 +55,23 @@ class EpisodePlan:
     batched: bool = False
     hide: tuple[str, ...] = ()
     skip: frozenset[tuple[str, int]] = frozenset()
+    video: int = 0
+    video_dir: str | None = None
+
+
+def video_path(folder: str | Path, task: str, episode: int) -> Path:
+    """Where the video of one episode goes: ``FOLDER/TASK-EPISODE.mp4``."""
+    return Path(folder) / f"{task}-{episode}.mp4"
+
+
+def write_video(path: Path, frames: Sequence[np.ndarray], fps: int) -> None:
+    """Write ``frames`` as an mp4 atomically (H.264 through imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    from compenv.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        imageio.mimwrite(tmp, list(frames), fps=fps, macro_block_size=1)
 
 
 def _slot(value: Any, i: int) -> Any:
@@ -128,7 +148,8 @@ def run_chunk(
     agents = per_env_copies(agent, 1 if batched else n)
     if batched and agents[0] is agent:
         agents = [copy_of(agent)]
-    vec = make_task_vec(specs, plan.mode, **plan.env_kwargs)
+    env_kwargs = dict(plan.env_kwargs, render_mode="rgb_array") if plan.video else plan.env_kwargs
+    vec = make_task_vec(specs, plan.mode, **env_kwargs)
     space = vec.single_action_space
     records: list[EpisodeRecord] = []
     interrupted = False
@@ -150,6 +171,8 @@ def run_chunk(
             done = ~active
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
+            filming = ep < plan.video
+            frames: list[list[np.ndarray]] = [[f] for f in vec.call("render")] if filming else []
             while not done.all():
                 if batched:
                     where = {"space": space, "specs": specs, "lengths": lengths, "episode": ep, "hide": plan.hide}
@@ -161,6 +184,10 @@ def run_chunk(
                             raw = agents[j].act(_slot(obs, j), _slot_info(info, j, plan.hide))
                             actions[j] = _checked_action(raw, space, specs[j].name, int(lengths[j]) + 1, ep)
                 obs, reward, terminated, truncated, info = vec.step(actions)
+                if filming:
+                    shot = vec.call("render")
+                    for j in np.flatnonzero(~done):
+                        frames[j].append(shot[j])
                 for j in np.flatnonzero(~done):
                     returns[j] += float(reward[j])
                     lengths[j] += 1
@@ -179,6 +206,10 @@ def run_chunk(
                             first_success_step=first[j],
                         )
                         records.append(record)
+                        if filming:
+                            fps = int(vec.metadata.get("render_fps", 40))
+                            write_video(video_path(plan.video_dir, specs[j].name, ep), frames[j], fps)
+                            frames[j] = []
                         if on_episode is not None:
                             on_episode(record)
                         bar.update(1)

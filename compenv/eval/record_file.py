@@ -25,6 +25,8 @@ from compenv.eval.records import EpisodeRecord, ReportError, episode_from_dict
 RECORD_FORMAT = "compenv-episodes/1"
 #: The header entries that must agree for a record file to be resumed by an evaluation.
 MUST_MATCH = ("split", "digest", "agent", "privileged", "env_kwargs", "seed", "run", "tasks")
+#: Header entries checked only when the file has them (record files written before agents had them).
+MUST_MATCH_IF_RECORDED = ("agent_name", "agent_fingerprint")
 
 
 class RecordExistsError(FileExistsError, ValueError):
@@ -100,7 +102,7 @@ class EpisodeLog:
         self._file.flush()
 
     def _check(self, found: dict[str, Any]) -> None:
-        for key in MUST_MATCH:
+        for key in (*MUST_MATCH, *(k for k in MUST_MATCH_IF_RECORDED if k in found)):
             if found.get(key) != self.header.get(key):
                 raise ReportError(
                     f"record file {str(self.path)!r} was written by another evaluation: its {key} is "

@@ -43,10 +43,13 @@ __all__ = [
     "FORMAT",
     "GAP_KINDS",
     "GROUPS",
+    "AGENT_IDENTITY",
     "EpisodeRecord",
     "Report",
     "ReportError",
+    "agent_label",
     "check_compatible",
+    "check_same_agent",
     "episode_from_dict",
     "jsonable",
 ]
@@ -92,6 +95,38 @@ def _where(report: Report) -> str:
     return f"{report.split['name']!r} (digest {report.split['digest']}) from {report.stamp.get('source', '?')}"
 
 
+#: The stamp's identity of the evaluated agent (:mod:`compenv.eval.identity`); reports written before
+#: they existed lack them, and are then told apart by ``stamp["agent"]`` alone.
+AGENT_IDENTITY = ("agent_name", "agent_fingerprint")
+
+
+def _agent_shown(report: Report) -> str:
+    stamp = report.stamp
+    fingerprint = str(stamp.get("agent_fingerprint", "?"))
+    return f"{stamp.get('agent_name', stamp.get('agent'))!r} ({fingerprint[:19]}, {stamp.get('source', '?')})"
+
+
+def agent_label(report: Report) -> str:
+    """The agent a report is of, as one line: its name, and its fingerprint's start where it has one (reports
+    of one label are of one agent; those written before agents had fingerprints are told apart by name)."""
+    stamp = report.stamp
+    name = str(stamp.get("agent_name", stamp.get("agent")))
+    fingerprint = stamp.get("agent_fingerprint")
+    return f"{name} ({str(fingerprint)[:19]})" if fingerprint else name
+
+
+def check_same_agent(a: Report, b: Report) -> None:
+    """Refuse, naming both, two reports of different agents: their names or fingerprints differ (where both
+    reports have them)."""
+    for key in AGENT_IDENTITY:
+        if key in a.stamp and key in b.stamp and a.stamp[key] != b.stamp[key]:
+            what = "names" if key == "agent_name" else "fingerprints (what was evaluated differs)"
+            raise ReportError(
+                f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} have different "
+                f"{what}; compare them instead (compenv report A.json B.json)"
+            )
+
+
 def check_compatible(a: Report, b: Report, purpose: str, role: str = "") -> None:
     """Refuse, naming the difference, two reports that cannot be put together for ``purpose``.
 
@@ -115,6 +150,7 @@ def check_compatible(a: Report, b: Report, purpose: str, role: str = "") -> None
             raise ReportError(f"the {role} reference ran with other environment settings: {theirs} vs {ours}")
         raise ReportError(f"cannot {verb} reports with different environment settings: {ours} vs {theirs}")
     if purpose == "merge":
+        check_same_agent(a, b)
         if a.stamp.get("agent") != b.stamp.get("agent"):
             raise ReportError(
                 f"cannot merge reports of different agents: {a.stamp.get('agent')!r} and {b.stamp.get('agent')!r}"
@@ -146,6 +182,9 @@ class Report:
     episodes: list[EpisodeRecord]
     stamp: dict[str, Any] = field(default_factory=dict)
     references: dict[str, Any] | None = None
+    #: ``{task: [video file paths]}``: the episodes recorded as mp4 (``compenv eval --video N``), relative
+    #: to the report's folder once written beside it
+    videos: dict[str, list[str]] = field(default_factory=dict)
     #: summaries computed from the records, kept while they do not change (:meth:`_cached`)
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -290,7 +329,9 @@ class Report:
             }
             for role, ref, means in (("random", random, low), ("planner", planner, high))
         }
-        return Report(dict(self.split), list(self.episodes), dict(self.stamp), references=references)
+        return Report(
+            dict(self.split), list(self.episodes), dict(self.stamp), references=references, videos=dict(self.videos)
+        )
 
     # ------------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:
@@ -307,6 +348,7 @@ class Report:
                     "per_token": self.per_token(),
                 },
                 "episodes": [asdict(e) for e in self.episodes],
+                **({"videos": self.videos} if self.videos else {}),
             }
         )
 
@@ -331,7 +373,18 @@ class Report:
                     f"{source}: episode {i} is of task {e.task!r}, which the report's split does not list "
                     f"(its tasks: {', '.join(split['kinds'])})"
                 )
-        return cls(split=split, episodes=records, stamp=data.get("stamp", {}), references=data.get("references"))
+        videos = data.get("videos") or {}
+        if not isinstance(videos, dict) or not all(
+            isinstance(v, list) and all(isinstance(p, str) for p in v) for v in videos.values()
+        ):
+            raise ReportError(f"{source}: malformed report (its 'videos' must map tasks to lists of file paths)")
+        return cls(
+            split=split,
+            episodes=records,
+            stamp=data.get("stamp", {}),
+            references=data.get("references"),
+            videos={str(t): list(v) for t, v in videos.items()},
+        )
 
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> Report:
@@ -369,10 +422,17 @@ class Report:
                 key = (e.run, e.task, e.seed, e.episode)
                 if key in seen:
                     run = "an unnamed run" if e.run is None else f"run {e.run!r}"
+                    known = all(k in r.stamp for r in reports for k in AGENT_IDENTITY)
+                    hint = (
+                        "if these are training runs of one agent, name each run"
+                        if known
+                        else "these reports do not say whether they are of one agent; if they are training runs of "
+                        "one agent, name each run"
+                    )
                     raise ReportError(
-                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice; to merge "
-                        "training runs evaluated on the same episodes, name each run (compenv.evaluate(..., run=ID), "
-                        "compenv eval --run ID)"
+                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice (the same "
+                        f"evaluation given twice?); {hint} (compenv.evaluate(..., run=ID), compenv eval --run ID); "
+                        "different agents are not merged but compared (compenv report A.json B.json)"
                     )
                 seen.add(key)
                 episodes.append(e)
@@ -395,7 +455,11 @@ class Report:
                 mixed[key] = values
         if mixed:
             stamp["mixed"] = mixed
-        merged = cls(split=split, episodes=episodes, stamp=stamp, references=first.references)
+        videos: dict[str, list[str]] = {}
+        for r in reports:
+            for task, paths in r.videos.items():
+                videos.setdefault(task, []).extend(p for p in paths if p not in videos.get(task, []))
+        merged = cls(split=split, episodes=episodes, stamp=stamp, references=first.references, videos=videos)
         merged.raw_metric  # noqa: B018 - refuses a merge of success-scored with return-scored episodes
         return merged
 
