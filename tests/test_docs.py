@@ -375,6 +375,63 @@ def test_python_blocks_run_as_scripts(where, text, tmp_path):
     assert proc.returncode == 0, f"{where} exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
 
 
+# --- pages whose shell blocks run ----------------------------------------------------------------
+# A ```bash block whose first line is ``# docs: run`` runs (``bash -euo pipefail``, the venv's programs first
+# on PATH) in one fresh folder per page, the page's run blocks in order, as a user follows the page from a
+# clone's root (``examples/`` is there); a ```python block whose first line is ``# file: NAME.py`` is written
+# there as that file first (the blocks above each run block), so a page can show a file and the commands
+# that use it.
+
+RUN_MARK = re.compile(r"^#\s*docs:\s*run\b")
+FILE_MARK = re.compile(r"^#\s*file:\s*(?P<name>[\w-]+\.py)\s*$")
+
+
+def _first_line(text: str) -> str:
+    return text.lstrip().splitlines()[0] if text.strip() else ""
+
+
+RUN_PAGES = [
+    p for p in DOCS if any(lang in ("bash", "sh") and RUN_MARK.match(_first_line(t)) for lang, _, t in code_blocks(p))
+]
+
+
+def run_page(page: Path, folder: Path) -> list[str]:
+    """Follow ``page`` in ``folder``: write its file blocks, run its run blocks; the problems found."""
+    (folder / "examples").symlink_to(ROOT / "examples")
+    env = {**_env(), "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "PYTHONPATH": str(ROOT)}
+    for lang, line, text in code_blocks(page):
+        first = _first_line(text)
+        if lang in ("python", "py") and (named := FILE_MARK.match(first)):
+            (folder / named["name"]).write_text(text, encoding="utf-8")
+        elif lang in ("bash", "sh") and RUN_MARK.match(first):
+            proc = subprocess.run(
+                ["bash", "-euo", "pipefail", "-c", text], cwd=folder, capture_output=True, text=True, timeout=900,
+                env=env,
+            )  # fmt: skip
+            if proc.returncode != 0:
+                return [f"{shown(page)}:{line} exited {proc.returncode}:\n{proc.stdout[-1500:]}\n{proc.stderr[-3000:]}"]
+    return []
+
+
+@pytest.mark.parametrize("page", RUN_PAGES, ids=[shown(p) for p in RUN_PAGES])
+def test_run_blocks_run_in_order(page, tmp_path):
+    problems = run_page(page, tmp_path)
+    assert not problems, "\n".join(problems)
+
+
+def test_a_failing_run_block_is_reported(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text(
+        "```python\n# file: helper_mod.py\nVALUE = 3\n```\n"
+        "```bash\n# docs: run\npython -c 'import helper_mod; assert helper_mod.VALUE == 3'\n```\n"
+        "```bash\n# docs: run\nfalse\ntrue\n```\n"
+    )
+    folder = tmp_path / "run"
+    folder.mkdir()
+    problems = run_page(page, folder)
+    assert len(problems) == 1 and "page.md:9 exited 1" in problems[0], problems
+
+
 # --- links, pictures, size ----------------------------------------------------------------------
 
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
