@@ -16,6 +16,17 @@ from compenv.envs.rendering import QUALITIES, Renderer
 from compenv.tasks.catalog import TaskSpec, get_family, get_task
 
 OBS_MODES = ("pixels", "state", "pixels+state")
+
+
+@lru_cache(maxsize=1)
+def text_space() -> spaces.Text:
+    """The ``text`` entry's space (``include_text=True``): one for every CompMW task, so that envs of
+    different tasks vectorize together; its characters are those of all the catalog's descriptions."""
+    descriptions = [t.description for t in get_family("metaworld").tasks.values()]
+    charset = "".join(sorted(set("".join(descriptions))))
+    return spaces.Text(max_length=max(map(len, descriptions)), min_length=1, charset=charset)
+
+
 #: ``"continuous"``: a fresh goal/object variation drawn at every reset (from the env's seeded
 #: generator); ``"metaworld"``: one of the 50 variations Meta-World's MT benchmarks pre-sample
 #: per task (``metaworld.MT1(task, seed=METAWORLD_VARIATION_SEED).train_tasks``).
@@ -84,6 +95,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         action_repeat: simulator steps per agent step; rewards are summed and success OR-ed over
             them. An episode is Meta-World's 500 simulator steps, ``500 // action_repeat`` agent steps.
         include_tokens: add a ``tokens`` entry (MultiDiscrete, one id per language component).
+        include_text: add a ``text`` entry: the task's description, its language instruction, in a
+            Gymnasium ``Text`` space (:data:`TEXT_SPACE`), for language-conditioned agents.
         privileged: put the true 39-float state (goal included) in ``info["state"]`` (and, with
             ``variations="metaworld"``, the variation's index in ``info["variation"]``), whatever
             ``obs_mode``. Off by default, so that an agent learning from pixels cannot read the
@@ -113,6 +126,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         render_size: int | Sequence[int] = 256,
         privileged: bool = False,
         variations: str = "continuous",
+        include_text: bool = False,
     ):
         # pickling rebuilds the env from these arguments (no simulator or GL state travels)
         gym.utils.EzPickle.__init__(
@@ -128,6 +142,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
             render_size,
             privileged,
             variations,
+            include_text,
         )
         spec = get_task(task)
         if spec.family != "metaworld":
@@ -155,6 +170,7 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
         self.obs_mode, self.camera, self.render_quality = obs_mode, camera, render_quality
         self.action_repeat = int(action_repeat)
         self.include_tokens = bool_value("include_tokens", include_tokens)
+        self.include_text = bool_value("include_text", include_text)
         if not isinstance(privileged, (bool, np.bool_)):
             raise ValueError(f"privileged must be True or False, got {privileged!r}")
         self.privileged = bool(privileged)
@@ -214,6 +230,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
             parts["state"] = state
         if self.include_tokens:
             parts["tokens"] = spaces.MultiDiscrete(get_family(self.task.family).nvec)
+        if self.include_text:
+            parts["text"] = text_space()
         if len(parts) == 1:
             return next(iter(parts.values()))
         return spaces.Dict(parts)
@@ -245,6 +263,8 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
             parts["state"] = self._state.copy()
         if self.include_tokens:
             parts["tokens"] = self._token_ids.copy()
+        if self.include_text:
+            parts["text"] = self.task.description
         return next(iter(parts.values())) if len(parts) == 1 else parts
 
     def _info(self, success: bool) -> dict[str, Any]:

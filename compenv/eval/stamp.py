@@ -30,6 +30,12 @@ _NOT_SETTINGS = ("self", "task", "render_mode", "render_size", "privileged")
 PRIVILEGED_INFO = {"metaworld": ("state", "variation"), "synthetic": ("latent",)}
 
 
+#: Settings added after reports were first written, with their defaults: stamped only when set otherwise,
+#: so that a report written before them and one written since with the default state the same settings
+#: (and merge).
+LATER_SETTINGS = {"include_text": False}
+
+
 def family_env_kwargs(family: str, env_kwargs: dict[str, Any], privileged: bool) -> dict[str, Any]:
     """``env_kwargs`` for the envs of ``family``, with the true state in their info only if ``privileged``."""
     out = {k: v for k, v in env_kwargs.items() if k != "privileged"}
@@ -55,6 +61,7 @@ def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -
         raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(sorted(settings))}")
     out = {k: p.default for k, p in settings.items() if p.default is not inspect.Parameter.empty}
     out.update({k: v for k, v in env_kwargs.items() if k != "privileged"})  # stamped on its own
+    out = {k: v for k, v in out.items() if not (k in LATER_SETTINGS and v == LATER_SETTINGS[k])}
     return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
