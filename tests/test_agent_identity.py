@@ -132,3 +132,22 @@ def test_reports_without_identity_load_and_merge_as_before(one_report, tmp_path)
     other = Report.from_dict({**old, "stamp": {**old["stamp"], "agent": "sb3:PPO"}})
     with pytest.raises(ReportError, match="different agents: 'test_agent_identity.Pusher' and 'sb3:PPO'"):
         Report.merge([first, other])
+
+
+def test_training_runs_of_one_agent_merge_each_with_its_own_fingerprint(one_report):
+    _, report = one_report
+
+    def run_of(name: str, fingerprint: str) -> Report:
+        episodes = [dataclasses.replace(e, run=name) for e in report.episodes]
+        stamp = {**report.stamp, "runs": [name], "agent_fingerprint": fingerprint}
+        return Report(copy.deepcopy(report.split), episodes, stamp)
+
+    a, b, c = run_of("a", "sha256:aa"), run_of("b", "sha256:bb"), run_of("c", "sha256:cc")
+    both = Report.merge([a, b])  # two checkpoints, named apart as runs: one agent's runs
+    assert both.runs == ["a", "b"] and both.stamp["agent_fingerprints"] == {"a": "sha256:aa", "b": "sha256:bb"}
+    assert both.stamp["agent_fingerprint"] not in ("sha256:aa", "sha256:bb")
+    assert Report.merge([both, c]).stamp["agent_fingerprints"]["c"] == "sha256:cc"
+    other_a = with_seed(run_of("a", "sha256:xx"), 1)  # run 'a' again, on other episodes, but another checkpoint
+    with pytest.raises(ReportError, match="evaluated other things .fingerprints. as run 'a'"):
+        Report.merge([both, other_a])
+    assert Report.merge([a, with_seed(a, 1)]).stamp["agent_fingerprint"] == "sha256:aa"

@@ -23,6 +23,7 @@ agents' (0: random, 1: the planner).
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import os
@@ -47,6 +48,7 @@ __all__ = [
     "EpisodeRecord",
     "Report",
     "ReportError",
+    "agent_fingerprints",
     "agent_label",
     "check_compatible",
     "check_same_agent",
@@ -115,16 +117,44 @@ def agent_label(report: Report) -> str:
     return f"{name} ({str(fingerprint)[:19]})" if fingerprint else name
 
 
+def agent_fingerprints(report: Report) -> dict[str, str]:
+    """The fingerprint of what was evaluated in each training run of a report, ``{run: fingerprint}`` (``""``:
+    the unnamed run); empty for a report written before agents had fingerprints."""
+    stamp = report.stamp
+    if isinstance(stamp.get("agent_fingerprints"), dict):
+        return dict(stamp["agent_fingerprints"])
+    if "agent_fingerprint" not in stamp:
+        return {}
+    return {e.run or "": str(stamp["agent_fingerprint"]) for e in report.episodes}
+
+
 def check_same_agent(a: Report, b: Report) -> None:
-    """Refuse, naming both, two reports of different agents: their names or fingerprints differ (where both
-    reports have them)."""
-    for key in AGENT_IDENTITY:
-        if key in a.stamp and key in b.stamp and a.stamp[key] != b.stamp[key]:
-            what = "names" if key == "agent_name" else "fingerprints (what was evaluated differs)"
-            raise ReportError(
-                f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} have different "
-                f"{what}; compare them instead (compenv report A.json B.json)"
-            )
+    """Refuse, naming both, two reports of different agents: their names differ, or, for one training run
+    (the same ``run``, or both unnamed), what was evaluated (its fingerprint). Each training run of one agent
+    is its own checkpoint: runs named apart (``--run ID``) may differ in fingerprint. Reports written before
+    agents had names and fingerprints are checked where both have them."""
+    if "agent_name" in a.stamp and "agent_name" in b.stamp and a.stamp["agent_name"] != b.stamp["agent_name"]:
+        raise ReportError(
+            f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} have different "
+            "names; compare them instead (compenv report A.json B.json)"
+        )
+    ours, theirs = agent_fingerprints(a), agent_fingerprints(b)
+    clash = sorted(r for r in set(ours) & set(theirs) if ours[r] != theirs[r])
+    if clash:
+        run = "an unnamed run" if clash[0] == "" else f"run {clash[0]!r}"
+        raise ReportError(
+            f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} evaluated other "
+            f"things (fingerprints) as {run}; compare them instead (compenv report A.json B.json), or, if they "
+            "are training runs of one agent, evaluate each with its own --run ID"
+        )
+
+
+def _merged_fingerprint(fingerprints: dict[str, str]) -> str:
+    """One fingerprint for the runs of a merged report: theirs if they share one, else a digest of them all."""
+    if len(set(fingerprints.values())) == 1:
+        return next(iter(fingerprints.values()))
+    blob = json.dumps(sorted(fingerprints.items())).encode()
+    return f"sha256:{hashlib.sha256(blob).hexdigest()}"
 
 
 def check_compatible(a: Report, b: Report, purpose: str, role: str = "") -> None:
@@ -444,6 +474,12 @@ class Report:
         stamp["seeds"] = sorted({s for r in reports for s in r.stamp.get("seeds", [])})
         stamp["runs"] = sorted({e.run for e in episodes if e.run is not None})
         stamp["merged_from"] = [r.stamp.get("source") for r in reports]
+        fingerprints = {run: fp for r in reports for run, fp in agent_fingerprints(r).items()}
+        if fingerprints and all(agent_fingerprints(r) for r in reports):
+            stamp["agent_fingerprints"] = fingerprints
+            stamp["agent_fingerprint"] = _merged_fingerprint(fingerprints)
+        else:  # a report without fingerprints among them: the merged one cannot say what each run was
+            stamp.pop("agent_fingerprint", None)
         # conditions that may differ between mergeable reports: kept, and listed when they do
         mixed = {}
         for key in MERGE_RECORDED:
