@@ -115,7 +115,7 @@ def test_one_agents_seeds_merge_and_other_names_do_not(one_report):
 
 def test_the_duplicate_episode_error_suggests_runs_only_for_one_agent(one_report):
     _, report = one_report
-    with pytest.raises(ReportError, match="appears twice .*if these are training runs of one agent, name each run"):
+    with pytest.raises(ReportError, match="appears twice; if these are training runs of one agent, name each run"):
         Report.merge([report, report])
 
 

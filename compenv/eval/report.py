@@ -460,9 +460,9 @@ class Report:
                         "one agent, name each run"
                     )
                     raise ReportError(
-                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice (the same "
-                        f"evaluation given twice?); {hint} (compenv.evaluate(..., run=ID), compenv eval --run ID); "
-                        "different agents are not merged but compared (compenv report A.json B.json)"
+                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice; {hint} "
+                        "(compenv.evaluate(..., run=ID), compenv eval --run ID); different agents are not merged "
+                        "but compared (compenv report A.json B.json)"
                     )
                 seen.add(key)
                 episodes.append(e)
