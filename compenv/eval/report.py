@@ -23,6 +23,7 @@ agents' (0: random, 1: the planner).
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import os
@@ -43,10 +44,14 @@ __all__ = [
     "FORMAT",
     "GAP_KINDS",
     "GROUPS",
+    "AGENT_IDENTITY",
     "EpisodeRecord",
     "Report",
     "ReportError",
+    "agent_fingerprints",
+    "agent_label",
     "check_compatible",
+    "check_same_agent",
     "episode_from_dict",
     "jsonable",
 ]
@@ -92,6 +97,66 @@ def _where(report: Report) -> str:
     return f"{report.split['name']!r} (digest {report.split['digest']}) from {report.stamp.get('source', '?')}"
 
 
+#: The stamp's identity of the evaluated agent (:mod:`compenv.eval.identity`); reports written before
+#: they existed lack them, and are then told apart by ``stamp["agent"]`` alone.
+AGENT_IDENTITY = ("agent_name", "agent_fingerprint")
+
+
+def _agent_shown(report: Report) -> str:
+    stamp = report.stamp
+    fingerprint = str(stamp.get("agent_fingerprint", "?"))
+    return f"{stamp.get('agent_name', stamp.get('agent'))!r} ({fingerprint[:19]}, {stamp.get('source', '?')})"
+
+
+def agent_label(report: Report) -> str:
+    """The agent a report is of, as one line: its name, and its fingerprint's start where it has one (reports
+    of one label are of one agent; those written before agents had fingerprints are told apart by name)."""
+    stamp = report.stamp
+    name = str(stamp.get("agent_name", stamp.get("agent")))
+    fingerprint = stamp.get("agent_fingerprint")
+    return f"{name} ({str(fingerprint)[:19]})" if fingerprint else name
+
+
+def agent_fingerprints(report: Report) -> dict[str, str]:
+    """The fingerprint of what was evaluated in each training run of a report, ``{run: fingerprint}`` (``""``:
+    the unnamed run); empty for a report written before agents had fingerprints."""
+    stamp = report.stamp
+    if isinstance(stamp.get("agent_fingerprints"), dict):
+        return dict(stamp["agent_fingerprints"])
+    if "agent_fingerprint" not in stamp:
+        return {}
+    return {e.run or "": str(stamp["agent_fingerprint"]) for e in report.episodes}
+
+
+def check_same_agent(a: Report, b: Report) -> None:
+    """Refuse, naming both, two reports of different agents: their names differ, or, for one training run
+    (the same ``run``, or both unnamed), what was evaluated (its fingerprint). Each training run of one agent
+    is its own checkpoint: runs named apart (``--run ID``) may differ in fingerprint. Reports written before
+    agents had names and fingerprints are checked where both have them."""
+    if "agent_name" in a.stamp and "agent_name" in b.stamp and a.stamp["agent_name"] != b.stamp["agent_name"]:
+        raise ReportError(
+            f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} have different "
+            "names; compare them instead (compenv report A.json B.json)"
+        )
+    ours, theirs = agent_fingerprints(a), agent_fingerprints(b)
+    clash = sorted(r for r in set(ours) & set(theirs) if ours[r] != theirs[r])
+    if clash:
+        run = "an unnamed run" if clash[0] == "" else f"run {clash[0]!r}"
+        raise ReportError(
+            f"cannot merge reports of different agents: {_agent_shown(a)} and {_agent_shown(b)} evaluated other "
+            f"things (fingerprints) as {run}; compare them instead (compenv report A.json B.json), or, if they "
+            "are training runs of one agent, evaluate each with its own --run ID"
+        )
+
+
+def _merged_fingerprint(fingerprints: dict[str, str]) -> str:
+    """One fingerprint for the runs of a merged report: theirs if they share one, else a digest of them all."""
+    if len(set(fingerprints.values())) == 1:
+        return next(iter(fingerprints.values()))
+    blob = json.dumps(sorted(fingerprints.items())).encode()
+    return f"sha256:{hashlib.sha256(blob).hexdigest()}"
+
+
 def check_compatible(a: Report, b: Report, purpose: str, role: str = "") -> None:
     """Refuse, naming the difference, two reports that cannot be put together for ``purpose``.
 
@@ -115,6 +180,7 @@ def check_compatible(a: Report, b: Report, purpose: str, role: str = "") -> None
             raise ReportError(f"the {role} reference ran with other environment settings: {theirs} vs {ours}")
         raise ReportError(f"cannot {verb} reports with different environment settings: {ours} vs {theirs}")
     if purpose == "merge":
+        check_same_agent(a, b)
         if a.stamp.get("agent") != b.stamp.get("agent"):
             raise ReportError(
                 f"cannot merge reports of different agents: {a.stamp.get('agent')!r} and {b.stamp.get('agent')!r}"
@@ -146,6 +212,9 @@ class Report:
     episodes: list[EpisodeRecord]
     stamp: dict[str, Any] = field(default_factory=dict)
     references: dict[str, Any] | None = None
+    #: ``{task: [video file paths]}``: the episodes recorded as mp4 (``compenv eval --video N``), relative
+    #: to the report's folder once written beside it
+    videos: dict[str, list[str]] = field(default_factory=dict)
     #: summaries computed from the records, kept while they do not change (:meth:`_cached`)
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -290,7 +359,9 @@ class Report:
             }
             for role, ref, means in (("random", random, low), ("planner", planner, high))
         }
-        return Report(dict(self.split), list(self.episodes), dict(self.stamp), references=references)
+        return Report(
+            dict(self.split), list(self.episodes), dict(self.stamp), references=references, videos=dict(self.videos)
+        )
 
     # ------------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:
@@ -307,6 +378,7 @@ class Report:
                     "per_token": self.per_token(),
                 },
                 "episodes": [asdict(e) for e in self.episodes],
+                **({"videos": self.videos} if self.videos else {}),
             }
         )
 
@@ -331,7 +403,18 @@ class Report:
                     f"{source}: episode {i} is of task {e.task!r}, which the report's split does not list "
                     f"(its tasks: {', '.join(split['kinds'])})"
                 )
-        return cls(split=split, episodes=records, stamp=data.get("stamp", {}), references=data.get("references"))
+        videos = data.get("videos") or {}
+        if not isinstance(videos, dict) or not all(
+            isinstance(v, list) and all(isinstance(p, str) for p in v) for v in videos.values()
+        ):
+            raise ReportError(f"{source}: malformed report (its 'videos' must map tasks to lists of file paths)")
+        return cls(
+            split=split,
+            episodes=records,
+            stamp=data.get("stamp", {}),
+            references=data.get("references"),
+            videos={str(t): list(v) for t, v in videos.items()},
+        )
 
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> Report:
@@ -369,10 +452,17 @@ class Report:
                 key = (e.run, e.task, e.seed, e.episode)
                 if key in seen:
                     run = "an unnamed run" if e.run is None else f"run {e.run!r}"
+                    known = all(k in r.stamp for r in reports for k in AGENT_IDENTITY)
+                    hint = (
+                        "if these are training runs of one agent, name each run"
+                        if known
+                        else "these reports do not say whether they are of one agent; if they are training runs of "
+                        "one agent, name each run"
+                    )
                     raise ReportError(
-                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice; to merge "
-                        "training runs evaluated on the same episodes, name each run (compenv.evaluate(..., run=ID), "
-                        "compenv eval --run ID)"
+                        f"episode {e.episode} of task {e.task!r} with seed {e.seed} of {run} appears twice; {hint} "
+                        "(compenv.evaluate(..., run=ID), compenv eval --run ID); different agents are not merged "
+                        "but compared (compenv report A.json B.json)"
                     )
                 seen.add(key)
                 episodes.append(e)
@@ -384,6 +474,12 @@ class Report:
         stamp["seeds"] = sorted({s for r in reports for s in r.stamp.get("seeds", [])})
         stamp["runs"] = sorted({e.run for e in episodes if e.run is not None})
         stamp["merged_from"] = [r.stamp.get("source") for r in reports]
+        fingerprints = {run: fp for r in reports for run, fp in agent_fingerprints(r).items()}
+        if fingerprints and all(agent_fingerprints(r) for r in reports):
+            stamp["agent_fingerprints"] = fingerprints
+            stamp["agent_fingerprint"] = _merged_fingerprint(fingerprints)
+        else:  # a report without fingerprints among them: the merged one cannot say what each run was
+            stamp.pop("agent_fingerprint", None)
         # conditions that may differ between mergeable reports: kept, and listed when they do
         mixed = {}
         for key in MERGE_RECORDED:
@@ -395,7 +491,11 @@ class Report:
                 mixed[key] = values
         if mixed:
             stamp["mixed"] = mixed
-        merged = cls(split=split, episodes=episodes, stamp=stamp, references=first.references)
+        videos: dict[str, list[str]] = {}
+        for r in reports:
+            for task, paths in r.videos.items():
+                videos.setdefault(task, []).extend(p for p in paths if p not in videos.get(task, []))
+        merged = cls(split=split, episodes=episodes, stamp=stamp, references=first.references, videos=videos)
         merged.raw_metric  # noqa: B018 - refuses a merge of success-scored with return-scored episodes
         return merged
 
