@@ -50,7 +50,8 @@ def render_grid(
     frames = first_frames(specs, size=size, seed=seed, progress=progress, **env_kwargs)
     columns = max(1, min(columns, len(specs)))
     rows = math.ceil(len(specs) / columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(1.9 * columns, 2.2 * rows), squeeze=False)
+    # constrained layout sizes the gap above each row to its titles, so they clear the frames above
+    fig, axes = plt.subplots(rows, columns, figsize=(1.9 * columns, 2.3 * rows), squeeze=False, layout="constrained")
     colours = {"train": "black", "recombination": "tab:blue", "novel": "tab:red"}
     for ax in axes.flat:
         ax.axis("off")
@@ -60,7 +61,6 @@ def render_grid(
         kind = (kinds or {}).get(spec.name)
         label = f"{spec.name}\n({tokens})" + (f"\n{kind}" if kind else "")
         ax.set_title(label, fontsize=7, color=colours.get(kind, "black"))
-    fig.tight_layout()
     return write_png(fig, path, dpi=100)
 
 

@@ -21,7 +21,8 @@ def plot_curves(
 ) -> Path:
     """One panel per key (default: every key but ``step``), value against step, written as PNG.
 
-    Keys that no row holds are left out (a run logs only the terms its switches turn on).
+    Keys that no row holds are left out (a run logs only the terms its switches turn on). A step
+    logged twice for a key draws the later value only, so the curve never doubles back on itself.
     ``smooth`` > 1 overlays a moving average of that many points over the raw curve.
     """
     import numpy as np
@@ -37,7 +38,9 @@ def plot_curves(
     n_rows = (len(keys) + cols - 1) // cols
     fig, axes = plt.subplots(n_rows, cols, figsize=(4.2 * cols, 2.8 * n_rows), squeeze=False)
     for ax, key in zip(axes.flat, keys, strict=False):
-        points = [(r["step"], r[key]) for r in rows if r.get(key) is not None]
+        # one point per step, the last row's (a file may log a step twice), in step order
+        by_step = {r["step"]: r[key] for r in rows if r.get(key) is not None}
+        points = sorted(by_step.items())
         if points:
             steps, values = map(np.asarray, zip(*points, strict=True))
             ax.plot(steps, values, lw=0.8, alpha=0.4 if smooth > 1 else 1.0)

@@ -72,6 +72,7 @@ class _RunCallback(BaseCallback):
         self.last = {"log": 0, "eval": 0, "ckpt": 0}
         self.t0, self.n0 = time.perf_counter(), 0
         self.updates0 = 0
+        self.logged_step: int | None = None  # the step of the last row log_row wrote
 
     def _on_training_start(self) -> None:
         step = self.model.num_timesteps
@@ -104,7 +105,11 @@ class _RunCallback(BaseCallback):
         return True
 
     def log_row(self) -> None:
+        """Log the losses, speed, temperatures and finished episodes at this step (once per step)."""
         model: MultiTaskSAC = self.model  # type: ignore[assignment]
+        if model.num_timesteps == self.logged_step:  # the run's last step, logged by _on_step already
+            return
+        self.logged_step = model.num_timesteps
         env: SuiteVecEnv = model.get_env()  # type: ignore[assignment]
         elapsed = max(time.perf_counter() - self.t0, 1e-9)
         row: dict[str, float] = dict(model.last_losses)

@@ -84,57 +84,93 @@ def token_heatmap(report: Report, path: str | os.PathLike) -> Path:
 
 
 def task_bars(report: Report, path: str | os.PathLike) -> Path:
-    """The score (success rate, mean return or normalized score) per task with its 95% CI, coloured by kind."""
+    """The score (success rate, mean return or normalized score) per task with its 95% CI, coloured by kind.
+
+    Each score is also a dot of its kind's colour, so that a score of 0 (a bar of no height) still
+    shows; the legend (the kinds present) sits above the axes, where it covers no bar.
+    """
+    fig = _task_bars_figure(report)
+    return write_png(fig, path, dpi=110, bbox_inches="tight")
+
+
+def _task_bars_figure(report: Report) -> Any:
     plt = pyplot()
     per_task = report.per_task()
     order = sorted(per_task, key=lambda t: (GROUPS.index(per_task[t]["kind"]), t))
     values = np.array([per_task[t]["score"] for t in order])
     lo = np.array([per_task[t]["ci"][0] for t in order])
     hi = np.array([per_task[t]["ci"][1] for t in order])
-    colours = [KIND_COLOURS[per_task[t]["kind"]] for t in order]
+    kinds = [per_task[t]["kind"] for t in order]
+    colours = [KIND_COLOURS[k] for k in kinds]
     fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(order) + 1.5), 3.6))
-    ax.bar(
-        range(len(order)),
-        values,
-        color=colours,
-        yerr=np.vstack([np.clip(values - lo, 0, None), np.clip(hi - values, 0, None)]),
-        capsize=2,
-    )
-    ax.set_xticks(range(len(order)), order, rotation=70, ha="right", fontsize=7)
+    x = np.arange(len(order))
+    yerr = np.vstack([np.clip(values - lo, 0, None), np.clip(hi - values, 0, None)])
+    ax.bar(x, values, color=colours, alpha=0.85, yerr=np.nan_to_num(yerr), capsize=2)
+    ax.scatter(x, values, c=colours, s=22, edgecolors="black", linewidths=0.5, zorder=3, clip_on=False)
+    ax.set_xticks(x, order, rotation=70, ha="right", fontsize=7)
     if report.metric == "success":
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(-0.04, 1.05)  # a score of 0 sits just above the axis, not on it
+    ax.axhline(0, color="black", lw=0.6)
     ax.set_ylabel(f"{_axis_label(report)} (95% CI)")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for k, c in KIND_COLOURS.items()]
-    ax.legend(handles, list(KIND_COLOURS), fontsize=7, loc="upper right")
-    ax.set_title(f"{report.stamp.get('agent', 'agent')} on {report.split['name']}", fontsize=9)
-    return write_png(fig, path, dpi=110, bbox_inches="tight")
+    present = [k for k in KIND_COLOURS if k in kinds]
+    handles = [plt.Rectangle((0, 0), 1, 1, color=KIND_COLOURS[k]) for k in present]
+    ax.legend(
+        handles, present, fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.01), ncol=len(present), frameon=False
+    )
+    ax.set_title(f"{report.stamp.get('agent_name') or report.stamp.get('agent', 'agent')} on {report.split['name']}",
+                 fontsize=9, loc="left")  # fmt: skip
+    return fig
 
 
 def token_bars(report: Report, path: str | os.PathLike) -> Path:
-    """The score of the train tasks vs the test tasks containing each token, one panel per component."""
+    """The score of the train tasks vs the test tasks containing each token, one panel per component.
+
+    A side no task of the report is on (a test-only or train-only report) is not drawn; the panels
+    are laid out so that each panel's rotated token names clear the panel below.
+    """
+    fig = _token_bars_figure(report)
+    return write_png(fig, path, dpi=110, bbox_inches="tight")
+
+
+def _token_bars_figure(report: Report) -> Any:
     plt = pyplot()
     per_token = report.per_token()
     label = report.metric_label
-    fig, axes = plt.subplots(len(per_token), 1, figsize=(9, 2.8 * len(per_token)), squeeze=False)
+    kinds = {report.kind(t) for t in report.tasks}
+    sides = [
+        (side, colour)
+        for side, colour, present in (
+            ("train", KIND_COLOURS["train"], "train" in kinds),
+            ("test", KIND_COLOURS["recombination"], bool(kinds - {"train"})),
+        )
+        if present
+    ]
+    width = 0.8 / len(sides)
+    fig, axes = plt.subplots(len(per_token), 1, figsize=(9, 3.0 * len(per_token)), squeeze=False, layout="constrained")
     for ax, (comp, toks) in zip(axes[:, 0], per_token.items(), strict=True):
         names = list(toks)
         x = np.arange(len(names))
-        for offset, side, colour in (
-            (-0.2, "train", KIND_COLOURS["train"]),
-            (0.2, "test", KIND_COLOURS["recombination"]),
-        ):
+        for i, (side, colour) in enumerate(sides):
+            offset = (i - (len(sides) - 1) / 2) * width
             vals = [toks[n][f"{side}_{label}"] for n in names]
-            ax.bar(x + offset, [0 if v is None else v for v in vals], width=0.4, color=colour, label=side)
+            ax.bar(x + offset, [0 if v is None else v for v in vals], width=width, color=colour, label=side)
+            shown = [(xi + offset, v) for xi, v in zip(x, vals, strict=True) if v is not None]
+            if shown:  # a dot at each score: a score of 0 shows too
+                ax.scatter(*zip(*shown, strict=True), color=colour, s=14, edgecolors="black", linewidths=0.4,
+                           zorder=3, clip_on=False)  # fmt: skip
             for xi, v in zip(x, vals, strict=True):
-                if v is None:
+                if v is None and len(sides) > 1:
                     ax.text(xi + offset, 0.02, "-", ha="center", fontsize=7)
-        ax.set_xticks(x, names, rotation=50, ha="right", fontsize=7)
+        ax.set_xticks(x, names, rotation=50, ha="right", rotation_mode="anchor", fontsize=7)
         if report.metric == "success":
-            ax.set_ylim(0, 1.05)
+            ax.set_ylim(-0.04, 1.05)
+        ax.axhline(0, color="black", lw=0.6)
         ax.set_ylabel(f"{label} ({comp})")
-        ax.legend(fontsize=7)
-    fig.suptitle(f"train vs test {label} of the tasks containing each token ('-': no such task)", fontsize=9)
-    return write_png(fig, path, dpi=110, bbox_inches="tight")
+        ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=len(sides), frameon=False)
+    what = " vs ".join(side for side, _ in sides)
+    note = " ('-': no such task)" if len(sides) > 1 else ""
+    fig.suptitle(f"{what} {label} of the tasks containing each token{note}", fontsize=9)
+    return fig
 
 
 def _fmt(x: Any) -> str:
