@@ -48,7 +48,7 @@ def _cmd_check_split(args: argparse.Namespace) -> int:
 
 #: What each folder-writing command writes (compenv.io.check_output): the file it writes first, then
 #: the names of everything it writes; any other entry of an --out folder is refused without --force.
-REPORT_FILES = ("report.json", ("report.json", "report.md", "*.png", "comparison.md", "comparison.json"))
+REPORT_FILES = ("report.json", ("report.json", "report.md", "report.html", "*.png", "comparison.md", "comparison.json"))
 EXPERIMENT_FILES = (
     "experiment.yaml",
     ("experiment.yaml", "plan.json", "jobs", "outputs.json", "reports", "comparisons", "figures", "results.*",
@@ -174,6 +174,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     marker, own = REPORT_FILES
     check_output(args.out, marker=marker, own=own, force=args.force)
+    if (args.adaptation or args.learning) and not args.html:
+        print("--adaptation and --learning draw curves in the HTML report: add --html", file=sys.stderr)
+        return 2
+    extras = _html_extras(args) if args.html else {}  # read before anything is written
 
     def read(paths: Sequence[str]) -> Report:
         reports = []
@@ -205,6 +209,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
         merged = merged.normalized(random, planner)
         other = other.normalized(random, planner) if other is not None else None
     files = write_report(merged, args.out)
+    if args.html:
+        from pathlib import Path
+
+        from compenv.eval.report_html import write_report_html
+
+        source_dir = Path(groups[0][0]).parent  # the report's video paths are relative to its file's folder
+        files["html"] = write_report_html(merged, Path(args.out) / "report.html", source_dir=source_dir, **extras)
     print(merged.table())
     if other is not None:
         from pathlib import Path
@@ -224,6 +235,32 @@ def _cmd_report(args: argparse.Namespace) -> int:
         )
     print("\n" + halfwidth_lines(merged, args.target_halfwidth))
     print("\nwrote " + ", ".join(str(p) for p in files.values()))
+    return 0
+
+
+def _html_extras(args: argparse.Namespace) -> dict:
+    """``compenv report --html``'s curves: ``--adaptation`` (an adaptation report) and ``--learning`` runs."""
+    from compenv.eval.adaptation import AdaptationReport
+    from compenv.eval.report_html import learning_curve_points
+
+    learning = {}
+    for spec in args.learning or ():
+        name, sep, run = spec.partition("=")
+        if not sep or os.path.exists(spec):
+            name, run = os.path.basename(os.path.normpath(spec)), spec
+        learning[name] = learning_curve_points(run)
+    adaptation = AdaptationReport.from_json(args.adaptation) if args.adaptation else None
+    return {"learning": learning or None, "adaptation": adaptation}
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from compenv.eval.leaderboard import board_markdown, read_reports, write_leaderboards
+
+    boards, written = write_leaderboards(read_reports(args.files), args.out, force=args.force)
+    for board in boards if args.print else ():
+        print(board_markdown(board))
+    for split, files in written.items():
+        print(f"split {split}: wrote " + ", ".join(str(p) for p in files.values()))
     return 0
 
 
@@ -429,7 +466,35 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="H",
         help="print how many episodes per task (one run) or runs would bring each CI's half-width to H",
     )
+    p.add_argument(
+        "--html",
+        action="store_true",
+        help="also write report.html: one self-contained page (heatmap, bars with intervals, curves, stamp, videos)",
+    )
+    p.add_argument("--adaptation", metavar="A.json", help="with --html: draw this adaptation report's curves")
+    p.add_argument(
+        "--learning",
+        action="append",
+        metavar="[NAME=]RUN",
+        help="with --html: draw the learning curve of a training run (its evals/stepN-{train,test}.json); repeatable",
+    )
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser(
+        "leaderboard",
+        help="a table per split of every agent in the report files: IQM, mean and gap per kind, per-task cells",
+    )
+    p.add_argument(
+        "files",
+        nargs="+",
+        help="report JSON files (compenv eval --out); one agent's files (same name and fingerprint) merge into its row",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="writes DIR/SPLIT/leaderboard.md, .html and .json for each split"
+    )
+    p.add_argument("--force", action="store_true", help="write into a split folder that holds other files")
+    p.add_argument("--print", action="store_true", help="also print each board's markdown")
+    p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("render", help="a video of one episode of TASK, or a labelled grid of tasks")
     p.add_argument("task", nargs="?", help="task to record (with --video)")
