@@ -81,6 +81,21 @@ def test_one_row_per_agent_its_seeds_merged_and_numbers_from_the_protocol(tmp_pa
     assert first.groups["test"]["iqm"] > board.rows[1].groups["test"]["iqm"]
 
 
+def test_training_runs_of_one_agent_merge_as_runs_and_unnamed_ones_stay_apart(tmp_path):
+    seeds = [_report("sac", _good, fingerprint=f"sha256:{s}", run=f"seed{s}") for s in (1, 2, 3)]
+    files = [_write(tmp_path, f"sac{i}", r) for i, r in enumerate(seeds)]
+    (board,) = build_boards(read_reports(files))
+    (row,) = board.rows
+    assert row.report.runs == ["seed1", "seed2", "seed3"] and row.groups["test"]["runs"] == 3
+    assert row.label == "sac (3 runs)" and "seed2=sha256:2" in row.fingerprint
+    assert row.groups["test"]["iqm_ci"] == pytest.approx(
+        Report.merge(read_reports(files)).aggregates()["test"]["iqm_ci"]
+    )
+    # the same name, two fingerprints, no run names: two models, two rows
+    two = [_write(tmp_path, f"m{s}", _report("sac", _good, fingerprint=f"sha256:{s}")) for s in (1, 2)]
+    assert len(build_boards(read_reports(two))[0].rows) == 2
+
+
 @pytest.mark.parametrize(
     ("change", "setting", "values"),
     [

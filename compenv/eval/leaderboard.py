@@ -4,10 +4,13 @@ A row is one agent, told apart by its name and fingerprint (``stamp["agent_name"
 ``stamp["agent_fingerprint"]``; a report written before they existed is named by ``stamp["agent"]``
 and has no fingerprint); the reports of one agent (its evaluation seeds, its named training runs,
 its phases) merge into one row (:meth:`compenv.eval.report.Report.merge`), so its runs are the
-runs of rliable's runs x tasks matrix. Each row gives, per kind (train, recombination, novel) and
-for the test tasks together, the IQM and the mean score with their 95% stratified-bootstrap
-intervals (:meth:`Report.aggregates`, the protocol's one bootstrap), the train-test gap, and every
-task's score with its interval.
+runs of rliable's runs x tasks matrix. Training seeds of one agent are different checkpoints, so
+different fingerprints: reports of one name whose episodes all name their training run
+(``compenv eval --run ID``), each fingerprint its own runs, are the runs of one agent and merge
+into one row that lists each run's fingerprint; without run names, two fingerprints are two rows.
+Each row gives, per kind (train, recombination, novel) and for the test tasks together, the IQM
+and the mean score with their 95% stratified-bootstrap intervals (:meth:`Report.aggregates`, the
+protocol's one bootstrap), the train-test gap, and every task's score with its interval.
 
 Rows are put side by side only when their numbers mean the same thing: the same split (its
 digest), the same score, and the same environment settings one by one (observation mode, size,
@@ -179,7 +182,9 @@ class Row:
 
     @property
     def label(self) -> str:
-        """The row's name as shown: with the start of its fingerprint."""
+        """The row's name as shown: with the start of its fingerprint (or its runs' count)."""
+        if self.fingerprint and self.fingerprint.startswith("runs:"):
+            return f"{self.name} ({self.fingerprint.count('=')} runs)"
         return self.name + (f" ({short(self.fingerprint)})" if self.fingerprint else "")
 
     def sort_key(self) -> tuple[float, float]:
@@ -246,6 +251,37 @@ class Board:
         )
 
 
+def _run_ids(reports: Sequence[Report]) -> set[str] | None:
+    """The training runs the reports' episodes name, or ``None`` when an episode names none."""
+    runs = {e.run for r in reports for e in r.episodes}
+    return None if None in runs else runs  # type: ignore[return-value]
+
+
+def _runs_of_one_agent(by_agent: dict[tuple[str, str | None], list[Report]]) -> list[list[Report]]:
+    """The reports of each row: those of one name and fingerprint, and of one name across fingerprints
+    where every fingerprint's episodes name their own training runs (the seeds of one agent)."""
+    by_name: dict[str, list[tuple[str | None, list[Report]]]] = {}
+    for (name, fingerprint), reports in by_agent.items():
+        by_name.setdefault(name, []).append((fingerprint, reports))
+    out = []
+    for entries in by_name.values():
+        runs = [_run_ids(reports) for _, reports in entries]
+        seen: list[str] = [run for ids in runs if ids is not None for run in ids]
+        if len(entries) > 1 and all(r is not None for r in runs) and len(seen) == len(set(seen)):
+            fingerprints = {run: fp for (fp, _), ids in zip(entries, runs, strict=True) for run in ids}  # type: ignore[union-attr]
+            combined = "runs:" + ",".join(f"{run}={fp}" for run, fp in sorted(fingerprints.items()))
+            out.append([_with_fingerprint(r, combined) for _, reports in entries for r in reports])
+        else:
+            out.extend(reports for _, reports in entries)
+    return out
+
+
+def _with_fingerprint(report: Report, fingerprint: str) -> Report:
+    """A copy of ``report`` whose stamp names ``fingerprint`` (the runs' fingerprints of its row)."""
+    return Report(dict(report.split), list(report.episodes), {**report.stamp, "agent_fingerprint": fingerprint},
+                  references=report.references)  # fmt: skip
+
+
 def build_boards(reports: Sequence[Report]) -> list[Board]:
     """One board per split named in ``reports``: the reports of one agent merge into its row; rows
     that are not comparable (:func:`check_comparable`) are refused."""
@@ -260,7 +296,7 @@ def build_boards(reports: Sequence[Report]) -> list[Board]:
         by_agent: dict[tuple[str, str | None], list[Report]] = {}
         for r in group:
             by_agent.setdefault(agent_identity(r), []).append(r)
-        rows = sorted((Row.of(rs) for rs in by_agent.values()), key=Row.sort_key)
+        rows = sorted((Row.of(rs) for rs in _runs_of_one_agent(by_agent)), key=Row.sort_key)
         kinds: dict[str, str] = {}
         for row in rows:
             kinds.update({t: v["kind"] for t, v in row.tasks.items()})
