@@ -1,4 +1,4 @@
-"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, render, run experiments, demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, rank, render, experiments, demo."""
 
 from __future__ import annotations
 

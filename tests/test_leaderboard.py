@@ -143,6 +143,16 @@ def test_the_command_writes_each_split_s_files_and_never_over_someone_else_s(tmp
     assert (out / "wm3c" / "notes.txt").read_text() == "mine"
 
 
+def test_a_split_name_that_is_no_folder_name_is_refused(tmp_path):
+    from compenv.eval.leaderboard import write_leaderboards
+
+    report = _report("a", _good)
+    report.split["name"] = "../elsewhere"
+    with pytest.raises(ReportError, match="split name '../elsewhere' cannot name a folder"):
+        write_leaderboards([report], tmp_path / "out")
+    assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "out").exists()
+
+
 def test_the_shipped_reference_rows_render_to_the_committed_table(tmp_path, monkeypatch):
     """leaderboards/wm3c/ is what the command makes from leaderboards/reports/wm3c/*.json (rerun it after a change)."""
     reports = sorted((ROOT / "leaderboards" / "reports" / "wm3c").glob("*.json"))
