@@ -1,4 +1,5 @@
-"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, rank, render, experiments, demo."""
+"""The ``compenv`` command: list and show tasks, check splits, evaluate, report, leaderboards, render, run
+experiments, record and load datasets, demo."""
 
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ EXPERIMENT_FILES = (
     ("experiment.yaml", "plan.json", "jobs", "outputs.json", "reports", "comparisons", "figures", "results.*",
      "README.md"),
 )  # fmt: skip
-DEMO_FILES = ("expert", ("expert", "random", "wm3c", "*_tasks.png"))
+DEMO_FILES = ("expert", ("expert", "random", "wm3c", "references", "*_tasks.png"))
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -166,6 +167,24 @@ def _evaluate_kwargs(args: argparse.Namespace) -> dict:
         stepping=args.stepping,
         **parse_env_kwargs(args.env),
     )
+
+
+REFERENCE_FILES = ("references.json", ("references.json", "references.md", "*-train.json", "*-test.json"))
+
+
+def _cmd_references(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from compenv.eval.references import evaluate_references, write_references
+
+    marker, own = REFERENCE_FILES
+    check_output(args.out, marker=marker, own=own, force=args.force)
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None
+    references = evaluate_references(args.split, args.episodes, args.seed, tasks=tasks, **parse_env_kwargs(args.env))
+    written = write_references(references, args.out)
+    print(Path(written[-1]).read_text())
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -391,8 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--agent",
         required=True,
-        help="random, expert (CompMW), planner or planner:H (CompSynth), PLUGIN:ARG (an installed agent plugin, "
-        "e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
+        help="random, expert (CompMW), planner, planner:H or constant:K (CompSynth), PLUGIN:ARG (an installed "
+        "agent plugin, e.g. mtsac:runs/NAME), or MODULE:FACTORY (a callable returning an agent)",
     )
     p.add_argument("--split", default="wm3c", help="split name or YAML file (default wm3c)")
     p.add_argument("--phase", default="test", choices=("train", "test", "all"))
@@ -435,6 +454,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser(
+        "references",
+        help="the split's reference agents on the protocol's episodes (CompSynth: random, each constant action, "
+        "the best single and per-task constant action, the planner; CompMW: random, expert)",
+    )
+    p.add_argument("--split", default="synthetic", help="split name or YAML path (default synthetic)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per task (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed: the episodes (default 0)")
+    p.add_argument("--tasks", help="comma-separated subset of the split's tasks (default: all)")
+    p.add_argument("--env", action="append", metavar="KEY=VALUE", help="environment setting, e.g. process_seed=5")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder of the reports and references.{json,md}")
+    p.add_argument("--force", action="store_true", help="write into an --out folder that holds other files")
+    p.set_defaults(func=_cmd_references)
 
     p = sub.add_parser(
         "report", help="merge report JSON files into markdown and plots; with a second agent's, compare the two"
@@ -523,6 +556,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outputs-only", action="store_true", help="rewrite the outputs of a finished experiment")
     p.add_argument("--force", action="store_true", help="write into an --out folder holding other files")
     p.set_defaults(func=_cmd_experiment)
+
+    from compenv.datasets.cli import add_parser as add_dataset_parser
+
+    add_dataset_parser(sub, parse_env_kwargs)
 
     p = sub.add_parser("demo", help="the README's main job: expert and random agents evaluated on wm3c, with reports")
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
