@@ -88,6 +88,32 @@ def test_the_console_check_sees_an_error(tmp_path):
     assert any("notDefinedAnywhere" in line for line in console), console
 
 
+def test_token_intervals_come_from_the_protocol_s_bootstrap():
+    import numpy as np
+
+    from compenv.eval.report_html import token_intervals
+    from compenv.eval.stats import percentile_ci, stratified_bootstrap
+
+    split = load_split("wm3c")
+    # door tasks: door-open (recombination) half solved, door-close/lock/unlock (train) by episode index
+    records = [
+        EpisodeRecord(t, i, 0, i, (i + len(t)) % 3 == 0, 1.0, 250, None)
+        for t in split.train + split.test
+        for i in range(6)
+    ]
+    base = _report()
+    report = Report(base.split, records, base.stamp)
+    intervals = token_intervals(report)
+    boot = stratified_bootstrap(report.cells(), salt=1)
+    door_train = [
+        t for t in split.train if split.kinds[t] == "train" and dict(report.split["tokens"][t])["object"] == "door"
+    ]
+    expected = percentile_ci(np.mean([boot[t].mean(axis=1) for t in door_train], axis=0))
+    assert intervals[("object", "door", "train")] == pytest.approx(expected)
+    lo, hi = intervals[("object", "door", "train")]
+    assert lo < report.per_token()["object"]["door"]["train_success"] < hi
+
+
 def test_videos_are_linked_from_the_page_s_folder(tmp_path):
     from compenv.eval.report_html import write_report_html
 

@@ -123,13 +123,41 @@ def task_bars_svg(report: Report) -> str:
                       legend=[(k, H.KIND_HEX[k]) for k in present])  # fmt: skip
 
 
+def token_intervals(report: Report) -> dict[tuple[str, str, str], tuple[float, float]]:
+    """The 95% CI of each token's train and test score, ``{(component, token, side): (lo, hi)}``.
+
+    The mean over the tasks with the token of each task's resampled score, from the protocol's
+    stratified bootstrap (:func:`compenv.eval.stats.stratified_bootstrap`, the aggregates' salt);
+    NaNs where every such task has one episode of one run (nothing to resample).
+    """
+    import numpy as np
+
+    from compenv.eval.stats import percentile_ci, stratified_bootstrap
+
+    cells = report.cells()
+    boot = stratified_bootstrap(cells, salt=1)
+    members: dict[tuple[str, str, str], list[str]] = {}
+    for task in report.tasks:
+        side = "train" if report.kind(task) == "train" else "test"
+        for comp, tok in report.split["tokens"][task].items():
+            members.setdefault((comp, tok, side), []).append(task)
+    out = {}
+    for key, tasks in members.items():
+        if all(len(cells[t]) == 1 and next(iter(cells[t].values())).size == 1 for t in tasks):
+            out[key] = (math.nan, math.nan)
+        else:
+            out[key] = percentile_ci(np.mean([boot[t].mean(axis=1) for t in tasks], axis=0))
+    return out
+
+
 def token_bars_svg(report: Report) -> str:
-    """Per component, each token's score on the train tasks and on the test tasks that hold it."""
+    """Per component, each token's score on the train tasks and on the test tasks that hold it, with 95% CIs."""
     label = report.metric_label
     low, high = _scale(report)
     kinds = {report.kind(t) for t in report.tasks}
     sides = [s for s, present in (("train", "train" in kinds), ("test", bool(kinds - {"train"}))) if present]
     colours = {"train": H.KIND_HEX["train"], "test": H.KIND_HEX["recombination"]}
+    intervals = token_intervals(report)
     out = []
     for comp, toks in report.per_token().items():
         groups = []
@@ -137,11 +165,13 @@ def token_bars_svg(report: Report) -> str:
             bars = []
             for side in sides:
                 value = c[f"{side}_{label}"]
-                detail = f"{comp} {tok}: {side} {label} {_fmt(value)} over {c[f'{side}_tasks']} task(s)"
-                bars.append({"value": value, "ci": None, "colour": colours[side], "detail": detail})
+                ci = intervals.get((comp, tok, side))
+                shown = f" {_ci(ci)}" if ci is not None else ""
+                detail = f"{comp} {tok}: {side} {label} {_fmt(value)}{shown} over {c[f'{side}_tasks']} task(s)"
+                bars.append({"value": value, "ci": ci, "colour": colours[side], "detail": detail})
             groups.append((tok, bars))
         out.append(f"<h3>{H.esc(comp)}</h3>")
-        out.append(H.bars_svg(groups, f"{label} ({comp})", low, high, legend=[(s, colours[s]) for s in sides]))
+        out.append(H.bars_svg(groups, f"{label} ({comp}, 95% CI)", low, high, legend=[(s, colours[s]) for s in sides]))
     return "".join(out)
 
 
