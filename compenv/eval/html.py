@@ -102,8 +102,9 @@ def bars_svg(
 ) -> str:
     """Bars with 95% intervals: ``groups`` are ``(label, bars)``, each bar ``{"value", "ci", "colour", "detail"}``
     (``value`` None: no bar, a dash); a dot marks each value, so that a value at ``low`` still shows."""
-    width = max(360, 60 + sum(max(1, len(bars)) * 16 + 10 for _, bars in groups))
-    top, plot_h, bottom, left = 26, 180, 110, 52
+    # the left margin holds the axis' numbers and the first rotated label (up to ~18 characters)
+    top, plot_h, bottom, left = 26, 180, 110, 96
+    width = max(360, left + 16 + sum(max(1, len(bars)) * 16 + 10 for _, bars in groups))
     height = top + plot_h + bottom
     span = (high - low) or 1.0
 
@@ -116,8 +117,8 @@ def bars_svg(
         out.append(f'<line x1="{left}" x2="{width - 8}" y1="{y(v):.1f}" y2="{y(v):.1f}" stroke="#e5e5e5"/>')
         out.append(f'<text x="{left - 4}" y="{y(v) + 3:.1f}" font-size="10" text-anchor="end">{v:.3g}</text>')
     out.append(
-        f'<text x="12" y="{top + plot_h / 2:.0f}" font-size="11" text-anchor="middle" '
-        f'transform="rotate(-90 12 {top + plot_h / 2:.0f})">{esc(ylabel)}</text>'
+        f'<text x="{left - 36}" y="{top + plot_h / 2:.0f}" font-size="11" text-anchor="middle" '
+        f'transform="rotate(-90 {left - 36} {top + plot_h / 2:.0f})">{esc(ylabel)}</text>'
     )
     x = left + 8
     for label, bars in groups:

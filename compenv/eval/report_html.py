@@ -222,7 +222,8 @@ def report_html(
     parts = [
         f"<h1>{H.esc(name)} on split <code>{H.esc(report.split['name'])}</code></h1>",
         f'<p class="note">{len(report.episodes)} episodes; seeds {H.esc(", ".join(map(str, report.seeds)))}; '
-        f"runs {len(report.runs)}; scored by {H.esc(label)}. " + H.esc(" ".join(report.notes())) + "</p>",
+        f"runs {len(report.runs)}; scored by {H.esc(label)}.</p>",
+        '<ul class="note">' + "".join(f"<li>{H.esc(line)}</li>" for line in report.notes()) + "</ul>",
         f'<section id="heatmap"><h2>{H.esc(label)} per token pair</h2>{heatmap_svg(report)}</section>',
         f"<h2>Aggregates ({H.esc(label)} over tasks, 95% bootstrap CI)</h2>",
         H.table(["group", "tasks", "mean", "mean CI", "IQM", "IQM CI"], group_rows),
