@@ -60,6 +60,20 @@ def open_page(path: Path, width: int = 1300, height: int = 1000, timeout: float 
     return console, pixels
 
 
+def dump_dom(path: Path, timeout: float = 180) -> str:
+    """The page's DOM after its scripts ran (``--dump-dom``)."""
+    binary = find_chromium()
+    assert binary, MISSING
+    with tempfile.TemporaryDirectory() as tmp:
+        result = subprocess.run(
+            [binary, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", f"--user-data-dir={tmp}/profile",
+             "--dump-dom", path.resolve().as_uri()],
+            capture_output=True, text=True, timeout=timeout,
+        )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout
+
+
 def hex_rgb(colour: str) -> np.ndarray:
     return np.array([int(colour[i : i + 2], 16) for i in (1, 3, 5)])
 

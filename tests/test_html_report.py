@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 import pytest
-from headless_browser import MISSING, find_chromium, near, open_page
+from headless_browser import MISSING, dump_dom, find_chromium, near, open_page
 
 from compenv.cli import main
 from compenv.eval import html as H
@@ -77,6 +77,23 @@ def test_chromium_loads_the_report_without_console_errors_and_shows_the_heatmap(
     assert purple.sum() > 4 * cell * 0.6, f"{purple.sum()} purple pixels: no heatmap of unsolved tasks"
     rows, cols = np.nonzero(yellow | purple)
     assert rows.min() > 40 and cols.min() > 60, "the heatmap's cells sit right of its labels, under the title"
+
+
+@needs_chromium
+def test_hovering_a_heatmap_cell_shows_its_details(html_page, tmp_path):
+    """The page's own script: a pointer over a cell fills the detail box with the cell's numbers."""
+    path, _ = html_page
+    hover = (
+        "<script>var cell = document.querySelector('rect.heat'); var box = cell.getBoundingClientRect();"
+        "cell.dispatchEvent(new MouseEvent('mousemove', {bubbles: true, clientX: box.x + 5, clientY: box.y + 5}));"
+        "</script></body>"
+    )
+    page = tmp_path / "hover.html"
+    page.write_text(path.read_text().replace("</body>", hover))
+    dom = dump_dom(page)
+    detail = dom[dom.index('id="detail"') :]
+    assert "display: block" in detail[:200], detail[:200]
+    assert "box-close (train): success 1.000 [0.439, 1.000], 3 episodes" in detail[:400]
 
 
 @needs_chromium
