@@ -383,7 +383,7 @@ def test_python_blocks_run_as_scripts(where, text, tmp_path):
 # --- pages whose shell blocks run ----------------------------------------------------------------
 # A ```bash block whose first line is ``# docs: run`` runs (``bash -euo pipefail``, the venv's programs first
 # on PATH) in one fresh folder per page, the page's run blocks in order, as a user follows the page from a
-# clone's root (``examples/`` is there); a ```python block whose first line is ``# file: NAME.py`` is written
+# clone's root (``examples/`` and ``leaderboards/`` are there); a ```python block whose first line is ``# file: NAME.py`` is written
 # there as that file first (the blocks above each run block), so a page can show a file and the commands
 # that use it.
 
@@ -402,7 +402,8 @@ RUN_PAGES = [
 
 def run_page(page: Path, folder: Path) -> list[str]:
     """Follow ``page`` in ``folder``: write its file blocks, run its run blocks; the problems found."""
-    (folder / "examples").symlink_to(ROOT / "examples")
+    for shipped in ("examples", "leaderboards"):  # what a user following the page from a clone's root has
+        (folder / shipped).symlink_to(ROOT / shipped)
     env = {**_env(), "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "PYTHONPATH": str(ROOT)}
     for lang, line, text in code_blocks(page):
         first = _first_line(text)

@@ -153,20 +153,22 @@ def test_a_split_name_that_is_no_folder_name_is_refused(tmp_path):
     assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "out").exists()
 
 
-def test_the_shipped_reference_rows_render_to_the_committed_table(tmp_path, monkeypatch):
-    """leaderboards/wm3c/ is what the command makes from leaderboards/reports/wm3c/*.json (rerun it after a change)."""
-    reports = sorted((ROOT / "leaderboards" / "reports" / "wm3c").glob("*.json"))
+@pytest.mark.parametrize(("reports_dir", "board_dir"), [("wm3c", "."), ("wm3c-state", "state")])
+def test_the_shipped_reference_rows_render_to_the_committed_table(tmp_path, monkeypatch, reports_dir, board_dir):
+    """leaderboards/[state/]wm3c/ is what the command makes from leaderboards/reports/wm3c[-state]/*.json."""
+    reports = sorted((ROOT / "leaderboards" / "reports" / reports_dir).glob("*.json"))
     names = {Report.from_json(p).stamp.get("agent") for p in reports}
     assert {"expert", "random"} <= names
     monkeypatch.chdir(ROOT)  # the table names its sources relative to the repository
     out = tmp_path / "lb"
     assert main(["leaderboard", *(str(p.relative_to(ROOT)) for p in reports), "--out", str(out)]) == 0
-    committed = ROOT / "leaderboards" / "wm3c" / "leaderboard.md"
+    committed = ROOT / "leaderboards" / board_dir / "wm3c" / "leaderboard.md"
     assert (out / "wm3c" / "leaderboard.md").read_text() == committed.read_text()
     board = json.loads((out / "wm3c" / "leaderboard.json").read_text())
     expert = next(r for r in board["rows"] if r["agent_name"] == "expert")
     rand = next(r for r in board["rows"] if r["agent_name"] == "random")
     assert expert["groups"]["train"]["mean"] > 0.8 > 0.2 > rand["groups"]["train"]["mean"]
+    assert f"]({committed.relative_to(ROOT / 'leaderboards')})" in (ROOT / "leaderboards" / "README.md").read_text()
     assert "leaderboards/wm3c/leaderboard.md" in (ROOT / "README.md").read_text()
 
 
