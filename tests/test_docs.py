@@ -383,9 +383,9 @@ def test_python_blocks_run_as_scripts(where, text, tmp_path):
 # --- pages whose shell blocks run ----------------------------------------------------------------
 # A ```bash block whose first line is ``# docs: run`` runs (``bash -euo pipefail``, the venv's programs first
 # on PATH) in one fresh folder per page, the page's run blocks in order, as a user follows the page from a
-# clone's root (``examples/`` and ``leaderboards/`` are there); a ```python block whose first line is ``# file: NAME.py`` is written
-# there as that file first (the blocks above each run block), so a page can show a file and the commands
-# that use it.
+# clone's root (``examples/`` and ``leaderboards/`` are there); a ```python block whose first line is
+# ``# file: NAME.py`` is written there as that file first (the blocks above each run block), so a page can
+# show a file and the commands that use it.
 
 RUN_MARK = re.compile(r"^#\s*docs:\s*run\b")
 FILE_MARK = re.compile(r"^#\s*file:\s*(?P<name>[\w-]+\.py)\s*$")
