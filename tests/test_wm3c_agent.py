@@ -452,9 +452,9 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
         agent.reset("button-press")
     with pytest.raises(ValueError, match="unknown wm3c agent option 'fast'"):
         load_agent(f"{tiny_run}?fast")
-    cfg = load_wm3c_config("tiny")  # encoder cnn
+    cfg = load_wm3c_config("tiny", ["encoder=cnn"])
     env = compenv.make("synth-000")
-    with pytest.raises(ValueError, match="need encoder 'mlp'"):
+    with pytest.raises(ValueError, match="need encoder mlp"):
         build_agent_parts(cfg, env.observation_space, env.action_space, 1, "synthetic")
 
 

@@ -103,7 +103,7 @@ def test_flat_and_dotted_overrides_agree_and_the_public_flags_work():
 def test_a_base_preset_is_merged_section_by_section():
     paper, small = load_wm3c_config("paper"), load_wm3c_config("small")
     assert (small.model.deter, small.model.cnn_depth) == (256, 24)  # small's own model keys
-    assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "cnn", 64)  # paper's
+    assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "auto", 64)  # paper's
     assert small.mine.mine_optimize_after == paper.mine.mine_optimize_after == 0
     assert (small.behavior.actor_units, small.behavior.horizon) == (256, 15)
 

@@ -47,6 +47,7 @@ __all__ = [
     "config_mismatch",
     "load_wm3c_config",
     "nest_keys",
+    "resolve_encoder",
     "wm3c_config_from_dict",
     "with_legacy_keys",
 ]
@@ -83,7 +84,9 @@ class ModelConfig:
     hidden: int = 512
     units: int = 512
     layers: int = 2
-    encoder: Literal["mlp", "cnn"] = "cnn"
+    # the visual module: "auto" follows the observation space (resolve_encoder: "cnn" for images, at
+    # the space's size, "mlp" for vectors), or "cnn", "mlp", "mae" (the masked autoencoder, images only)
+    encoder: Literal["auto", "mlp", "cnn", "mae"] = "auto"
     cnn_depth: int = 48
     image_size: int = 64
     task_dim: int = 128
@@ -563,3 +566,22 @@ def load_wm3c_config(preset: str = "tiny", overrides=None) -> WM3CConfig:
     for section, values in nest_keys(parse_overrides(overrides)).items():
         data[section] = {**data.get(section, {}), **values}
     return config_from_dict(WM3CConfig, data)
+
+
+def resolve_encoder(cfg: WM3CConfig, obs_shape: tuple[int, ...]) -> WM3CConfig:
+    """``cfg`` with ``model.encoder: auto`` resolved for observations of ``obs_shape``: ``cnn`` at the
+    images' size for ``(H, H, C)`` images, ``mlp`` for ``(d,)`` vectors; any other encoder as it is.
+
+    What a run writes (``config.yaml``, checkpoints) is the resolved config, so that a run of the
+    ``auto`` default resumes and loads as one that named its encoder."""
+    if cfg.model.encoder != "auto":
+        return cfg
+    shape = tuple(int(n) for n in obs_shape)
+    if len(shape) == 1:
+        return cfg.replace({"model.encoder": "mlp"})
+    if len(shape) == 3 and shape[0] == shape[1]:
+        return cfg.replace({"model.encoder": "cnn", "model.image_size": shape[0]})
+    raise ConfigError(
+        f"model.encoder auto reads (d,) vectors (mlp) or square (H, H, C) images (cnn); got observations of "
+        f"shape {shape}: set model.encoder (and image_size) for them"
+    )

@@ -46,7 +46,7 @@ import torch.nn.functional as F
 
 import compenv
 from agents.common import plot_curves
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit, load_model, snapshots
 from agents.wm3c.world_model import WorldModel
 from compenv.io import atomic_write_bytes, atomic_write_text, pyplot, write_png
@@ -174,8 +174,11 @@ def identify(
     """Train on CompSynth train tasks, then measure block and imagination R^2; write everything to ``out``."""
     from compenv import synthetic
 
+    cfg = resolve_encoder(cfg, (1,))  # auto: the MLP
     if cfg.model.encoder != "mlp":
-        raise ValueError(f"CompSynth observations are vectors: identify needs encoder=mlp, got {cfg.model.encoder!r}")
+        raise ValueError(
+            f"CompSynth observations are vectors: identify needs encoder auto or mlp, got {cfg.model.encoder!r}"
+        )
     if cfg.offline.imagine_horizon > cfg.offline.episode_length:
         raise ValueError(
             f"imagine_horizon {cfg.offline.imagine_horizon} exceeds episode_length {cfg.offline.episode_length}"

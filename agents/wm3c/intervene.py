@@ -48,9 +48,9 @@ def intervene(run_dir: str, task_a: str, task_b: str, out: str | None = None, co
         model, index = model_for(cfg, sp)
         load_model(run.checkpoint_path, model, cfg)
         env_kwargs = {"size": cfg.model.image_size}
-    if cfg.model.encoder != "cnn":
+    if cfg.model.encoder not in ("cnn", "mae"):
         raise ValueError(
-            f"intervene decodes images: the run must observe pixels (encoder cnn), not {cfg.model.encoder!r}"
+            f"intervene decodes images: the run must observe pixels (encoder cnn or mae), not {cfg.model.encoder!r}"
         )
     model.eval()
     specs = [compenv.get_task(t) for t in (task_a, task_b)]

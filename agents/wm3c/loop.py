@@ -20,7 +20,7 @@ import torch
 import compenv
 from agents.wm3c.acting import PolicyState, action_spec, observation_spec
 from agents.wm3c.behavior import Behavior
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.replay import EpisodeBuilder, EpisodeReplay
 from agents.wm3c.world_model import WorldModel
 
@@ -30,7 +30,7 @@ RESUMABLE_KEYS = tuple(
     f"run.{k}" for k in ("steps", "log_every", "checkpoint_every", "eval_every", "eval_episodes_per_task", "device")
 )
 
-__all__ = ["AGENT", "RESUMABLE_KEYS", "LoopState", "OnlineLoop", "build_agent_parts", "resolve_device"]
+__all__ = ["AGENT", "RESUMABLE_KEYS", "LoopState", "OnlineLoop", "agent_config", "build_agent_parts", "resolve_device"]
 
 
 def resolve_device(name: str) -> str:
@@ -45,24 +45,37 @@ def resolve_device(name: str) -> str:
 
 
 def build_agent_parts(cfg: WM3CConfig, obs_space: gym.Space, action_space: gym.Space, n_tasks: int, family: str):
-    """The world model and behaviour for envs of these spaces (encoder from the observation's kind)."""
-    obs_shape, kind = observation_spec(obs_space)
-    want = "cnn" if kind == "image" else "mlp"
-    if cfg.model.encoder != want:
-        raise ValueError(
-            f"the env gives {kind} observations of shape {obs_shape}, which need encoder {want!r}; the config has "
-            f"encoder {cfg.model.encoder!r} (use a preset for this observation mode or --set encoder={want})"
-        )
-    if kind == "image" and obs_shape[0] != cfg.model.image_size:
-        raise ValueError(
-            f"the env gives {obs_shape[0]}x{obs_shape[1]} images and the config image_size is {cfg.model.image_size}; "
-            f"make the env with size={cfg.model.image_size} (--env size={cfg.model.image_size})"
-        )
+    """The world model and behaviour for envs of these spaces (encoder ``auto``: from the observation's kind).
+
+    The parts hold the resolved config (:func:`agents.wm3c.config.resolve_encoder`), ``model.cfg``."""
+    cfg = agent_config(cfg, obs_space)
+    obs_shape, _ = observation_spec(obs_space)
     action_dim, discrete = action_spec(action_space)
     nvec = compenv.get_family(family).nvec.tolist()
     model = WorldModel(cfg, obs_shape, action_dim, n_tasks, nvec).to(cfg.run.device)
     behavior = Behavior(cfg, model, discrete).to(cfg.run.device)
     return model, behavior
+
+
+def agent_config(cfg: WM3CConfig, obs_space: gym.Space) -> WM3CConfig:
+    """``cfg`` resolved for ``obs_space`` (encoder ``auto``), checked against it: an image encoder
+    (``cnn``, ``mae``) for images of the config's ``image_size``, ``mlp`` for vectors."""
+    obs_shape, kind = observation_spec(obs_space)
+    cfg = resolve_encoder(cfg, obs_shape)
+    allowed = ("cnn", "mae") if kind == "image" else ("mlp",)
+    if cfg.model.encoder not in allowed:
+        raise ValueError(
+            f"the env gives {kind} observations of shape {obs_shape}, which need encoder {' or '.join(allowed)}; the "
+            f"config has encoder {cfg.model.encoder!r} (use --set encoder=auto, a preset for this observation mode, "
+            f"or --set encoder={allowed[0]})"
+        )
+    if kind == "image" and obs_shape[0] != cfg.model.image_size:
+        raise ValueError(
+            f"the env gives {obs_shape[0]}x{obs_shape[1]} images and the config image_size is {cfg.model.image_size}; "
+            f"make the env with size={cfg.model.image_size} (--env size={cfg.model.image_size}) or set "
+            f"image_size={obs_shape[0]}"
+        )
+    return cfg
 
 
 @dataclass

@@ -30,7 +30,7 @@ from agents.wm3c.agent import WM3CAgent
 from agents.wm3c.compiled import PRECISIONS, CompileTimer, setup_compile
 from agents.wm3c.config import WM3CConfig
 from agents.wm3c.fit import create_run, load_wm3c_checkpoint
-from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, build_agent_parts, resolve_device
+from agents.wm3c.loop import AGENT, RESUMABLE_KEYS, OnlineLoop, agent_config, build_agent_parts, resolve_device
 from agents.wm3c.replay import EpisodeReplay
 from compenv.io import atomic_write_text
 
@@ -82,13 +82,14 @@ def train(
     sp = compenv.load_split(split)
     specs = _train_tasks(sp, tasks)
     env_kwargs = dict(env_kwargs or {})
-    config = config_to_dict(cfg)
     meta = {"split": sp.name, "split_digest": sp.digest, "tasks": [s.name for s in specs], "env_kwargs": env_kwargs}
     vec = compenv.make_task_vec(
         specs, vectorization_mode, vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}, **env_kwargs
     )
     try:
         # the env settings and the config must fit each other before a run folder is made
+        cfg = agent_config(cfg, vec.single_observation_space)  # encoder auto: the one the env's space needs
+        config = config_to_dict(cfg)
         model, behavior = build_agent_parts(
             cfg, vec.single_observation_space, vec.single_action_space, len(specs), sp.family
         )

@@ -13,7 +13,6 @@ paper:
     hidden: 512
     units: 512
     layers: 2
-    encoder: cnn
     cnn_depth: 48
     image_size: 64
     task_dim: 128

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 import compenv
 from agents.common import plot_curves
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit
 from agents.wm3c.world_model import WorldModel
 from compenv.io import atomic_write_bytes, atomic_write_text
@@ -113,8 +113,11 @@ def pretrain(
     cfg: WM3CConfig, out: str, split: str = "wm3c", resume: bool = False, progress: bool = True, force: bool = False
 ):
     """Collect Meta-World pixel episodes on ``split``'s train tasks and train the world model on them."""
-    if cfg.model.encoder != "cnn":
-        raise ValueError(f"Meta-World observations are pixels: pretrain needs encoder=cnn, got {cfg.model.encoder!r}")
+    cfg = resolve_encoder(cfg, (cfg.model.image_size, cfg.model.image_size, 3))  # auto: the CNN
+    if cfg.model.encoder not in ("cnn", "mae"):
+        raise ValueError(
+            f"Meta-World observations are pixels: pretrain needs encoder auto, cnn or mae, got {cfg.model.encoder!r}"
+        )
     sp = compenv.load_split(split)
     if sp.family != "metaworld":
         raise ValueError(f"split {sp.name!r} is of family {sp.family!r}; pretrain needs a Meta-World split")

@@ -47,7 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from agents.wm3c.compiled import compiled, host_scalars
-from agents.wm3c.config import WM3CConfig
+from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
 from agents.wm3c.networks import (
@@ -101,6 +101,7 @@ class WorldModel(nn.Module):
 
     def __init__(self, cfg: WM3CConfig, obs_shape: tuple[int, ...], action_dim: int, n_tasks: int, token_vocab):
         super().__init__()
+        cfg = resolve_encoder(cfg, obs_shape)  # encoder auto: from the observations' shape
         self.cfg = cfg
         self.obs_shape, self.action_dim, self.n_tasks = tuple(obs_shape), int(action_dim), int(n_tasks)
         self.token_vocab = [int(v) for v in token_vocab]
