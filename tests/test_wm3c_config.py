@@ -19,6 +19,7 @@ import compenv
 from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, config_to_dict
 from agents.wm3c.config import (
     FLAT_KEYS,
+    LEGACY_VALUES,
     SECTIONS,
     WM3CConfig,
     load_wm3c_config,
@@ -59,7 +60,10 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         "behavior_eps": None,
         "behavior_grad_clip": None,
         "eval_policy": "mode",
+        # the MAE's keys (encoder mae): at their defaults
+        **{k: v for k, v in LEGACY_VALUES.items() if k.startswith(("mae_", "vit_")) or k == "adapt_vit"},
     }
+    assert len(new) == 38  # 16 keys before the MAE, 22 of it
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new

@@ -124,7 +124,7 @@ class PolicyState:
         task_t = torch.as_tensor(np.asarray(task, dtype=np.int64), device=dev)
         tokens_t = torch.as_tensor(np.asarray(tokens, dtype=np.int64), device=dev)
         ctx = model.context(tokens_t, self.n)
-        embed_proj = model.post_embed(model.encoder(obs_t))
+        embed_proj = model.post_embed(model.embed(obs_t))
         post, _ = model.observe_step(self.state, self.prev_action, self.first, embed_proj, ctx)
         feat = Behavior.policy_features(model, post, task_t, tokens_t)
         sample = self.behavior.actor.act(feat, deterministic)

@@ -22,7 +22,7 @@ from agents.wm3c.loop import OnlineLoop
 from agents.wm3c.replay import EpisodeReplay
 from agents.wm3c.world_model import WorldModel
 
-__all__ = ["ADAPTED_PREFIXES", "Adaptation", "novel_token_rows", "trainable_split"]
+__all__ = ["ADAPTED_PREFIXES", "FROZEN_PREFIXES", "VIT_PREFIXES", "Adaptation", "novel_token_rows", "trainable_split"]
 
 #: world-model parameters that dynamics-only adaptation trains: representation, transition, masks, task encoder
 ADAPTED_PREFIXES = (
@@ -37,12 +37,23 @@ ADAPTED_PREFIXES = (
 )
 
 
+#: the visual module, which dynamics-only adaptation always freezes (the paper, appendix "Adaptation
+#: Details"): the MAE (encoder mae), whatever the prefixes above say
+FROZEN_PREFIXES = ("mae.",)
+#: the MAE variant's two small ViTs (its ``encoder.`` and ``obs_decoder.``): trained in dynamics-only
+#: adaptation only with ``model.adapt_vit``, frozen with the visual module otherwise
+VIT_PREFIXES = ("encoder.", "obs_decoder.")
+
+
 def trainable_split(model: WorldModel, full: bool) -> tuple[list[str], list[str]]:
     """Names of the world model's parameters that adaptation trains and those it freezes."""
     names = [n for n, _ in model.named_parameters() if not n.startswith("mine.")]
     if full:
         return names, []
-    trained = [n for n in names if n.startswith(ADAPTED_PREFIXES)]
+    adapted = ADAPTED_PREFIXES
+    if model.cfg.model.encoder == "mae" and model.cfg.model.adapt_vit:
+        adapted = (*adapted, *VIT_PREFIXES)
+    trained = [n for n in names if n.startswith(adapted) and not n.startswith(FROZEN_PREFIXES)]
     return trained, [n for n in names if n not in trained]
 
 

@@ -107,6 +107,39 @@ class ModelConfig:
     # the RSSM state a sequence starts from: "zeros", or "learned" (DreamerV3's: h_0 = tanh(w) of a
     # trained vector w, c_0 the mode of the prior at h_0) # dreamerv3 8fa35f8 nets.py:45-49, configs.yaml:67
     initial_state: Literal["zeros", "learned"] = "zeros"
+    # encoder mae (agents/wm3c/mae.py): the masked autoencoder of Masked World Models (Seo et al., 2023),
+    # sizes from the paper's table "MAE and ViT hyperparameters" (MWM 8394788 configs.yaml:44-46)
+    mae_patch: int = 8  # patch size: the image is a (image_size / mae_patch)^2 grid of patch tokens
+    mae_dim: int = 256  # the MAE encoder's embedding (the features' channels, the table's "input channels")
+    mae_depth: int = 4
+    mae_heads: int = 4
+    mae_mask_ratio: float = 0.75  # the fraction of patches hidden from the encoder when the MAE trains
+    mae_decoder_dim: int = 256
+    mae_decoder_depth: int = 3
+    mae_decoder_heads: int = 4
+    # convolutions (log2(mae_patch) of stride 2, then a 1x1) embed the patches instead of one linear map
+    # per patch # MWM 8394788 mwm/common/mae.py:122-135
+    mae_early_conv: bool = True
+    # a reward token in the MAE decoder, trained to predict the frame's reward (symlog squared error)
+    # # MWM 8394788 mwm/common/mae.py:274-283,308-315,347-352
+    mae_reward: bool = True
+    # which patches the reconstruction loss averages over: "masked" (the hidden ones, He et al.'s MAE)
+    # or "all" (MWM's default: masked_decoder_loss=False, mwm/common/mae.py:341-344)
+    mae_loss_patches: Literal["masked", "all"] = "masked"
+    # pixels in: "imagenet" ((x/255 - mean) / std of ImageNet, MWM agent.py:290-311) or "centered" (x/255 - 0.5)
+    mae_pixel_norm: Literal["imagenet", "centered"] = "imagenet"
+    # frames of each update's batch the MAE reconstructs (the first N of the flattened B x T; 0: all).
+    # MWM draws its own batches of 32 x 32 frames (configs.yaml:30)
+    mae_frames: int = 0
+    # the world model's small ViTs on the MAE's features (MWM configs.yaml:46, wm_flat_vit): an encoder
+    # (mean-pooled into the embedding x_t) and a decoder that predicts the features from the latent
+    vit_dim: int = 128
+    vit_depth: int = 2
+    vit_heads: int = 4
+    vit_decoder_depth: int = 2
+    # dynamics-only adaptation: whether the two small ViTs are trained too (false: frozen with the MAE,
+    # the visual module; the paper names only the dynamics module, task encoder, masks and policy)
+    adapt_vit: bool = False
 
     def __post_init__(self) -> None:
         positive = ("deter", "stoch", "classes", "hidden", "units", "layers", "cnn_depth", "image_size")
@@ -116,6 +149,43 @@ class ModelConfig:
             raise ConfigError(f"model.reward_bins must be >= 2, got {self.reward_bins!r}")
         if self.encoder == "cnn" and (self.image_size < 16 or self.image_size & (self.image_size - 1)):
             raise ConfigError(f"model.image_size must be a power of two >= 16 for the CNN, got {self.image_size!r}")
+        mae = ("mae_patch", "mae_dim", "mae_depth", "mae_heads", "mae_decoder_dim", "mae_decoder_depth")
+        require_at_least(self, 1, (*mae, "mae_decoder_heads", "vit_dim", "vit_depth", "vit_heads"), prefix="model.")
+        require_at_least(self, 0, ("mae_frames", "vit_decoder_depth"), prefix="model.")
+        _require_in(self, "model", "mae_mask_ratio", 0, 1, "[)")
+        if self.encoder == "mae":
+            self._check_mae()
+
+    def _check_mae(self) -> None:
+        """The MAE's shapes fit: patches tile the image, heads divide their embeddings."""
+        if self.image_size % self.mae_patch:
+            raise ConfigError(f"model.mae_patch must divide image_size {self.image_size}, got {self.mae_patch!r}")
+        if self.mae_early_conv and (self.mae_patch < 2 or self.mae_patch & (self.mae_patch - 1)):
+            raise ConfigError(
+                f"model.mae_patch must be a power of two >= 2 with mae_early_conv (stride-2 convolutions), "
+                f"got {self.mae_patch!r}"
+            )
+        for dim, heads in (
+            ("mae_dim", "mae_heads"),
+            ("mae_decoder_dim", "mae_decoder_heads"),
+            ("vit_dim", "vit_heads"),
+        ):
+            if getattr(self, dim) % getattr(self, heads) or getattr(self, dim) % 4:
+                raise ConfigError(
+                    f"model.{dim} must be a multiple of 4 (the 2-D sin-cos position embedding) and of model.{heads} "
+                    f"({getattr(self, heads)}), got {getattr(self, dim)!r}"
+                )
+        if self.mae_early_conv and self.mae_dim % (self.mae_patch // 2):
+            raise ConfigError(
+                f"model.mae_dim must be a multiple of mae_patch / 2 ({self.mae_patch // 2}) for the early "
+                f"convolutions' channels, got {self.mae_dim!r}"
+            )
+        kept = int((self.image_size // self.mae_patch) ** 2 * (1 - self.mae_mask_ratio))  # as random_masking
+        if kept < 1:
+            raise ConfigError(
+                f"model.mae_mask_ratio {self.mae_mask_ratio} hides every one of the "
+                f"{(self.image_size // self.mae_patch) ** 2} patches; lower it or mae_patch"
+            )
 
 
 @dataclass
@@ -213,10 +283,17 @@ class OptimConfig:
     grad_clip: float = 1000.0
     batch_size: int = 50
     batch_length: int = 50
+    # the MAE's own optimizer (AdamW, decoupled from the world model's as in MWM: agent.py:138-146):
+    # its learning rate, linear warmup (updates) and weight decay # MWM 8394788 configs.yaml:60
+    mae_lr: float = 3e-4
+    mae_warmup: int = 2500
+    mae_weight_decay: float = 1e-6
+    mae_grad_clip: float = 100.0  # the MAE's gradient-norm clip (MWM configs.yaml:60)
 
     def __post_init__(self) -> None:
         require_at_least(self, 1, ("batch_size", "batch_length"), prefix="optim.")
-        _require_positive(self, "optim", ("lr", "eps", "grad_clip"))
+        require_at_least(self, 0, ("mae_warmup", "mae_weight_decay"), prefix="optim.")
+        _require_positive(self, "optim", ("lr", "eps", "grad_clip", "mae_lr", "mae_grad_clip"))
 
 
 @dataclass
@@ -439,7 +516,10 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     adapt_sparsity_rate task_map_scale steps episodes eval_episodes episode_length imagine_horizon fit_size
     eval_size process_seed log_every eval_every checkpoint_every device seed eval_seed gate_init gate_lr
     mine_max_input snapshot_every process_config actor_grad initial_state action_bound actor_detach_input
-    critic_replay return_norm behavior_eps behavior_grad_clip eval_policy
+    critic_replay return_norm behavior_eps behavior_grad_clip eval_policy mae_patch mae_dim mae_depth mae_heads
+    mae_mask_ratio mae_decoder_dim mae_decoder_depth mae_decoder_heads mae_early_conv mae_reward
+    mae_loss_patches mae_pixel_norm mae_frames vit_dim vit_depth vit_heads vit_decoder_depth adapt_vit mae_lr
+    mae_warmup mae_weight_decay mae_grad_clip
     """.split()
 )
 
@@ -460,6 +540,12 @@ LEGACY_VALUES: dict[str, Any] = {
     "behavior_eps": None,
     "behavior_grad_clip": None,
     "eval_policy": "mode",
+    # the MAE's keys (read only by encoder mae, which no older run has): unstamped at their defaults
+    **{
+        f.name: f.default
+        for f in dataclasses.fields(ModelConfig) + dataclasses.fields(OptimConfig)
+        if f.name.startswith(("mae_", "vit_")) or f.name == "adapt_vit"
+    },
 }
 
 

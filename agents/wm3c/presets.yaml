@@ -119,6 +119,73 @@ tiny:
     fit_size: 120
     eval_size: 60
 
+# `paper-mae`: WM3C MAE, the paper's table "MAE and ViT hyperparameters for WM3C MAE in Meta-world"
+# (the model keys' defaults, named here): everything else as `paper` (WM3C CNN). The MAE's optimizer
+# follows Masked World Models (MWM 8394788 configs.yaml:60). Pixels only, 64x64.
+paper-mae:
+  base: paper
+  model:
+    encoder: mae
+    image_size: 64
+    mae_patch: 8
+    mae_dim: 256
+    mae_depth: 4
+    mae_heads: 4
+    mae_mask_ratio: 0.75
+    mae_decoder_dim: 256
+    mae_decoder_depth: 3
+    mae_decoder_heads: 4
+    mae_early_conv: true
+    vit_dim: 128
+    vit_depth: 2
+    vit_heads: 4
+    vit_decoder_depth: 2
+  optim:
+    mae_lr: 3.0e-4
+    mae_warmup: 2500
+
+# `small-mae`: `small` with the MAE at half the widths and depths of `paper-mae` (64x64 pixels).
+small-mae:
+  base: small
+  model:
+    encoder: mae
+    image_size: 64
+    mae_patch: 8
+    mae_dim: 128
+    mae_depth: 2
+    mae_heads: 4
+    mae_decoder_dim: 128
+    mae_decoder_depth: 2
+    mae_decoder_heads: 4
+    vit_dim: 64
+    vit_depth: 1
+    vit_heads: 4
+    vit_decoder_depth: 1
+  optim:
+    mae_warmup: 500
+
+# `tiny-mae`: CPU tests and smoke runs of the MAE variant (`tiny`, pixels at 16x16: --env size=16),
+# patches of 4 (a 4x4 grid, 4 of 16 patches kept).
+tiny-mae:
+  base: tiny
+  model:
+    encoder: mae
+    image_size: 16
+    mae_patch: 4
+    mae_dim: 32
+    mae_depth: 1
+    mae_heads: 2
+    mae_decoder_dim: 32
+    mae_decoder_depth: 1
+    mae_decoder_heads: 2
+    vit_dim: 16
+    vit_depth: 1
+    vit_heads: 2
+    vit_decoder_depth: 1
+  optim:
+    mae_lr: 1.0e-3
+    mae_warmup: 0
+
 # `synthetic`: CompSynth identification (MLP encoder on the 6-dim observations). Why each value departs
 # from `paper`, with the runs that chose it: docs/results.md, "Findings behind the WM3C config and presets".
 synthetic:

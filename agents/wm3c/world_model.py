@@ -48,6 +48,7 @@ from torch import nn
 
 from agents.wm3c.compiled import compiled, host_scalars
 from agents.wm3c.config import WM3CConfig, resolve_encoder
+from agents.wm3c.mae import FeatureDecoder, FeatureEncoder, MaskedAutoencoder
 from agents.wm3c.masks import GatedMask, cosine_schedule, sparsity_penalty
 from agents.wm3c.mine import MINEGroup, build_inputs, mi_objective, token_onehot
 from agents.wm3c.networks import (
@@ -122,10 +123,21 @@ class WorldModel(nn.Module):
                 self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
             )
         else:
-            if len(self.obs_shape) != 3 or self.obs_shape[0] != cfg.model.image_size:
+            if len(self.obs_shape) != 3 or self.obs_shape[:2] != (cfg.model.image_size,) * 2:
                 size = cfg.model.image_size
-                raise ValueError(f"the cnn encoder needs ({size}, {size}, C) images, got {obs_shape}")
-            self.encoder = ImageEncoder(cfg.model.image_size, cfg.model.cnn_depth, self.obs_shape[-1])
+                raise ValueError(f"the {cfg.model.encoder} encoder needs ({size}, {size}, C) images, got {obs_shape}")
+            if cfg.model.encoder == "mae":
+                mc = cfg.model
+                # the visual module, trained by its own loss and optimizer (:meth:`make_optimizers`)
+                self.mae = MaskedAutoencoder(
+                    mc.image_size, self.obs_shape[-1], mc.mae_patch, mc.mae_dim, mc.mae_depth, mc.mae_heads,
+                    mc.mae_decoder_dim, mc.mae_decoder_depth, mc.mae_decoder_heads, mc.mae_mask_ratio,
+                    mc.mae_early_conv, mc.mae_reward, mc.mae_loss_patches, mc.mae_pixel_norm,
+                )  # fmt: skip
+                # the dynamics module's small ViT on the MAE's features (the table's image size = the grid)
+                self.encoder = FeatureEncoder(mc.mae_dim, self.mae.grid, mc.vit_dim, mc.vit_depth, mc.vit_heads)
+            else:
+                self.encoder = ImageEncoder(cfg.model.image_size, cfg.model.cnn_depth, self.obs_shape[-1])
         embed = self.encoder.out_dim
         # language and task conditioning
         if cfg.use_tokens:
@@ -162,6 +174,11 @@ class WorldModel(nn.Module):
         if cfg.model.encoder == "mlp":
             self.obs_decoder: nn.Module = VectorDecoder(
                 feat, self.obs_shape[0], cfg.model.units, cfg.model.layers, cfg.model.symlog_obs
+            )
+        elif cfg.model.encoder == "mae":  # predicts the MAE's features of the frame
+            mc = cfg.model
+            self.obs_decoder = FeatureDecoder(
+                feat, mc.mae_dim, self.mae.grid, mc.vit_dim, mc.vit_decoder_depth, mc.vit_heads
             )
         else:
             self.obs_decoder = ImageDecoder(feat, cfg.model.image_size, cfg.model.cnn_depth, self.obs_shape[-1])
@@ -207,9 +224,13 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ parameter groups
     def world_model_parameters(self) -> list[nn.Parameter]:
-        """Everything the world-model optimizer trains (all but the MINE estimators)."""
-        mine = {id(p) for p in self.mine.parameters()} if hasattr(self, "mine") else set()
-        return [p for p in self.parameters() if id(p) not in mine]
+        """Everything the world-model optimizer trains (all but the MINE estimators and the MAE)."""
+        own = {id(p) for name in ("mine", "mae") if hasattr(self, name) for p in getattr(self, name).parameters()}
+        return [p for p in self.parameters() if id(p) not in own]
+
+    def mae_parameters(self) -> list[nn.Parameter]:
+        """The MAE's parameters that its own optimizer trains (none without encoder mae, or when frozen)."""
+        return [p for p in self.mae.parameters() if p.requires_grad] if hasattr(self, "mae") else []
 
     def make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Adam for the world model (its parameters that require gradients) and, with MI on, a second
@@ -228,6 +249,11 @@ class WorldModel(nn.Module):
         opts = {"model": torch.optim.Adam(groups, lr=self.cfg.optim.lr, eps=self.cfg.optim.eps)}
         if hasattr(self, "mine"):
             opts["mine"] = torch.optim.Adam(self.mine.parameters(), lr=self.cfg.mine.mine_lr, eps=self.cfg.optim.eps)
+        if self.mae_parameters():  # MWM's decoupled MAE optimizer (agent.py:115-116: AdamW, its own lr)
+            o = self.cfg.optim
+            opts["mae"] = torch.optim.AdamW(
+                self.mae_parameters(), lr=o.mae_lr, eps=o.eps, weight_decay=o.mae_weight_decay
+            )
         return opts
 
     # ------------------------------------------------------------------ RSSM
@@ -344,10 +370,34 @@ class WorldModel(nn.Module):
         logits = self._logits(self.post_out.flat(hidden.reshape(b, -1), ctx["post_out"]).reshape(b, g, -1))
         return State(prior.deter, self._sample(logits, sample), logits)
 
-    def observe(self, obs, prev_action, is_first, token_ids, state: State | None = None, sample: bool = True):
-        """Posterior and prior states over a sequence: ``obs (B, T, ...)``, ``prev_action (B, T, A)``."""
+    def visual_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """What the world model reads of observations ``(..., *obs_shape)`` and its observation decoder
+        predicts: the observations themselves, or (encoder mae) the MAE's features of the unmasked
+        frames, detached (MWM agent.py:155-162: the world model's loss never reaches the MAE)."""
+        if not hasattr(self, "mae"):
+            return obs
+        with torch.no_grad():
+            return self.mae.features(obs)
+
+    def embed(self, obs: torch.Tensor) -> torch.Tensor:
+        """The observation embedding ``x_t`` of observations ``(..., *obs_shape)``."""
+        return self.encoder(self.visual_features(obs))
+
+    def observe(
+        self,
+        obs,
+        prev_action,
+        is_first,
+        token_ids,
+        state: State | None = None,
+        sample: bool = True,
+        embed: torch.Tensor | None = None,
+    ):
+        """Posterior and prior states over a sequence: ``obs (B, T, ...)``, ``prev_action (B, T, A)``.
+
+        ``embed``: the observations' embedding (:meth:`embed`) when already computed."""
         b, t_len = prev_action.shape[:2]
-        embed_proj = self.post_embed(self.encoder(obs))
+        embed_proj = self.post_embed(self.embed(obs) if embed is None else embed)
         ctx = self.context(token_ids, b)
         state = state if state is not None else self.initial(b)
         step = compiled(WorldModel.observe_step, self.compiled)
@@ -459,8 +509,9 @@ class WorldModel(nn.Module):
     def decode(self, state: State, task: torch.Tensor | None, token_ids=None) -> dict[str, torch.Tensor]:
         """Predicted observation (decoded), reward mean and continuation probability."""
         feats, _ = self.features(state, task, token_ids)
+        pred = self.obs_decoder(feats["obs"])
         return {
-            "obs": self.obs_decoder.decode(self.obs_decoder(feats["obs"])),
+            "obs": self.mae.render(pred) if hasattr(self, "mae") else self.obs_decoder.decode(pred),
             "reward": self.reward_head.mean(self.reward_head(feats["reward"])),
             "cont": torch.sigmoid(self.cont_head(feats["cont"])),
         }
@@ -516,9 +567,11 @@ class WorldModel(nn.Module):
         cfg = self.cfg
         step = int(self.step) if step is None else int(step)
         sched = self.schedules(step)
-        post, prior = self.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"])
+        target = self.visual_features(batch["obs"])  # the observations, or the MAE's (detached) features
+        embed = self.encoder(target)
+        post, prior = self.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"], embed=embed)
         feats, mask_info = self.features(post, batch["task"], batch["tokens"])
-        obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), batch["obs"]).mean()
+        obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), target).mean()
         reward_loss = self.reward_head.loss(self.reward_head(feats["reward"]), batch["reward"]).mean()
         cont_loss = self.cont_head.loss(self.cont_head(feats["cont"]), batch["cont"]).mean()
         l_rep = obs_loss + reward_loss + cont_loss
@@ -602,6 +655,13 @@ class WorldModel(nn.Module):
         if cfg.loss.post_entropy:
             total = total + cfg.loss.post_entropy * entropy
         metrics["loss/total"] = total.detach()
+        if self.mae_parameters():  # the MAE's own loss on masked frames (its optimizer, MWM agent.py:138-146)
+            frames = batch["obs"].reshape(-1, *self.obs_shape)
+            rewards = batch["reward"].reshape(-1)
+            n = cfg.model.mae_frames or frames.shape[0]
+            mae_loss, terms = self.mae.loss(frames[:n], rewards[:n])
+            extras["mae_loss"] = mae_loss
+            metrics.update({k: v.detach() for k, v in terms.items()})
         return total, host_scalars(metrics), extras
 
     def update(
@@ -618,11 +678,22 @@ class WorldModel(nn.Module):
             extras_out.update(extras)
         opt = optimizers["model"]
         opt.zero_grad(set_to_none=True)
-        total.backward()
+        mae_opt = optimizers.get("mae") if "mae_loss" in extras else None
+        if mae_opt is not None:  # one backward: the MAE's loss reaches only the MAE, the model's never does
+            mae_opt.zero_grad(set_to_none=True)
+            (total + extras["mae_loss"]).backward()
+        else:
+            total.backward()
         if self.token_rows is not None and self.token_embedding.weight.grad is not None:
             self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
         metrics["grad/model_norm"] = nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
         opt.step()
+        if mae_opt is not None:
+            o = self.cfg.optim  # linear warmup of the MAE's learning rate (MWM configs.yaml:60, warmup 2500)
+            for group in mae_opt.param_groups:
+                group["lr"] = o.mae_lr * min(1.0, (step + 1) / o.mae_warmup) if o.mae_warmup else o.mae_lr
+            metrics["grad/mae_norm"] = float(nn.utils.clip_grad_norm_(self.mae_parameters(), o.mae_grad_clip))
+            mae_opt.step()
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
             label, x, shared, _ = extras["mine_inputs"]
             for _ in range(self.cfg.mine.mine_updates):  # a fresh shuffle of the labels each time
