@@ -1,12 +1,13 @@
 # The paper's ablation (appendix "Ablation Study", the smaller of its two scales): 5 of the 18 train
 # tasks (push, faucet-open, handle-pull, door-lock, drawer-open) trained together for 1M env steps,
 # WM3C against WM3C without the mutual-information constraints, without the decoding masks,
-# without both, and the DreamerV3-like baseline; 3 seeds. A training-only comparison: the paper
-# reports training success on the 5 tasks (no adaptation). Its MAE variant is not implemented here.
+# without both, WM3C MAE (the masked-autoencoder visual module, preset paper-mae) and the
+# DreamerV3-like baseline; 3 seeds. A training-only comparison: the paper reports training success
+# on the 5 tasks (no adaptation).
 #   compenv experiment ablation5 --out results/ablation5
 name: ablation5
 description: >-
-  The 5-task ablation: which of WM3C's parts (mutual-information constraints, decoding masks)
+  The 5-task ablation: which of WM3C's parts (mutual-information constraints, decoding masks, the MAE)
   make its sample efficiency; 5 train tasks, 1M env steps, 3 seeds, training curves only.
 split: wm3c
 train_tasks: [push, faucet-open, handle-pull, door-lock, drawer-open]
@@ -30,6 +31,9 @@ agents:
     kind: wm3c
     preset: paper
     set: {masks: false}
+  wm3c-mae:
+    kind: wm3c
+    preset: paper-mae
   wm3c-no-mi-no-masks:
     kind: wm3c
     preset: paper

@@ -304,6 +304,7 @@ def test_shipped_experiments_are_valid_and_found_by_name():
     ablation = load_experiment("ablation5", check_configs=False)
     assert ablation.train_tasks == ["push", "faucet-open", "handle-pull", "door-lock", "drawer-open"]
     assert ablation.train["steps"] == 1_000_000
+    assert ablation.agents["wm3c-mae"].preset == "paper-mae" and len(ablation.agents) == 6
     cpu = load_experiment("cpu", check_configs=False)
     assert cpu.seeds == [1, 2, 3] and cpu.env == {"obs_mode": "state"} and not cpu.warnings
 

@@ -287,3 +287,35 @@ def test_the_compiled_mae_update_gives_the_eager_losses_and_gradients(compile_en
                 continue
             scale = float(grad.abs().max())
             torch.testing.assert_close(c_grads[name], grad, rtol=0, atol=1e-3 * scale + 1e-6, msg=name)
+
+
+# ---------------------------------------------------------------------------------- the commands
+def test_the_mae_switch_runs_train_adapt_pretrain_intervene_and_identify(tmp_path, capsys):
+    """A smoke run of each command at ``tiny-mae`` on 16x16 pixels (episodes of 62 steps)."""
+    from agents.wm3c.cli import main
+
+    run = tmp_path / "train"
+    env = ["--env", "size=16", "--env", "action_repeat=8"]
+    sets = ["--set", "prefill=16", "--set", "eval_every=0", "--set", "log_every=16", "--set", "checkpoint_every=32"]
+    args = ["train", "--preset", "tiny-mae", "--tasks", "box-close,bin-picking", *env, *sets, "--no-progress"]
+    assert main([*args, "--steps", "40", "--out", str(run)]) == 0
+    payload = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert payload["config"]["model"]["encoder"] == "mae" and "mae" in payload["optimizers"]
+    assert main([*args, "--steps", "56", "--out", str(run), "--resume"]) == 0
+    assert "56 env steps" in capsys.readouterr().out
+    adapt = ["adapt", "--checkpoint", str(run), "--task", "faucet-close", "--steps", "16", "--budgets", "0", "16"]
+    assert main([*adapt, "--episodes", "1", "--out", str(tmp_path / "adapt")]) == 0
+    assert (tmp_path / "adapt" / "adaptation.json").exists()
+    grid = tmp_path / "grid.png"
+    assert main(["intervene", str(run), "box-close", "bin-picking", "--out", str(grid), "--context", "3"]) == 0
+    assert grid.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    pre = tmp_path / "pretrain"
+    pretrain = ["pretrain", "--preset", "tiny-mae", "--episodes", "2", "--set", "steps=4", "--set", "episode_length=8"]
+    assert main([*pretrain, "--out", str(pre), "--no-progress"]) == 0
+    assert "mae/recon" in (pre / "metrics.jsonl").read_text()
+    assert main(["intervene", str(pre), "box-close", "bin-picking", "--out", str(tmp_path / "g2.png")]) == 0
+    capsys.readouterr()
+    assert main(["identify", "--preset", "tiny-mae", "--out", str(tmp_path / "identify"), "--no-progress"]) == 2
+    assert (
+        "CompSynth observations are vectors: identify needs encoder auto or mlp, got 'mae'" in capsys.readouterr().err
+    )
