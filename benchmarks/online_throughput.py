@@ -47,6 +47,10 @@ def obs_settings(obs: str, preset: str, size: int) -> tuple[list[str], list[str]
     """``--env`` and ``--set`` arguments of an observation mode."""
     if obs == "state":
         return ["obs_mode=state"], ["encoder=mlp"]
+    from agents.wm3c.config import load_wm3c_config
+
+    if load_wm3c_config(preset).model.encoder == "mae":  # a -mae preset keeps its visual module
+        return [f"size={size}"], [f"image_size={size}"]
     return [f"size={size}"], ["encoder=cnn", f"image_size={size}"]
 
 

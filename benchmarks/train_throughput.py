@@ -22,6 +22,8 @@ the MLP encoder, ``pixels`` 64x64x3 uint8 frames with the CNN) and a replay of r
              total size, no tokens or task embedding, the full state to the actor and critic
   wm3c-blockdiag  wm3c with every grouped layer as one block-diagonal matmul (the layout before
              ``networks.BATCHED_MIN``), so that the layout's gain is measured in the same run
+  wm3c-mae   WM3C MAE (pixels only): the preset's ``-mae`` twin (``small`` -> ``small-mae``), the
+             masked autoencoder's own update included; its ratio to wm3c (the CNN) is reported too
 The variants' updates are interleaved (wm3c, wm3c-nomi, dreamerv3, wm3c, ...) so that a change in
 the machine's load hits all alike; min and median seconds per update are reported. Target: wm3c
 at most 1.2x dreamerv3's time per update.
@@ -29,6 +31,7 @@ at most 1.2x dreamerv3's time per update.
     python benchmarks/train_throughput.py [--seconds 10] [--presets tiny small] [--threads 1] [--json out.json]
     python benchmarks/train_throughput.py --agent [--agent-preset small] [--obs state pixels] [--repeats 5]
         [--variants wm3c dreamerv3] [--compile off|on|both] [--precision float32|bf16]
+    python benchmarks/train_throughput.py --agent --agent-preset small --obs pixels --variants wm3c wm3c-mae
 """
 
 from __future__ import annotations
@@ -107,6 +110,7 @@ AGENT_VARIANTS = {
     "wm3c-nomi": {"mutual_information": False},
     "dreamerv3": {"factorized": False, "masks": False, "mutual_information": False},
     "wm3c-blockdiag": {},
+    "wm3c-mae": {"encoder": "mae"},
 }
 #: variants that differ only in the grouped layers' layout: networks.BATCHED_MIN during their updates
 LAYOUT_VARIANTS = {"wm3c-blockdiag": math.inf}
@@ -116,8 +120,14 @@ MW_TASKS, MW_NVEC, MW_ACTION_DIM, MW_STATE_DIM, MW_EPISODE = 18, [20, 22], 4, 39
 
 def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict | None = None):
     """An :class:`OnlineLoop` over a replay of random Meta-World-shaped episodes (no env: only ``update``)."""
-    encoder = {"encoder": "mlp"} if obs == "state" else {"encoder": "cnn", "image_size": 64}
-    cfg = load_wm3c_config(preset, {**encoder, **(extra or {}), **overrides, "device": device})
+    if overrides.get("encoder") == "mae":  # the preset's MAE twin, at its own image size
+        if obs != "pixels":
+            raise ValueError("the wm3c-mae variant reads pixels: run it with --obs pixels")
+        rest = {k: v for k, v in overrides.items() if k != "encoder"}
+        cfg = load_wm3c_config(f"{preset}-mae", {**(extra or {}), **rest, "device": device})
+    else:
+        encoder = {"encoder": "mlp"} if obs == "state" else {"encoder": "cnn", "image_size": 64}
+        cfg = load_wm3c_config(preset, {**encoder, **(extra or {}), **overrides, "device": device})
     if obs == "state":
         space = gym.spaces.Box(-np.inf, np.inf, (MW_STATE_DIM,), np.float64)
     else:
@@ -167,7 +177,7 @@ def agent_rows(
     compile time, and its ratios are against the compiled dreamerv3 and its own eager copy.
     """
     extra = {"batch_size": batch[0], "batch_length": batch[1]} if batch else {}
-    names = variants or list(AGENT_VARIANTS)
+    names = variants or [n for n in AGENT_VARIANTS if n != "wm3c-mae" or obs == "pixels"]
     if "dreamerv3" not in names:
         names = [*names, "dreamerv3"]
     loops = {}
@@ -220,6 +230,9 @@ def agent_rows(
             row[f"{kind}_s"] = values
             if on and eager in times:  # the compiled copy's speed-up over its eager copy, median over median
                 row[f"{kind}_speedup_median"] = statistics.median(times[eager][kind]) / med
+            cnn = "wm3c+compiled" if on else "wm3c"
+            if cnn in times:  # against WM3C CNN (the wm3c-mae rows' comparison), median over median
+                row[f"{kind}_vs_wm3c_median"] = med / statistics.median(times[cnn][kind])
         row["params"] = params
         rows.append(row)
     return rows
@@ -231,9 +244,9 @@ def main_agent(args: argparse.Namespace, results: dict) -> None:
     print(
         "| preset | obs | batch | variant | CPU s/update min / median | wall s/update min / median | params "
         "| CPU time vs dreamerv3 (min / median) | wall time vs dreamerv3 (min / median) "
-        "| compiled speed-up (CPU / wall, medians) | warm-up (compile) wall s |"
+        "| compiled speed-up (CPU / wall, medians) | CPU / wall time vs wm3c (medians) | warm-up (compile) wall s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for obs in args.obs:
         for r in agent_rows(
             args.agent_preset, obs, args.repeats, args.device, batch, args.variants, modes, args.precision
@@ -241,11 +254,14 @@ def main_agent(args: argparse.Namespace, results: dict) -> None:
             speedup = (
                 f"{r['cpu_speedup_median']:.2f}x / {r['wall_speedup_median']:.2f}x" if "cpu_speedup_median" in r else ""
             )
+            vs_cnn = (
+                f"{r['cpu_vs_wm3c_median']:.2f}x / {r['wall_vs_wm3c_median']:.2f}x" if "cpu_vs_wm3c_median" in r else ""
+            )
             print(
                 f"| {r['preset']} | {r['obs']} | {r['batch']} | {r['variant']} "
                 f"| {r['cpu_s_min']:.3f} / {r['cpu_s_median']:.3f} | {r['wall_s_min']:.3f} / {r['wall_s_median']:.3f} "
                 f"| {r['params']:,} | {r['cpu_ratio_min']:.2f}x / {r['cpu_ratio_median']:.2f}x "
-                f"| {r['wall_ratio_min']:.2f}x / {r['wall_ratio_median']:.2f}x | {speedup} "
+                f"| {r['wall_ratio_min']:.2f}x / {r['wall_ratio_median']:.2f}x | {speedup} | {vs_cnn} "
                 f"| {r['warmup_wall_s']:.1f} |",
                 flush=True,
             )
