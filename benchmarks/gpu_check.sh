@@ -18,9 +18,12 @@
 #      time apart
 #   5. the verdict: the faster run's train env steps/s >= 29 or not, and the days 5M env steps would take
 #
+# WM3C MAE (--encoder mae, a device call of its own): step 3 is wm3c-mae (`paper-mae`) beside wm3c
+# (CNN) and dreamerv3, step 4 and the verdict `wm3c train --preset paper-mae`.
+#
 # On the GPU machine (device tool; carry [".whl", ".gl"]), results also under $OUT:
 #   bash benchmarks/gpu_check.sh [--steps N] [--time-limit S] [--mode sync|async] [--tasks all|a,b]
-#       [--precision bf16|float32] [--compile "off on cudagraphs"]   (default "off on")
+#       [--precision bf16|float32] [--compile "off on cudagraphs"] [--encoder cnn|mae]   (default "off on", cnn)
 # Here, on the CPU (checks the wheels install for Python 3.12 and runs steps 2-5 at `tiny`):
 #   bash benchmarks/gpu_check.sh --dry-run
 set -uo pipefail
@@ -28,7 +31,7 @@ cd "$(dirname "$0")/.."
 
 # one device call is at most 10 minutes: two runs of 200 s in step 4 (compile included) by default;
 # --compile "off on cudagraphs" adds the CUDA-graph run (a third 200 s)
-DRY=0 STEPS=7200 LIMIT=200 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64 PRECISION=bf16 COMPILE="off on"
+DRY=0 STEPS=7200 LIMIT=200 MODE=sync TASKS=all REPEATS=5 LOG=360 SIZE=64 PRECISION=bf16 COMPILE="off on" ENCODER=cnn
 while [ $# -gt 0 ]; do
     case "$1" in
         --dry-run) DRY=1 ;;
@@ -39,10 +42,12 @@ while [ $# -gt 0 ]; do
         --repeats) REPEATS=$2; shift ;;
         --precision) PRECISION=$2; shift ;;
         --compile) COMPILE=$2; shift ;;
+        --encoder) ENCODER=$2; shift ;;
         *) echo "unknown argument $1" >&2; exit 2 ;;
     esac
     shift
 done
+case "$ENCODER" in cnn|mae) ;; *) echo "--encoder must be cnn or mae, got $ENCODER" >&2; exit 2 ;; esac
 OUTDIR=${OUT:-/tmp/gpu_check_out}
 mkdir -p "$OUTDIR"
 export PYTHONUNBUFFERED=1
@@ -84,6 +89,11 @@ else
     [ -f "$vendor" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$vendor
 fi
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
+# the variants of step 3 and the preset of step 4: WM3C CNN, or WM3C MAE (pixels; `PRESET-mae`)
+VARIANTS="wm3c dreamerv3" TRAIN_PRESET=$PRESET
+if [ "$ENCODER" = mae ]; then
+    VARIANTS="wm3c-mae wm3c dreamerv3" TRAIN_PRESET=$PRESET-mae OBS_AGENT=pixels
+fi
 
 # ---------------------------------------------------------------- 2. checks
 if [ "$DRY" = 0 ]; then
@@ -117,23 +127,24 @@ EOF
 PRECISIONS=$PRECISION
 [ "$DRY" = 1 ] && PRECISIONS=float32   # bf16 autocast on a CPU: slow, and step 4 checks it
 for prec in $PRECISIONS; do
-    echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE, $prec): wm3c vs dreamerv3, eager and compiled"
+    echo "== full-agent update ($PRESET, $OBS_AGENT, $DEVICE, $prec): $VARIANTS, eager and compiled"
+    # shellcheck disable=SC2086  # VARIANTS is a list of variants
     "$PY" benchmarks/train_throughput.py --agent --agent-preset "$PRESET" --obs "$OBS_AGENT" --repeats "$REPEATS" \
-        --variants wm3c dreamerv3 --compile both --precision "$prec" --device "$DEVICE" \
-        --json "$OUTDIR/agent_update_$prec.json" || echo "FAIL: the full-agent update benchmark ($prec)"
+        --variants $VARIANTS --compile both --precision "$prec" --device "$DEVICE" \
+        --json "$OUTDIR/agent_update_${ENCODER}_$prec.json" || echo "FAIL: the full-agent update benchmark ($prec)"
 done
 
 # ---------------------------------------------------------------- 4. wm3c train at the train ratio
-echo "== wm3c train --preset $PRESET --device $DEVICE --precision $PRECISION --compile {$COMPILE}, ${SIZE}x$SIZE pixels, tasks $TASKS, $STEPS env steps or $LIMIT s, prefill 0"
+echo "== wm3c train --preset $TRAIN_PRESET --device $DEVICE --precision $PRECISION --compile {$COMPILE}, ${SIZE}x$SIZE pixels, tasks $TASKS, $STEPS env steps or $LIMIT s, prefill 0"
 # shellcheck disable=SC2086  # COMPILE is a list of --compile values
-"$PY" benchmarks/online_throughput.py --preset "$PRESET" --obs pixels --size "$SIZE" --tasks "$TASKS" --steps "$STEPS" \
+"$PY" benchmarks/online_throughput.py --preset "$TRAIN_PRESET" --obs pixels --size "$SIZE" --tasks "$TASKS" --steps "$STEPS" \
     --device "$DEVICE" --mode "$MODE" --time-limit "$LIMIT" --log-every "$LOG" --set prefill=0 \
     --compile $COMPILE --precision "$PRECISION" \
-    --out "$OUTDIR/runs" --json "$OUTDIR/online.json" || { echo "FAIL: wm3c train"; exit 1; }
+    --out "$OUTDIR/runs" --json "$OUTDIR/online_$ENCODER.json" || { echo "FAIL: wm3c train"; exit 1; }
 rm -rf "$OUTDIR/runs"/*/replay "$OUTDIR/runs"/*/checkpoint.pt   # keep logs and metrics only
 
 # ---------------------------------------------------------------- 5. verdict
-"$PY" - "$OUTDIR/online.json" "$PRESET" <<'EOF'
+"$PY" - "$OUTDIR/online_$ENCODER.json" "$TRAIN_PRESET" <<'EOF'
 import json, sys
 rows = json.load(open(sys.argv[1]))["rows"]
 for r in [r for r in rows if "error" in r]:
@@ -151,7 +162,7 @@ if speed is None:
     sys.exit(1)
 days = 5e6 / speed / 86400
 verdict = "MET" if speed >= 29 else "MISSED"
-what = "" if sys.argv[2] == "paper" else f" (preset {sys.argv[2]}: a dry run, not the target's configuration)"
+what = "" if sys.argv[2] in ("paper", "paper-mae") else f" (preset {sys.argv[2]}: a dry run, not the target's configuration)"
 print(f"fastest (--compile {row['compile']}): train env steps/s {speed:.2f}, updates/s {row['train_updates_per_s']:.3f}: 5M env steps in {days:.2f} days; "
       f"target >= 29 env steps/s (5M in 2 days): {verdict}{what}")
 EOF

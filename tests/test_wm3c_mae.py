@@ -145,6 +145,29 @@ def test_the_encoder_reads_only_the_kept_patches():
     assert not torch.allclose(encoded(other), base)
 
 
+def test_the_masked_prediction_reads_only_the_kept_patches():
+    mae = _mae(early_conv=False)
+    frames = mae.normalize(torch.randint(0, 256, (1, 16, 16, 3), generator=torch.Generator().manual_seed(5)))
+
+    def predicted(x):
+        torch.manual_seed(6)  # the same mask each time
+        return mae.masked_prediction(x)
+
+    pred, _, mask = predicted(frames)
+    hidden = [i for i in range(4) if mask[0, i]]  # hidden patches among the first four (seed 6 has some)
+    shown = [i for i in range(16) if not mask[0, i]]
+    assert hidden and shown
+
+    def changed(patch: int) -> torch.Tensor:
+        other = frames.clone()
+        row, col = divmod(patch, 4)
+        other[0, row * 4 : row * 4 + 4, col * 4 : col * 4 + 4] += 3.0
+        return predicted(other)[0]
+
+    torch.testing.assert_close(changed(hidden[0]), pred)
+    assert not torch.allclose(changed(shown[0]), pred)
+
+
 def test_a_gradient_step_lowers_the_reconstruction_loss_on_a_fixed_batch():
     mae = _mae(reward=False)
     frames = torch.randint(0, 256, (8, 16, 16, 3), generator=torch.Generator().manual_seed(3))
@@ -222,6 +245,16 @@ def test_dynamics_only_adaptation_freezes_the_mae_by_name():
         "mae" not in model.make_optimizers()
         and "mae_loss" not in model.loss(_batch(load_wm3c_config("tiny-mae", SMALL)))[2]
     )
+
+
+def test_the_mae_stays_frozen_whatever_the_adapted_prefixes_say(monkeypatch):
+    from agents.wm3c import adapt
+
+    monkeypatch.setattr(adapt, "ADAPTED_PREFIXES", (*adapt.ADAPTED_PREFIXES, "mae.", "encoder."))
+    _, model = _model()
+    trained, frozen = trainable_split(model, full=False)
+    assert any(n.startswith("encoder.") for n in trained)  # the patched prefixes are read
+    assert not [n for n in trained if n.startswith("mae.")]
 
 
 def test_mae_config_errors_name_the_value():

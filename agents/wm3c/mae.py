@@ -235,11 +235,17 @@ class MaskedAutoencoder(nn.Module):
         hidden patches (``loss_patches: masked``) or all of them (mae.py:323-345); plus, with the
         reward token, the symlog squared error of the reward (mae.py:347-352)."""
         x = self.normalize(obs)
+        pred, reward_pred, mask = self.masked_prediction(x)
+        return self.reconstruction_loss(pred, x, mask, reward_pred, reward)
+
+    def masked_prediction(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Normalized frames ``(N, H, W, C)``, each masked at random: the decoder's patches ``(N, L, p*p*C)``
+        and reward ``(N,)`` from the encoding of the kept patches alone, and the mask ``(N, L)``."""
         tokens = self.tokens(x)
         keep, mask, restore = random_masking(x.shape[0], self.length, self.mask_ratio, x.device)
         kept = tokens.gather(1, keep.unsqueeze(-1).expand(-1, -1, self.dim))
         pred, reward_pred = self.decode(self.encode(kept), restore)
-        return self.reconstruction_loss(pred, x, mask, reward_pred, reward)
+        return pred, reward_pred, mask
 
     def reconstruction_loss(
         self,
