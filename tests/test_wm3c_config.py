@@ -19,6 +19,7 @@ import yaml
 import compenv
 from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, config_to_dict
 from agents.wm3c.config import (
+    ADDED_KEYS,
     FLAT_KEYS,
     SECTIONS,
     WM3CConfig,
@@ -61,7 +62,10 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         "behavior_eps": None,
         "behavior_grad_clip": None,
         "eval_policy": "mode",
+        # the MAE's keys (encoder mae): at their defaults
+        **{k: v for k, v in ADDED_KEYS.items() if k.startswith(("mae_", "vit_")) or k == "adapt_vit"},
     }
+    assert len(new) == 38  # 16 keys before the MAE, 22 of it
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new
@@ -105,7 +109,7 @@ def test_flat_and_dotted_overrides_agree_and_the_public_flags_work():
 def test_a_base_preset_is_merged_section_by_section():
     paper, small = load_wm3c_config("paper"), load_wm3c_config("small")
     assert (small.model.deter, small.model.cnn_depth) == (256, 24)  # small's own model keys
-    assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "cnn", 64)  # paper's
+    assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "auto", 64)  # paper's
     assert small.mine.mine_optimize_after == paper.mine.mine_optimize_after == 0
     assert (small.behavior.actor_units, small.behavior.horizon) == (256, 15)
 
