@@ -18,9 +18,9 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-.venv/bin/python}
 LOGS=${LOGS:-}
 TESTS=(
-    tests/test_known_answers.py tests/test_statistics.py tests/test_report_statistics.py
-    tests/test_synthetic.py tests/test_identification.py tests/test_return_scored.py
-    tests/test_sac_losses.py tests/test_world_model_losses.py
+    tests/compenv/eval/test_known_answers.py tests/compenv/eval/test_statistics.py tests/compenv/eval/test_report_statistics.py
+    tests/compenv/envs/test_synthetic.py tests/compenv/eval/test_identification.py tests/compenv/eval/test_return_scored.py
+    tests/agents/mtsac/test_sac_losses.py tests/agents/wm3c/test_world_model_losses.py
 )
 
 declare -A PASS_ENV=(

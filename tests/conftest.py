@@ -16,7 +16,7 @@ PINNED_THREADS = "1"
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = PINNED_THREADS  # subprocesses (CLI tests, vector-env workers) inherit them
 # torch.compile off (torch's own switch; ``--compile auto`` then runs eagerly, ``--compile on`` fails):
-# compiling takes minutes on a small CPU. tests/test_wm3c_compile.py turns it on where it tests it.
+# compiling takes minutes on a small CPU. tests/agents/wm3c/test_wm3c_compile.py turns it on where it tests it.
 os.environ["TORCH_COMPILE_DISABLE"] = "1"
 
 import textwrap  # noqa: E402

@@ -26,8 +26,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from project_paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent  # the venv's console scripts (compenv, wm3c, mtsac)
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 COMMAND_DOCS = [*DOCS, ROOT / "benchmarks" / "README.md"]

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from project_paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("compenv", "agents")
 #: The suite's modules that an agent may import: its public face and the shared file utilities.
 AGENT_VISIBLE = ("compenv", "compenv.datasets", "compenv.io", "compenv.synthetic")

@@ -27,7 +27,7 @@ small. Adam moves a parameter by about its learning rate per update at most, so 
 
 Every preset sets 0.0 and 1e-3; the dataclass defaults (1.0, ``None``: the model's lr) are the
 behaviour without the keys (:data:`agents.wm3c.config.ADDED_KEYS`). Checked by
-``tests/test_wm3c_masks.py``; the measurements behind these values:
+``tests/agents/wm3c/test_wm3c_masks.py``; the measurements behind these values:
 ``docs/notebook/2026-12-23-mask-gates.md``.
 """
 

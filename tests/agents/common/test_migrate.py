@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from project_paths import DATA
 
 import compenv
 from agents.common import CheckpointError, RunDir, RunDirError
@@ -17,7 +18,7 @@ from agents.common.checkpoint import FORMAT_VERSION
 from agents.common.migrate import read_checkpoint
 from agents.common.run import RUN_FORMAT
 
-OLD = Path(__file__).parent / "data" / "old-runs"
+OLD = DATA / "old-runs"
 
 
 def _copy(name: str, tmp_path: Path) -> Path:

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from project_paths import ROOT
 
 import compenv
 from compenv.eval.plots import write_report
@@ -20,7 +21,6 @@ from compenv.eval.report import Report, ReportError
 
 TASKS = ["synth-000", "synth-012"]  # a train task and a recombination: CompSynth steps fast
 EPISODES = 40
-ROOT = Path(__file__).resolve().parents[1]
 
 #: An evaluation run as a user would (a guarded main), writing its record file: argv = record, mode, stepping.
 SCRIPT = textwrap.dedent(

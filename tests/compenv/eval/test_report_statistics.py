@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from project_paths import DATA
 from scipy import stats
 
 from compenv.eval.adaptation import AdaptationReport
@@ -376,9 +377,8 @@ def _report_numbers_variants():
     both runs (bootstrap over runs), one run (Wilson intervals), scored by return (bootstrap over episodes)."""
     import dataclasses
     import json
-    from pathlib import Path
 
-    data = json.loads((Path(__file__).parent / "data" / "report-numbers" / "input.json").read_text())
+    data = json.loads((DATA / "report-numbers" / "input.json").read_text())
     report = Report.from_dict(data)
     one = Report(report.split, [e for e in report.episodes if e.run == "run0"], report.stamp)
     scored_by_return = [dataclasses.replace(e, success=None, first_success_step=None) for e in report.episodes]
@@ -389,11 +389,10 @@ def test_written_report_numbers_are_those_of_the_code_before_the_summaries_were_
     """Summary, markdown, table and half-widths equal, to the last digit, what the report wrote before it
     computed each summary once (``expected.json``, written by that code from the same input)."""
     import json
-    from pathlib import Path
 
     from compenv.eval.plots import markdown
 
-    expected = json.loads((Path(__file__).parent / "data" / "report-numbers" / "expected.json").read_text())
+    expected = json.loads((DATA / "report-numbers" / "expected.json").read_text())
     for name, report in _report_numbers_variants().items():
         d = report.to_dict()
         got = {

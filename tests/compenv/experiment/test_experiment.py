@@ -23,6 +23,8 @@ import yaml
 
 pytest.importorskip("ray")
 
+from project_paths import ROOT
+
 from compenv.experiment.spec import ExperimentError, load_experiment  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -246,8 +248,13 @@ def _write(tmp_path: Path, **changes) -> Path:
         ({"agents__wm3c__set": {"steps": 5}}, r"'steps' is set by the experiment"),
         ({"agents__mtsac": {"kind": "mtsac", "preset": "tiny"}}, r"agent kind 'mtsac' runs on families metaworld"),
         (
-            {"split": "wm3c", "train_tasks": ["button-press"], "test_tasks": None, "env": {"camera": "corner"},
-             "agents": {"mtsac": {"kind": "mtsac", "preset": "tiny", "adapt": "full"}}},
+            {
+                "split": "wm3c",
+                "train_tasks": ["button-press"],
+                "test_tasks": None,
+                "env": {"camera": "corner"},
+                "agents": {"mtsac": {"kind": "mtsac", "preset": "tiny", "adapt": "full"}},
+            },
             r"env: MT-SAC takes only the env settings obs_mode, size, action_repeat; got \['camera'\]",
         ),  # fmt: skip
         ({"split": "synthetik"}, r"split 'synthetik'"),
@@ -290,7 +297,7 @@ def test_a_job_digest_covers_the_preset_values_not_only_its_name(tmp_path):
     from compenv.experiment.jobs import plan
     from compenv.experiment.spec import DRIVERS
 
-    presets = yaml.safe_load((Path(__file__).resolve().parents[1] / "agents" / "wm3c" / "presets.yaml").read_text())
+    presets = yaml.safe_load((ROOT / "agents" / "wm3c" / "presets.yaml").read_text())
     assert presets["tiny"]["base"] == "paper"
     assert DRIVERS["wm3c"].preset_chain("tiny") == [presets["tiny"], presets["paper"]]
     jobs = plan(load_experiment(_write(tmp_path), check_configs=False), tmp_path / "out")

@@ -316,7 +316,9 @@ def test_the_compiled_mae_update_gives_the_eager_losses_and_gradients(compile_en
             assert c_metrics[key] == pytest.approx(value, rel=1e-4, abs=1e-5), key
         assert c_grads.keys() == e_grads.keys() and any(n.startswith("mae.") for n in e_grads)
         for name, grad in e_grads.items():
-            if name.startswith("mine."):  # the estimators' own steps: tests/test_wm3c_compile.py checks them
+            if name.startswith(
+                "mine."
+            ):  # the estimators' own steps: tests/agents/wm3c/test_wm3c_compile.py checks them
                 continue
             scale = float(grad.abs().max())
             torch.testing.assert_close(c_grads[name], grad, rtol=0, atol=1e-3 * scale + 1e-6, msg=name)

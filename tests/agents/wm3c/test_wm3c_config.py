@@ -10,11 +10,11 @@ and stamped: ``config.yaml`` of the run ``wm3c train --split synthetic --preset 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import pytest
 import torch
 import yaml
+from project_paths import DATA as TEST_DATA
 
 import compenv
 from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, config_to_dict
@@ -29,7 +29,7 @@ from agents.wm3c.config import (
 )
 from agents.wm3c.migrate import upgrade_config
 
-DATA = Path(__file__).parent / "data" / "wm3c-control-s1"
+DATA = TEST_DATA / "wm3c-control-s1"
 
 
 def test_a_flat_config_of_an_older_run_loads_into_the_sections():

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import pytest
 from headless_browser import MISSING, find_chromium, near, open_page
+from project_paths import ROOT
 
 from compenv.cli import main
 from compenv.eval import html as H
@@ -15,7 +15,6 @@ from compenv.eval.leaderboard import build_boards, read_reports
 from compenv.eval.report import EpisodeRecord, Report, ReportError
 from compenv.tasks.splits import load_split
 
-ROOT = Path(__file__).resolve().parents[1]
 SPLIT = load_split("wm3c")
 
 

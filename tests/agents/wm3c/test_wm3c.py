@@ -11,6 +11,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 import yaml
+from project_paths import ROOT
 
 import compenv.io
 from agents.common import CheckpointError, ConfigError, RunDir, config_to_dict
@@ -688,9 +689,8 @@ def test_reference_floors_of_the_true_process_match_a_direct_computation():
 def test_heldout_identification_script_runs_its_grid_once_and_refuses_a_draw_without_assumption5(tmp_path):
     import subprocess
     import sys
-    from pathlib import Path
 
-    script = Path(__file__).parent.parent / "scripts" / "identify_heldout.sh"
+    script = ROOT / "scripts" / "identify_heldout.sh"
     env = {**os.environ, "PRESET": "tiny", "DRAWS": "101", "SEEDS": "0", "VARIANTS": "wm3c", "PYTHON": sys.executable}
     out = tmp_path / "grid"
     done = subprocess.run(
