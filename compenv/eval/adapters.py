@@ -255,7 +255,7 @@ def load_factory(spec: str, **kwargs: Any) -> Any:
     source, attr = split_spec(spec)
     if not source or not attr:
         plugins = ", ".join(f"{p}:ARG" for p in sorted(agent_plugins()))
-        allowed = ", ".join(BUILTIN_AGENTS) + (f", {plugins}" if plugins else "") + ", sb3:ALGO:MODEL.zip"
+        allowed = ", ".join(BUILTIN_AGENTS) + ", sb3:ALGO:MODEL.zip" + (f", {plugins}" if plugins else "")
         raise AgentSpecError(
             f"agent spec {spec!r} is not one of {allowed} and not of the form MODULE:FACTORY or FILE.py:FACTORY"
         )

@@ -231,7 +231,9 @@ def test_agent_plugins_are_found_by_entry_point_name(tiny_split, monkeypatch):
         compenv.evaluate("broken:x", tiny_split, progress=False, **STATE)
     with pytest.raises(AgentSpecError, match="plugin 'via' raised AgentSpecError"):
         compenv.evaluate("via:nothing", tiny_split, progress=False, **STATE)
-    with pytest.raises(AgentSpecError, match="not one of random, expert, planner, broken:ARG, via:ARG"):
+    with pytest.raises(
+        AgentSpecError, match="not one of random, expert, planner, constant:K, sb3:ALGO:MODEL.zip, broken:ARG, via:ARG"
+    ):
         compenv.evaluate("randm", tiny_split, progress=False, **STATE)
 
 
