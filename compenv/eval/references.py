@@ -58,6 +58,9 @@ def evaluate_references(
     sp = split if isinstance(split, Split) else load_split(split)
     if sp.family not in REFERENCE_AGENTS:
         raise ValueError(f"no reference agents for family {sp.family!r}; known: {sorted(REFERENCE_AGENTS)}")
+    bad = [p for p in phases if p not in ("train", "test")]
+    if bad:
+        raise ValueError(f"phases {bad} are not train or test (each phase's references are their own lines)")
     unknown = sorted(set(tasks or ()) - set(sp.train) - set(sp.test))
     if unknown:
         raise ValueError(f"tasks {unknown} are not tasks of split {sp.name!r}")

@@ -90,3 +90,13 @@ def test_the_command_writes_every_report_and_the_table_and_keeps_others_files(tm
 def test_unknown_tasks_are_named():
     with pytest.raises(ValueError, match=r"\['synth-999'\] are not tasks of split 'synthetic'"):
         evaluate_references("synthetic", tasks=["synth-999"], progress=False)
+
+
+def test_metaworld_references_are_random_and_the_expert_and_phases_are_checked():
+    refs = evaluate_references("wm3c", episodes=1, tasks=["door-open"], progress=False, obs_mode="state")
+    assert list(refs) == ["test"] and set(refs["test"]) == {"random", "expert"}
+    scores = reference_scores(refs)["test"]
+    assert scores["expert"]["normalized"] is None  # no planner: raw success only
+    assert scores["expert"]["score"]["recombination"] == 1.0 >= scores["random"]["score"]["recombination"]
+    with pytest.raises(ValueError, match=r"phases \['all'\] are not train or test"):
+        evaluate_references("wm3c", phases=("all",), progress=False)
