@@ -48,3 +48,9 @@ def did_you_mean(name: str, known: Iterable[str], n: int = 3, sentence: bool = F
         return ""
     names = ", ".join(repr(k) for k in near)
     return f" Did you mean {names}?" if sentence else f" (did you mean {names}?)"
+
+
+def comma_list(text: str | None) -> list[str] | None:
+    """``"a, b,,c"`` -> ``["a", "b", "c"]`` (a command line's comma-separated names); ``None`` or empty -> ``None``."""
+    names = [t.strip() for t in (text or "").split(",") if t.strip()]
+    return names or None

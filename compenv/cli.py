@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import yaml
 
+from compenv._checks import comma_list
 from compenv.io import OutputError, check_output
 from compenv.tasks.catalog import PHASES
 from compenv.tasks.filters import tasks
@@ -182,7 +183,7 @@ def _evaluate_kwargs(args: argparse.Namespace) -> dict:
         agent=args.agent,
         split=args.split,
         phase=args.phase,
-        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None,
+        tasks=comma_list(args.tasks),
         episodes=args.episodes,
         seed=args.seed,
         vectorization_mode=args.mode,
@@ -205,7 +206,7 @@ def _cmd_references(args: argparse.Namespace) -> int:
 
     marker, own = REFERENCE_FILES
     check_output(args.out, marker=marker, own=own, force=args.force)
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None
+    tasks = comma_list(args.tasks)
     references = evaluate_references(args.split, args.episodes, args.seed, tasks=tasks, **parse_env_kwargs(args.env))
     written = write_references(references, args.out)
     print(Path(written[-1]).read_text())

@@ -8,6 +8,7 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from compenv._checks import comma_list
 from compenv.datasets.read import load, summary
 from compenv.datasets.record import OBS_MODES, record
 from compenv.tasks.catalog import PHASES
@@ -57,7 +58,7 @@ def _cmd_record(args: argparse.Namespace, parse_env: Callable[[Sequence[str]], d
         args.split,
         out=args.out,
         phase=args.phase,
-        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()] if args.tasks else None,
+        tasks=comma_list(args.tasks),
         episodes=args.episodes,
         seed=args.seed,
         obs_mode=args.obs_mode,

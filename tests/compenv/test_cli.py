@@ -100,3 +100,10 @@ def test_show_and_render_video(tmp_path, capsys):
     video = tmp_path / "reach.gif"
     assert main(["render", "reach", "--video", str(video), "--agent", "expert", "--size", "32"]) == 0
     assert "success True" in capsys.readouterr().out and video.stat().st_size > 1000
+
+
+def test_comma_lists_of_the_command_lines_drop_blanks_and_give_none_when_empty():
+    from compenv._checks import comma_list
+
+    assert comma_list(" door-open, faucet-close,,") == ["door-open", "faucet-close"]
+    assert comma_list(None) is None and comma_list(" , ") is None
