@@ -148,7 +148,17 @@ def agent_loop(preset: str, obs: str, overrides: dict, device: str, extra: dict 
             cont = np.ones(MW_EPISODE, np.uint8)
             tokens = np.array([task % MW_NVEC[0], task % MW_NVEC[1]], np.int64)
             replay.add(Episode(o, act, rng.random(MW_EPISODE).astype(np.float32), cont, task, tokens), write=False)
-    loop = OnlineLoop(cfg, model, behavior, replay, SimpleNamespace(num_envs=1), [0], np.zeros((1, 2), np.int64), 0, 0)
+    loop = OnlineLoop(
+        cfg,
+        model,
+        behavior,
+        replay,
+        SimpleNamespace(num_envs=1),
+        task_ids=[0],
+        tokens=np.zeros((1, 2), np.int64),
+        seed=0,
+        prefill=0,
+    )
     # every loss term active: past the MI and mask switches
     model.step.fill_(
         max(cfg.mine.mine_maximize_after, cfg.mine.mine_minimize_after, cfg.sparsity.sparsity_warmup // 2) + 1
@@ -250,7 +260,13 @@ def main_agent(args: argparse.Namespace, results: dict) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for obs in args.obs:
         for r in agent_rows(
-            args.agent_preset, obs, args.repeats, args.device, batch, variants=args.variants, compile_modes=modes,
+            args.agent_preset,
+            obs,
+            args.repeats,
+            args.device,
+            batch,
+            variants=args.variants,
+            compile_modes=modes,
             precision=args.precision,
         ):
             speedup = (

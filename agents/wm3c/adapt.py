@@ -129,7 +129,15 @@ class Adaptation:
         with self.rng:
             if self.loop is None:
                 self.loop = OnlineLoop(
-                    self.cfg, self.model, self.behavior, self.replay, vec, [self.row], tokens, seed, prefill=0
+                    self.cfg,
+                    self.model,
+                    self.behavior,
+                    self.replay,
+                    vec,
+                    task_ids=[self.row],
+                    tokens=tokens,
+                    seed=seed,
+                    prefill=0,
                 )
             else:
                 self.loop.vec = vec

@@ -216,6 +216,7 @@ class Behavior(nn.Module):
         model: WorldModel,
         state: State,
         ctx: dict[str, Any],
+        *,
         task: torch.Tensor,
         token_ids: torch.Tensor,
         z: torch.Tensor | None,
@@ -237,7 +238,9 @@ class Behavior(nn.Module):
         step = compiled(Behavior.imagine_step, self.compiled)
         state, feats, conts, actions = start, [], [], []
         for _ in range(self.cfg.behavior.horizon):
-            feat, cont_feat, sample, state = step(self, model, state, ctx, task, token_ids, z, grad)
+            feat, cont_feat, sample, state = step(
+                self, model, state, ctx, task=task, token_ids=token_ids, z=z, grad=grad
+            )
             feats.append(feat)
             conts.append(cont_feat)
             actions.append(sample)

@@ -115,6 +115,7 @@ def fit(
     data: Sequences,
     cfg: WM3CConfig,
     run: RunDir,
+    *,
     resume: bool = False,
     progress: bool = True,
     on_eval=None,

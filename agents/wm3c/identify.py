@@ -251,9 +251,9 @@ def identify(
         eval_ro,
         test_ro,
         h,
-        cfg.offline.fit_size,
-        cfg.offline.eval_size,
-        cfg.run.seed,
+        fit_size=cfg.offline.fit_size,
+        eval_size=cfg.offline.eval_size,
+        seed=cfg.run.seed,
     )
     block.save_json(run.path / "block_r2.json")
     block.plot(run.path / "block_r2.png")
@@ -307,7 +307,9 @@ def identify(
         "target_met": bool(block.diagonal.min() >= 0.9 and block.off_diagonal_mean <= 0.2),
         "final_metrics": rows[-1] if rows else {},
     }
-    curve = identification_curve(model, cfg, run.path, eval_data, names, true, episodes, block)
+    curve = identification_curve(
+        model, cfg, run.path, eval_data, names=names, true=true, episodes=episodes, final=block
+    )
     if curve is not None:
         summary["curve"] = curve
     atomic_write_text(run.path / "identification.json", json.dumps(summary, indent=2) + "\n")
@@ -315,7 +317,7 @@ def identify(
 
 
 def reference_scores(
-    process, eval_ro, test_ro, horizon: int, fit_size: int, eval_size: int, seed: int
+    process, eval_ro, test_ro, horizon: int, *, fit_size: int, eval_size: int, seed: int
 ) -> dict[str, Any]:
     """What the scores are compared with, from the true process alone (no model):
 
@@ -357,7 +359,7 @@ def reference_scores(
 
 
 def identification_curve(
-    model: WorldModel, cfg: WM3CConfig, run_dir: Path, data: Sequences, names, true, episodes, final
+    model: WorldModel, cfg: WM3CConfig, run_dir: Path, data: Sequences, *, names, true, episodes, final
 ) -> dict[str, Any] | None:
     """Block R^2 (``block_features``) of every weight snapshot of the run (``offline.snapshot_every``) on
     the same held-out episodes, fit / eval samples and folds as the final score ``final`` (the result

@@ -99,6 +99,7 @@ class OnlineLoop:
         behavior: Behavior,
         replay: EpisodeReplay,
         vec: gym.vector.VectorEnv,
+        *,
         task_ids: list[int],
         tokens: np.ndarray,
         seed: int,

@@ -41,6 +41,7 @@ class MINEGroup(nn.Module):
         x_dim: int,
         shared_dim: int,
         hidden: int,
+        *,
         ma_rate: float = 0.01,
         x_mask: torch.Tensor | None = None,
         shared_mask: torch.Tensor | None = None,

@@ -54,6 +54,7 @@ def _train_tasks(split: compenv.Split, tasks: list[str] | None) -> list[compenv.
 def train(
     cfg: WM3CConfig,
     out: str | Path,
+    *,
     split: str = "wm3c",
     tasks: list[str] | None = None,
     env_kwargs: dict[str, Any] | None = None,
@@ -104,7 +105,15 @@ def train(
         replay = EpisodeReplay(cfg.run.replay_capacity, run.path / "replay")
         tokens = np.stack([np.asarray(s.token_ids) for s in specs])
         loop = OnlineLoop(
-            cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.run.seed, cfg.run.prefill
+            cfg,
+            model,
+            behavior,
+            replay,
+            vec,
+            task_ids=list(range(len(specs))),
+            tokens=tokens,
+            seed=cfg.run.seed,
+            prefill=cfg.run.prefill,
         )
         loop.precision = precision
         resume_step = None
@@ -131,7 +140,7 @@ def train(
                 cfg,
                 meta["tasks"],
                 sp.family,
-                env_kwargs,
+                env_kwargs=env_kwargs,
                 source=str(run.path),
                 step=loop.state.env_steps,
                 deterministic=cfg.run.eval_policy == "mode",

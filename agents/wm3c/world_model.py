@@ -201,7 +201,14 @@ class WorldModel(nn.Module):
                         for j in range(g):  # s_{t-1} is [c_0, ..., c_{m-1}, a_{t-1}]
                             shared_mask[i * m + i, j * comp : j * comp + d] = 0.0
             self.mine = MINEGroup(
-                m * m, vmax, comp + vmax, past, cfg.mine.mine_hidden, cfg.mine.mine_ma_rate, x_mask, shared_mask
+                m * m,
+                vmax,
+                comp + vmax,
+                past,
+                cfg.mine.mine_hidden,
+                ma_rate=cfg.mine.mine_ma_rate,
+                x_mask=x_mask,
+                shared_mask=shared_mask,
             )
         if cfg.use_task_embedding:
             # the zero-shot rule for a task without a row: a map from its token embeddings to z,
@@ -389,6 +396,7 @@ class WorldModel(nn.Module):
         prev_action,
         is_first,
         token_ids,
+        *,
         state: State | None = None,
         sample: bool = True,
         embed: torch.Tensor | None = None,

@@ -113,14 +113,13 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40}
 
-    # More than six positional parameters, for a reason: gymnasium.make passes these settings by keyword,
-    # and gym.utils.EzPickle rebuilds the env from them in this order (pickled envs of worker pools).
     def __init__(
         self,
         task: str,
         obs_mode: str = "pixels",
         size: int | Sequence[int] = 64,
         camera: str = "corner4",
+        *,
         render_quality: str = "fast",
         action_repeat: int = 2,
         include_tokens: bool = False,
@@ -137,14 +136,14 @@ class CompMWEnv(gym.Env, gym.utils.EzPickle):
             obs_mode,
             size,
             camera,
-            render_quality,
-            action_repeat,
-            include_tokens,
-            render_mode,
-            render_size,
-            privileged,
-            variations,
-            include_text,
+            render_quality=render_quality,
+            action_repeat=action_repeat,
+            include_tokens=include_tokens,
+            render_mode=render_mode,
+            render_size=render_size,
+            privileged=privileged,
+            variations=variations,
+            include_text=include_text,
         )
         spec = get_task(task)
         if spec.family != "metaworld":
