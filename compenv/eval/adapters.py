@@ -11,7 +11,6 @@ plain callable, a Stable-Baselines3 model, the names ``"random"``/``"expert"``/`
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import importlib.util
 import inspect
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from compenv._checks import did_you_mean
 from compenv.eval.agent_api import Agent
 
 __all__ = [
@@ -267,8 +267,7 @@ def load_factory(spec: str, **kwargs: Any) -> Any:
     except AttributeError:
         names = sorted(n for n in vars(module) if not n.startswith("_"))
         public = [n for n in names if callable(getattr(module, n)) or isinstance(getattr(module, n), Agent)]
-        close = difflib.get_close_matches(attr, public, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        hint = did_you_mean(attr, public, n=1)
         raise AgentSpecError(
             f"agent spec {spec!r}: {where} has no {attr!r}{hint} (its callables: {', '.join(public) or 'none'})"
         ) from None
@@ -324,8 +323,7 @@ def load_sb3(spec: str) -> SB3Agent:
     if not sep or not path:
         raise AgentSpecError(f"agent spec {spec!r}: give sb3:ALGO:MODEL.zip, ALGO one of {', '.join(SB3_ALGOS)}")
     if algo.upper() not in SB3_ALGOS:
-        close = difflib.get_close_matches(algo.upper(), SB3_ALGOS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        hint = did_you_mean(algo.upper(), SB3_ALGOS, n=1)
         raise AgentSpecError(
             f"agent spec {spec!r}: unknown SB3 algorithm {algo!r}{hint} (allowed: {', '.join(SB3_ALGOS)})"
         )

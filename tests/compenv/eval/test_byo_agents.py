@@ -86,7 +86,7 @@ def test_module_agents_are_found_from_the_current_folder(agent_file, tiny_split,
 @pytest.mark.parametrize(
     ("spec", "args", "message"),
     [
-        ("{path}:MyAgnt", {}, r"has no 'MyAgnt'; did you mean 'MyAgent'\? \(its callables: MyAgent, .*make"),
+        ("{path}:MyAgnt", {}, r"has no 'MyAgnt' \(did you mean 'MyAgent'\?\) \(its callables: MyAgent, .*make"),
         ("{path}:LIMIT", {}, "names a int, which is not an agent: give a class, a function returning an agent"),
         ("{path}:MyAgent", {"pull": 1}, "the class MyAgent takes no argument 'pull' .*; it takes: hold, push"),
         ("{path}:make", {"pull": 1}, "the factory make takes no argument 'pull' .*; it takes: push"),
@@ -181,7 +181,7 @@ def test_sb3_algorithms_and_files_are_checked(ppo_zip, tiny_split, tmp_path):
     run = dict(split=tiny_split, episodes=1, progress=False, **STATE)
     with pytest.raises(SpaceMismatchError, match=r"sb3:DQN acts in Discrete\(3\), the envs' actions are Box\(4,\)"):
         compenv.evaluate(f"sb3:DQN:{dqn}", **run)
-    with pytest.raises(AgentSpecError, match=r"unknown SB3 algorithm 'PPQ'; did you mean 'PPO'\? \(allowed: PPO, SAC"):
+    with pytest.raises(AgentSpecError, match=r"SB3 algorithm 'PPQ' \(did you mean 'PPO'\?\) \(allowed: PPO, SAC"):
         compenv.evaluate(f"sb3:PPQ:{path}", **run)
     with pytest.raises(AgentSpecError, match="the model file '.*nope.zip' does not exist"):
         compenv.evaluate(f"sb3:PPO:{tmp_path}/nope.zip", **run)
