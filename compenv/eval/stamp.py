@@ -55,7 +55,8 @@ def scored_by(family: str) -> str:
 def resolved_env_kwargs(env_kwargs: dict[str, Any], family: str = "metaworld") -> dict[str, Any]:
     """Every environment setting that affects results: the given ones over the env's defaults."""
     params = inspect.signature(env_class(family).__init__).parameters
-    settings = {k: p for k, p in params.items() if k not in _NOT_SETTINGS and p.kind is p.POSITIONAL_OR_KEYWORD}
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    settings = {k: p for k, p in params.items() if k not in _NOT_SETTINGS and p.kind in named}
     unknown = sorted(set(env_kwargs) - set(settings) - {"render_mode", "render_size", "privileged"})
     if unknown:
         raise ValueError(f"unknown environment settings {unknown}; allowed: {', '.join(sorted(settings))}")
