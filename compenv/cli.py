@@ -237,8 +237,9 @@ def video_folder(out: str) -> str:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from compenv.eval.compat import agent_label
     from compenv.eval.plots import write_report
-    from compenv.eval.report import Report, agent_label
+    from compenv.eval.report import Report
 
     marker, own = REPORT_FILES
     check_output(args.out, marker=marker, own=own, force=args.force)

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import Report, ReportError, check_compatible
+from compenv.eval.compat import check_compatible
+from compenv.eval.report import Report, ReportError
 from compenv.eval.stats import N_BOOTSTRAP, percentile_ci, stratified_bootstrap
 
 

@@ -1,10 +1,13 @@
-"""An evaluated episode's record, and the one reader of records from files (each field checked)."""
+"""An evaluated episode's record, the one reader of records from files (each field checked), and what
+JSON can hold of a report's numbers."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 
 class ReportError(ValueError):
@@ -60,3 +63,16 @@ def episode_from_dict(data: Any, where: str) -> EpisodeRecord:
     if data["episode_return"] is None:  # written for a non-finite return
         data = {**data, "episode_return": math.nan}
     return EpisodeRecord(**data)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` as JSON can hold it: NaN and infinities as ``None``, tuples as lists, NumPy scalars as numbers."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

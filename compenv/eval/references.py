@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from compenv.eval.report import Report, ReportError, check_compatible
+from compenv.eval.compat import check_compatible
+from compenv.eval.report import Report, ReportError
 from compenv.io import atomic_write_text
 from compenv.tasks.splits import Split, load_split
 
