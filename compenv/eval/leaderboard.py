@@ -29,9 +29,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from compenv.eval import html as H
-from compenv.eval.report import GROUPS, METRIC_AXIS_LABELS, Report, ReportError, check_compatible, jsonable
-from compenv.eval.tables import markdown_table
+from compenv.eval.compat import check_compatible
+from compenv.eval.leaderboard_pages import COLUMNS, board_html, board_markdown
+from compenv.eval.report import GROUPS, Report, ReportError, jsonable
 from compenv.io import atomic_write_text, check_output
 
 __all__ = [
@@ -49,8 +49,6 @@ __all__ = [
 FORMAT = "compenv-leaderboard/1"
 #: What ``compenv leaderboard`` writes into each split's folder: the file it writes first, then all of them.
 LEADERBOARD_FILES = ("leaderboard.json", ("leaderboard.json", "leaderboard.md", "leaderboard.html"))
-#: The columns of a row: the test tasks together, then each kind.
-COLUMNS = ("test", *GROUPS)
 
 
 def agent_identity(report: Report) -> tuple[str, str | None]:
@@ -306,167 +304,6 @@ def build_boards(reports: Sequence[Report]) -> list[Board]:
 
 
 # ------------------------------------------------------------------------------------ text
-
-
-def _num(x: float | None) -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.2f}"
-
-
-def _with_ci(value: float | None, ci: Sequence[float | None]) -> str:
-    lo, hi = ci
-    return _num(value) + ("" if lo is None else f" [{_num(lo)}, {_num(hi)}]")
-
-
-def _cell(row: Row, group: str, stat: str) -> str:
-    g = row.groups.get(group)
-    return "-" if g is None else _with_ci(g[stat], g[f"{stat}_ci"])
-
-
-def _gap(row: Row, kind: str = "test") -> str:
-    g = row.gap.get(kind)
-    return "-" if g is None else _with_ci(g["difference"], g["difference_ci"])
-
-
-def _setting_lines(board: Board) -> list[str]:
-    return [f"- {key}: `{json.dumps(value)}`" for key, value in board.settings.items()]
-
-
-def board_markdown(board: Board) -> str:
-    """The board as markdown: settings, IQM and mean per kind with CIs, the gap, per-task cells, sources."""
-    label = METRIC_AXIS_LABELS[board.metric]
-    lines = [
-        f"# Leaderboard: split `{board.split}`",
-        "",
-        f"{len(board.rows)} agents ranked by the IQM of their {label} on the test tasks (recombination and novel "
-        "together); 95% stratified-bootstrap intervals over runs and episodes (rliable's); the gap is the test "
-        "mean minus the train mean. Every row was evaluated with these settings:",
-        "",
-        *_setting_lines(board),
-        "",
-        f"## IQM of the {label}",
-        "",
-    ]
-    head = ["#", "agent", "runs", "seeds", "episodes / task", "privileged"]
-    facts = [r.facts() for r in board.rows]
-    ident = [
-        [
-            str(i + 1),
-            r.label,
-            f["runs"],
-            ",".join(map(str, f["seeds"])),
-            f["episodes per task"],
-            "yes" * f["privileged"] or "no",
-        ]
-        for i, (r, f) in enumerate(zip(board.rows, facts, strict=True))
-    ]
-    lines.append(
-        markdown_table(
-            head + [f"{g} IQM" for g in COLUMNS],
-            [ident[i] + [_cell(r, g, "iqm") for g in COLUMNS] for i, r in enumerate(board.rows)],
-        )
-    )
-    lines += ["", f"## Mean {label} and the train-test gap", ""]
-    gaps = [f"gap {k}" for k in ("test", "recombination", "novel")]
-    lines.append(
-        markdown_table(
-            ["#", "agent"] + [f"{g} mean" for g in COLUMNS] + gaps,
-            [
-                [str(i + 1), r.label]
-                + [_cell(r, g, "mean") for g in COLUMNS]
-                + [_gap(r, k) for k in ("test", "recombination", "novel")]
-                for i, r in enumerate(board.rows)
-            ],
-        )
-    )
-    lines += ["", f"## Per task ({label}, 95% CI)", ""]
-    body = []
-    for task, kind in board.kinds.items():
-        cells = []
-        for r in board.rows:
-            t = r.tasks.get(task)
-            cells.append("-" if t is None else _with_ci(t["score"], t["ci"]))
-        body.append([task, kind, *cells])
-    lines.append(markdown_table(["task", "kind", *(r.label for r in board.rows)], body))
-    lines += ["", "## Sources", ""]
-    for r in board.rows:
-        lines.append(
-            f"- {r.label}: fingerprint `{r.fingerprint or 'none (an older report)'}`; "
-            + ", ".join(f"`{s}`" for s in r.sources)
-        )
-    return "\n".join(lines) + "\n"
-
-
-def board_html(board: Board) -> str:
-    """The board as one self-contained HTML page: the ranked table, per-task cells coloured by score
-    (hover: interval, episodes, runs), the settings and the sources."""
-    label = METRIC_AXIS_LABELS[board.metric]
-    low, high = _scale(board)
-    facts = [r.facts() for r in board.rows]
-    rows, means = [], []
-    for i, (r, f) in enumerate(zip(board.rows, facts, strict=True)):
-        cells = [
-            H.esc(i + 1),
-            f'<span data-detail="{H.esc(r.fingerprint or "no fingerprint")}" title="{H.esc(r.fingerprint or "")}">'
-            f"{H.esc(r.label)}</span>",
-            H.esc(f["runs"]),
-            H.esc(",".join(map(str, f["seeds"]))),
-            H.esc(f["episodes per task"]),
-            "yes" if f["privileged"] else "no",
-        ]
-        rows.append(cells + [H.esc(_cell(r, g, "iqm")) for g in COLUMNS])
-        means.append(
-            cells[:2]
-            + [H.esc(_cell(r, g, "mean")) for g in COLUMNS]
-            + [H.esc(_gap(r, k)) for k in ("test", "recombination", "novel")]
-        )
-    header = ["#", "agent", "runs", "seeds", "episodes / task", "privileged"] + [f"{g} IQM" for g in COLUMNS]
-    mean_header = (
-        ["#", "agent"] + [f"{g} mean" for g in COLUMNS] + [f"gap {k}" for k in ("test", "recombination", "novel")]
-    )
-    task_rows = []
-    for task, kind in board.kinds.items():
-        cells = [f'<span class="kind-{H.esc(kind)}">{H.esc(task)}</span>', H.esc(kind)]
-        for r in board.rows:
-            t = r.tasks.get(task)
-            if t is None:
-                cells.append("<td>-</td>")
-                continue
-            detail = (
-                f"{r.label} on {task} ({kind})\n{label} {_with_ci(t['score'], t['ci'])}\n"
-                f"{t['episodes']} episodes, {t['runs']} run(s)"
-            )
-            klass = "cell light" if H.light(t["score"], low, high) else "cell"
-            cells.append(
-                f'<td class="{klass}" style="background:{H.colour(t["score"], low, high)}" '
-                f'data-detail="{H.esc(detail)}" title="{H.esc(detail)}">{H.esc(_with_ci(t["score"], t["ci"]))}</td>'
-            )
-        task_rows.append(cells)
-    settings = H.table(["setting", "value"], [[k, json.dumps(v)] for k, v in board.settings.items()])
-    sources = "".join(
-        f"<li>{H.esc(r.label)}: <code>{H.esc(r.fingerprint or 'no fingerprint')}</code>; "
-        + ", ".join(f"<code>{H.esc(s)}</code>" for s in r.sources)
-        + "</li>"
-        for r in board.rows
-    )
-    body = (
-        f"<h1>Leaderboard: split <code>{H.esc(board.split)}</code></h1>"
-        f'<p class="note">{len(board.rows)} agents ranked by the IQM of their {H.esc(label)} on the test tasks '
-        "(recombination and novel together); 95% stratified-bootstrap intervals over runs and episodes "
-        "(rliable's); the gap is the test mean minus the train mean. Hover a cell for its details.</p>"
-        f"<h2>IQM of the {H.esc(label)}</h2>{H.table(header, rows, raw=True)}"
-        f"<h2>Mean {H.esc(label)} and the train-test gap</h2>{H.table(mean_header, means, raw=True)}"
-        f"<h2>Per task ({H.esc(label)}, 95% CI)</h2>"
-        f"{H.table(['task', 'kind', *(r.label for r in board.rows)], task_rows, raw=True)}"
-        f"<h2>Settings every row shares</h2>{settings}<h2>Sources</h2><ul>{sources}</ul>"
-    )
-    return H.page(f"Leaderboard {board.split}", body)
-
-
-def _scale(board: Board) -> tuple[float, float]:
-    if board.metric == "success":
-        return 0.0, 1.0
-    values = [t["score"] for r in board.rows for t in r.tasks.values() if t["score"] is not None]
-    return (min(values), max(values)) if values else (0.0, 1.0)
 
 
 def write_leaderboards(
