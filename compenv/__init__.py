@@ -16,8 +16,8 @@ from __future__ import annotations
 from typing import Any
 
 from compenv.envs.vector import make_split_vec, make_task_vec
-from compenv.eval.adaptation import AdaptationReport
-from compenv.eval.evaluation import evaluate, evaluate_adaptation
+from compenv.eval.adaptation import AdaptationReport, evaluate_adaptation
+from compenv.eval.evaluation import evaluate
 from compenv.eval.references import reference_lines
 from compenv.eval.report import Report
 from compenv.registration import ENTRY_POINTS, make, register_envs  # noqa: F401 - ENTRY_POINTS: read by tests and tools

@@ -1,6 +1,8 @@
-"""Adaptation reports: each test task's score after each adaptation budget, and the area under the curve.
+"""The adaptation protocol: :func:`evaluate_adaptation` adapts an agent to each test task in budgets and
+evaluates it after each; its :class:`AdaptationReport` holds each task's score per budget and the area
+under the curve.
 
-:func:`compenv.evaluate_adaptation` writes one; a point of a curve is one task's episodes after a
+:func:`evaluate_adaptation` writes one; a point of a curve is one task's episodes after a
 budget (:func:`curve_point`), scored by success (CompMW) or by mean return (CompSynth).
 """
 
@@ -15,10 +17,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from compenv._checks import bool_value, int_at_least
+from compenv.eval.adapters import as_agent
+from compenv.eval.agent_api import can_adapt, copy_of, describe, is_privileged
+from compenv.eval.evaluation import check_env_kwargs, phase_tasks, run_episodes, split_info
+from compenv.eval.identity import agent_fingerprint
+from compenv.eval.loop import episode_seed
 from compenv.eval.report import EpisodeRecord, ReportError, jsonable
+from compenv.eval.stamp import family_env_kwargs, make_stamp, resolved_env_kwargs
 from compenv.eval.stats import bootstrap_means, percentile_ci, wilson_interval
 from compenv.io import atomic_write_text
+from compenv.registration import make
+from compenv.tasks.splits import Split, load_split
 
 ADAPTATION_FORMAT = "compenv-adaptation-report/1"
 
@@ -161,3 +173,82 @@ class AdaptationReport:
         else:
             lines.append("(success rate after each budget)")
         return "\n".join(lines)
+
+
+def evaluate_adaptation(
+    agent: Any,
+    split: str | os.PathLike | Split = "wm3c",
+    budgets: Sequence[int] = (0, 10_000, 50_000, 250_000),
+    episodes: int = 10,
+    seed: int = 0,
+    *,
+    tasks: Sequence[str] | None = None,
+    progress: bool = True,
+    agent_args: dict[str, Any] | None = None,
+    name: str | None = None,
+    **env_kwargs: Any,
+) -> AdaptationReport:
+    """For each test task: zero-shot evaluation, then ``agent.adapt(task, env, steps)`` in increments
+    up to each budget (on a fresh env of that task only), evaluating after each.
+
+    Every test task starts from a copy of the agent as given, so no test task's data reaches
+    another, and each evaluation runs on a copy of the adapted agent, so evaluation episodes never
+    reach its adaptation. The env handed to ``adapt`` has been reset with a seed derived from the
+    split, task, budget and ``seed`` (never one of the evaluation episodes' seeds). Agents without
+    ``adapt`` are evaluated zero-shot only, and the report says so. Curves are of success (CompMW)
+    or of mean return (CompSynth), as :func:`~compenv.eval.stamp.scored_by` says. ``agent_args`` and
+    ``name`` are :func:`~compenv.eval.evaluation.evaluate`'s: the stamp names the agent and its fingerprint.
+    """
+    if name is not None and (not isinstance(name, str) or not name.strip()):
+        raise ValueError(f"name must be a non-empty string, got {name!r}")
+    budgets = [int(b) for b in budgets]
+    if any(b < 0 for b in budgets) or budgets != sorted(set(budgets)):
+        raise ValueError(f"budgets must be increasing non-negative step counts, got {list(budgets)}")
+    if not budgets or budgets[0] != 0:
+        budgets = [0, *budgets]
+    episodes = int_at_least("episodes", episodes, 1)
+    seed = int_at_least("seed", seed, 0)
+    sp = load_split(split)
+    specs = phase_tasks(sp, "test", tasks)
+    resolved = resolved_env_kwargs(env_kwargs, sp.family)
+    base = as_agent(agent, seed=seed, env_kwargs=resolved, agent_args=agent_args)
+    privileged = is_privileged(base) or bool_value("privileged", env_kwargs.pop("privileged", False))
+    adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
+    check_env_kwargs(specs[0], adapt_env_kwargs, base, resolved)
+    adapted = can_adapt(base)
+    plan = budgets if adapted else [0]
+    bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
+    curves: dict[str, list[dict[str, Any]]] = {}
+    try:
+        for spec in specs:
+            learner = copy_of(base)
+            done_steps, rows = 0, []
+            for budget in plan:
+                if budget > done_steps:
+                    env = make(spec.name, **adapt_env_kwargs)
+                    # seeded, and apart from every evaluation episode's seed: reproducible curves
+                    env.reset(seed=episode_seed(sp.digest, f"adapt|{spec.name}", budget, seed))
+                    try:
+                        learner.adapt(spec, env, budget - done_steps)
+                    finally:
+                        env.close()
+                    done_steps = budget
+                records = run_episodes(
+                    learner, [spec], episodes, seed, sp.digest, progress=bar, privileged=privileged, **env_kwargs
+                )
+                rows.append(curve_point(budget, records))
+            curves[spec.name] = rows
+    finally:
+        bar.close()
+    stamp = make_stamp(
+        sp,
+        resolved,
+        base,
+        privileged,
+        phases=["test"],
+        seeds=[seed],
+        episodes_per_task=episodes,
+        agent_name=name.strip() if name is not None else describe(base),
+        agent_fingerprint=agent_fingerprint(agent, base, agent_args),
+    )
+    return AdaptationReport(split_info(sp, specs), budgets, curves, adapted, stamp)

@@ -1,4 +1,4 @@
-"""The evaluation protocol's entry points: :func:`evaluate` and :func:`evaluate_adaptation`.
+"""The evaluation protocol's entry point, :func:`evaluate`.
 
 Episodes are fixed by ``(split digest, task, episode index, seed)``: every agent sees the same
 initial states, and a rerun gives the same numbers for a deterministic agent. Episodes of
@@ -12,8 +12,9 @@ different tasks run side by side, in one of two steppings (:data:`STEPPINGS`):
   no step waits for another task's. Every task gets a copy of the agent as given and plays its
   episodes in order, as in lockstep, so the records are the same to the last digit.
 
-The loop itself is :mod:`compenv.eval.loop`, the worker pool :mod:`compenv.eval.workers`, the
-stamp :mod:`compenv.eval.stamp`. An agent declares it can be copied into workers by a ``clone()``
+The adaptation protocol is :mod:`compenv.eval.adaptation`'s; the loop itself is
+:mod:`compenv.eval.loop`, the worker pool :mod:`compenv.eval.workers`, the stamp
+:mod:`compenv.eval.stamp`. An agent declares it can be copied into workers by a ``clone()``
 method (a copy that acts as the original would from here on), and it must pickle (the copy
 travels to the worker by pickle).
 """
@@ -30,13 +31,10 @@ from tqdm import tqdm
 
 from compenv._checks import bool_value, int_at_least
 from compenv.envs.vector import refuse_unguarded_main
-from compenv.eval.adaptation import AdaptationReport, curve_point
 from compenv.eval.adapters import as_agent
 from compenv.eval.agent_api import (
     acts_batched,
-    can_adapt,
     check_spaces,
-    copy_of,
     copyable,
     describe,
     is_privileged,
@@ -68,7 +66,6 @@ __all__ = [
     "copyable",
     "episode_seed",
     "evaluate",
-    "evaluate_adaptation",
     "resolve_stepping",
     "run_episodes",
 ]
@@ -165,7 +162,7 @@ def check_env_kwargs(
         env.close()
 
 
-def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) -> list[TaskSpec]:
+def phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) -> list[TaskSpec]:
     """The tasks of ``phase`` (``"train"``, ``"test"`` or ``"all"``), or just those named in ``only``."""
     if phase not in EVAL_PHASES:
         raise ValueError(f"unknown phase {phase!r}; allowed: {', '.join(EVAL_PHASES)}")
@@ -186,7 +183,7 @@ def _phase_tasks(split: Split, phase: str, only: Sequence[str] | None = None) ->
     return [s for s in specs if s.name in set(names)]
 
 
-def _split_info(split: Split, specs: Sequence[TaskSpec]) -> dict[str, Any]:
+def split_info(split: Split, specs: Sequence[TaskSpec]) -> dict[str, Any]:
     return {
         "name": split.name,
         "digest": split.digest,
@@ -271,7 +268,7 @@ def evaluate(
     if vectorization_mode == "async":
         refuse_unguarded_main()  # a spawned worker re-running an unguarded main stops before any work
     sp = load_split(split)
-    specs = _phase_tasks(sp, phase, tasks)
+    specs = phase_tasks(sp, phase, tasks)
     resolved = resolved_env_kwargs(env_kwargs, sp.family)
     asked_privileged = bool_value("privileged", env_kwargs.pop("privileged", False))  # before the agent loads
     video = int_at_least("video", video, 0)
@@ -391,68 +388,4 @@ def evaluate(
             paths = [video_path(video_dir, spec.name, e) for e in range(min(video, episodes))]
             if any(p.is_file() for p in paths):
                 videos[spec.name] = [str(p) for p in paths if p.is_file()]
-    return Report(split=_split_info(sp, specs), episodes=records, stamp=stamp, videos=videos)
-
-
-def evaluate_adaptation(
-    agent: Any,
-    split: str | os.PathLike | Split = "wm3c",
-    budgets: Sequence[int] = (0, 10_000, 50_000, 250_000),
-    episodes: int = 10,
-    seed: int = 0,
-    *,
-    tasks: Sequence[str] | None = None,
-    progress: bool = True,
-    **env_kwargs: Any,
-) -> AdaptationReport:
-    """For each test task: zero-shot evaluation, then ``agent.adapt(task, env, steps)`` in increments
-    up to each budget (on a fresh env of that task only), evaluating after each.
-
-    Every test task starts from a copy of the agent as given, so no test task's data reaches
-    another, and each evaluation runs on a copy of the adapted agent, so evaluation episodes never
-    reach its adaptation. The env handed to ``adapt`` has been reset with a seed derived from the
-    split, task, budget and ``seed`` (never one of the evaluation episodes' seeds). Agents without
-    ``adapt`` are evaluated zero-shot only, and the report says so. Curves are of success (CompMW)
-    or of mean return (CompSynth), as :func:`scored_by` says.
-    """
-    budgets = [int(b) for b in budgets]
-    if any(b < 0 for b in budgets) or budgets != sorted(set(budgets)):
-        raise ValueError(f"budgets must be increasing non-negative step counts, got {list(budgets)}")
-    if not budgets or budgets[0] != 0:
-        budgets = [0, *budgets]
-    episodes = int_at_least("episodes", episodes, 1)
-    seed = int_at_least("seed", seed, 0)
-    sp = load_split(split)
-    specs = _phase_tasks(sp, "test", tasks)
-    resolved = resolved_env_kwargs(env_kwargs, sp.family)
-    base = as_agent(agent, seed=seed, env_kwargs=resolved)
-    privileged = is_privileged(base) or bool_value("privileged", env_kwargs.pop("privileged", False))
-    adapt_env_kwargs = family_env_kwargs(sp.family, env_kwargs, privileged)
-    check_env_kwargs(specs[0], adapt_env_kwargs, base, resolved)
-    adapted = can_adapt(base)
-    plan = budgets if adapted else [0]
-    bar = tqdm(total=len(specs) * len(plan) * episodes, desc="adaptation", unit="ep", disable=not progress)
-    curves: dict[str, list[dict[str, Any]]] = {}
-    try:
-        for spec in specs:
-            learner = copy_of(base)
-            done_steps, rows = 0, []
-            for budget in plan:
-                if budget > done_steps:
-                    env = make(spec.name, **adapt_env_kwargs)
-                    # seeded, and apart from every evaluation episode's seed: reproducible curves
-                    env.reset(seed=episode_seed(sp.digest, f"adapt|{spec.name}", budget, seed))
-                    try:
-                        learner.adapt(spec, env, budget - done_steps)
-                    finally:
-                        env.close()
-                    done_steps = budget
-                records = run_episodes(
-                    learner, [spec], episodes, seed, sp.digest, progress=bar, privileged=privileged, **env_kwargs
-                )
-                rows.append(curve_point(budget, records))
-            curves[spec.name] = rows
-    finally:
-        bar.close()
-    stamp = make_stamp(sp, resolved, base, privileged, phases=["test"], seeds=[seed], episodes_per_task=episodes)
-    return AdaptationReport(_split_info(sp, specs), budgets, curves, adapted, stamp)
+    return Report(split=split_info(sp, specs), episodes=records, stamp=stamp, videos=videos)

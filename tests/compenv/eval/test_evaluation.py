@@ -282,6 +282,15 @@ def test_adaptation_with_random_and_expert(tiny_split, tmp_path):
     assert "zero-shot evaluation only" in zero_shot.table()
     back = AdaptationReport.from_json(zero_shot.to_json(tmp_path / "a.json"))
     assert back.curves == zero_shot.curves and back.adapted is False
+    # the agent's identity, as evaluate stamps it: a name (given or described) and a fingerprint
+    assert back.stamp["agent_name"] == "expert" and back.stamp["agent_fingerprint"].startswith("sha256:")
+    named = compenv.evaluate_adaptation(
+        "random", tiny_split, budgets=(0,), episodes=1, progress=False, name="mine", **STATE
+    )
+    assert named.stamp["agent_name"] == "mine"
+    assert named.stamp["agent_fingerprint"] != back.stamp["agent_fingerprint"]
+    with pytest.raises(ValueError, match="name must be a non-empty string"):
+        compenv.evaluate_adaptation("random", tiny_split, budgets=(0,), progress=False, name=" ", **STATE)
     with pytest.raises(ValueError, match="budgets must be increasing"):
         compenv.evaluate_adaptation("random", tiny_split, budgets=(0, 50, 10), progress=False, **STATE)
 
