@@ -21,6 +21,10 @@ Model sizes are *per component*: with ``factorized: true`` and ``m`` language co
 has ``m`` components of ``deter`` deterministic units and ``stoch x classes`` categorical variables
 each; with ``factorized: false`` (the DreamerV3-like baseline) it is one latent of the same total
 size (``m * deter`` units, ``m * stoch`` variables), without token or task conditioning.
+
+Over 400 lines, for a reason: this is WM3C's schema, every key with its default, its check and its
+meaning next to each other, and key names must be unique across sections (:func:`nest_keys` finds
+a key by itself from that); the sections split over modules would hide a clash of names.
 """
 
 from __future__ import annotations

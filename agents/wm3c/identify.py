@@ -30,6 +30,10 @@ Outputs in the run folder: ``block_r2.json/.png`` (the chosen features) and
 map the model's observations went through (:func:`load_observation_normalizer`); with
 ``offline.snapshot_every``, ``snapshots/`` and ``identification_curve.json/.png``
 (:func:`identification_curve`).
+
+Over 400 lines, for a reason: it is one experiment end to end, its steps in the order the paper's
+figure reads them (data, fit, block R^2, imagination R^2, what they are compared with, the curve);
+the model, the fitting and the regressions live in their own modules.
 """
 
 from __future__ import annotations

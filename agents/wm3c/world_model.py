@@ -35,6 +35,11 @@ classes`` features, or the one-hot most likely class of each variable, or the co
 deterministic state followed by those one-hots. For the baseline, the ``m * deter`` units and the
 ``m * stoch`` variables of its one latent are cut into ``m`` equal contiguous slices each, the
 paper's comparison.
+
+Over 400 lines, for a reason: one ``nn.Module``, whose recurrent steps, heads and objective read the
+same parameters and whose step functions the compiled update calls as methods; its parts live in
+their own modules (:mod:`~agents.wm3c.networks`, :mod:`~agents.wm3c.mae`, :mod:`~agents.wm3c.mine`,
+:mod:`~agents.wm3c.masks`).
 """
 
 from __future__ import annotations
