@@ -15,7 +15,7 @@ protocol's one bootstrap), the train-test gap, and every task's score with its i
 Rows are put side by side only when their numbers mean the same thing: the same split (its
 digest), the same score, and the same environment settings one by one (observation mode, size,
 camera, action repeat and with it the episode's step limit, ...). Anything else is refused, naming
-the setting and both values; :func:`compenv.eval.report.check_compatible` has the last word.
+the setting and both values; :func:`compenv.eval.compat.check_compatible` has the last word.
 """
 
 from __future__ import annotations
