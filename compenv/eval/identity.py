@@ -1,7 +1,7 @@
 """Who was evaluated: an agent's name and the fingerprint of what was evaluated, stamped in every report.
 
 Two reports merge only when they are of one agent: the same name and the same fingerprint
-(:func:`compenv.eval.report.check_compatible`). The fingerprint is ``"sha256:HEX"`` of
+(:func:`compenv.eval.compat.check_compatible`). The fingerprint is ``"sha256:HEX"`` of
 
 - the model or checkpoint file an agent was loaded from (``sb3:ALGO:MODEL.zip``; an agent whose
   ``source`` names a file);
