@@ -82,7 +82,8 @@ def test_report_refuses_mixed_splits(tiny_split, tmp_path, capsys):
     import compenv
 
     a = compenv.evaluate("expert", tiny_split, phase="test", episodes=1, progress=False, obs_mode="state")
-    b = compenv.evaluate("expert", "wm3c", phase="test", episodes=1, progress=False, obs_mode="state", num_envs=9)
+    one = compenv.load_split("wm3c").test[:1]  # one task of another split is enough to be refused
+    b = compenv.evaluate("expert", "wm3c", phase="test", tasks=one, episodes=1, progress=False, obs_mode="state")
     a.to_json(tmp_path / "a.json")
     b.to_json(tmp_path / "b.json")
     with pytest.raises(SystemExit):

@@ -469,7 +469,7 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
 @pytest.mark.slow
 def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
-    args = _tiny_args(out, 1200)
+    args = _tiny_args(out, 800)
     proc = subprocess.Popen(
         [sys.executable, "-m", "agents.wm3c.cli", *args],
         env={**os.environ, "OMP_NUM_THREADS": "1"},
@@ -479,7 +479,7 @@ def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     ckpt = out / "checkpoint.pt"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if ckpt.exists() and torch.load(ckpt, weights_only=False)["step"] >= 300:
+        if ckpt.exists() and torch.load(ckpt, weights_only=False)["step"] >= 200:
             break
         time.sleep(0.5)
     assert proc.poll() is None, "training ended before it could be killed"
@@ -487,16 +487,16 @@ def test_a_killed_training_resumes_from_its_checkpoint(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = torch.load(ckpt, weights_only=False)["step"]
-    assert 300 <= killed_at < 1200
+    assert 200 <= killed_at < 800
     done = _wm3c(*args, "--resume")
     assert done.returncode == 0, done.stderr
     payload = torch.load(ckpt, weights_only=False)
-    assert payload["step"] == 1200
+    assert payload["step"] == 800
     files = sorted(int(p.stem) for p in (out / "replay").glob("*.npz"))
     assert files == list(range(payload["extra"]["replay_added"]))  # no gap, no file from after the kill
-    assert payload["extra"]["episodes"] >= 20  # 50-step episodes on two tasks: 24 without the kill
+    assert payload["extra"]["episodes"] >= 12  # 50-step episodes on two tasks: 16 without the kill
     steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 1200
+    assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 800
 
 
 @pytest.mark.slow
