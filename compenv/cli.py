@@ -323,8 +323,7 @@ def _html_extras(args: argparse.Namespace) -> dict:
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
-    from compenv.eval.leaderboard import read_reports, write_leaderboards
-    from compenv.eval.leaderboard_pages import board_markdown
+    from compenv.eval.leaderboard import board_markdown, read_reports, write_leaderboards
 
     boards, written = write_leaderboards(read_reports(args.files), args.out, force=args.force)
     for board in boards if args.print else ():

@@ -37,12 +37,6 @@ def _is_package(name: str) -> bool:
     return MODULES[name].name == "__init__.py"
 
 
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
-    )
-
-
 def _imports(name: str) -> list[tuple[str, int]]:
     """``(imported module, line)`` for every import statement of module ``name``, at any depth.
 
@@ -50,14 +44,7 @@ def _imports(name: str) -> list[tuple[str, int]]:
     """
     package = name if _is_package(name) else name.rpartition(".")[0]
     out = []
-    tree = ast.parse(MODULES[name].read_text(), str(MODULES[name]))
-    type_only = {  # imports under ``if TYPE_CHECKING:`` name types for annotations and never run
-        id(sub) for node in ast.walk(tree) if isinstance(node, ast.If) and _is_type_checking(node.test)
-        for stmt in node.body for sub in ast.walk(stmt)
-    }  # fmt: skip
-    for node in ast.walk(tree):
-        if id(node) in type_only:
-            continue
+    for node in ast.walk(ast.parse(MODULES[name].read_text(), str(MODULES[name]))):
         if isinstance(node, ast.Import):
             out += [(alias.name, node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -157,9 +144,6 @@ def test_the_check_sees_a_function_level_loop_and_an_upward_import(tmp_path, mon
     (pkg / "__init__.py").write_text("from compenv.a import f\n")
     (pkg / "a.py").write_text("def f():\n    from compenv.b import g\n    return g\n")
     (pkg / "b.py").write_text("from compenv.a import f\ng = f\n")
-    # a type-only import back (never run) is no loop
-    (pkg / "ta.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from compenv.tb import T\n")
-    (pkg / "tb.py").write_text("from compenv.ta import TYPE_CHECKING\nclass T: ...\n")
     (pkg / "sub" / "__init__.py").write_text("")
     (pkg / "sub" / "c.py").write_text("from compenv import f\nfrom compenv.sub import d\n")
     (pkg / "sub" / "d.py").write_text("")

@@ -10,12 +10,25 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
+from typing import Any, Protocol
 
-from compenv.eval.records import ReportError
+from compenv.eval.records import EpisodeRecord, ReportError
 
-if TYPE_CHECKING:
-    from compenv.eval.report import Report
+
+class Report(Protocol):
+    """What these checks read of a report (:class:`compenv.eval.report.Report`, which imports them)."""
+
+    split: dict[str, Any]
+    stamp: dict[str, Any]
+    references: dict[str, Any] | None
+    episodes: Sequence[EpisodeRecord]
+
+    @property
+    def raw_metric(self) -> str: ...
+
+    @property
+    def metric(self) -> str: ...
 
 __all__ = [
     "AGENT_IDENTITY",
