@@ -66,9 +66,11 @@ def test_compenv_demo_runs_the_main_job(write_split, tmp_path, monkeypatch, caps
 
 @pytest.fixture(scope="module")
 def mtsac_run(tmp_path_factory):
-    """A tiny MT-SAC run (40 env steps with updates) whose split has two test tasks."""
+    """A tiny MT-SAC run (40 env steps with updates) whose split has two test tasks; from the state vector,
+    as the commands' pixel path is tested in tests/agents/mtsac (rendering would be most of the time here)."""
     out = tmp_path_factory.mktemp("mtsac-main") / "run"
     overrides = [
+        "obs_mode=state",
         "learning_starts=20",
         "log_every=20",
         "checkpoint_every=40",
