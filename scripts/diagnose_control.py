@@ -138,38 +138,141 @@ def _repeat_state(state: State, times: int) -> State:
 
 
 def true_actor_returns(
-    agent: WM3CAgent, process: SynthProcess, data: dict[str, Any], pick: np.ndarray, samples: int, horizon: int, rng
+    agent: WM3CAgent,
+    process: SynthProcess,
+    data: dict[str, Any],
+    pick: np.ndarray,
+    samples: int,
+    horizon: int,
+    seed: int,
 ) -> np.ndarray:
     """``(m, 3, samples)``: the discounted sum of ``horizon`` true rewards after each first action, then
-    the actor (sampled, as in imagination) acting on the agent's filter of the sampled observations."""
+    the actor (sampled, as in imagination) acting on the agent's filter of the sampled observations.
+
+    The three actions' rollouts of one sample share their random numbers (the process's noise and
+    torch's draws), so that their differences carry little of the return's own noise."""
     model, behavior, gamma = agent.model, agent.behavior, agent.cfg.behavior.discount
-    m, rep = len(pick), N_ACTIONS * samples
-    lat = np.repeat(data["latent"][pick], rep, axis=0)
-    tok = np.repeat(data["tokens"][pick], rep, axis=0)
+    m = len(pick)
+    tok = np.repeat(data["tokens"][pick], samples, axis=0)
     task_idx = process.task_index(tok)
-    action = np.tile(np.repeat(np.arange(N_ACTIONS), samples), m)
-    state = _repeat_state(State(*(torch.as_tensor(data[f][pick]) for f in ("deter", "stoch", "logits"))), rep)
-    row_t, tok_t = torch.as_tensor(np.repeat(data["row"][pick], rep)), torch.as_tensor(tok)
-    total = np.zeros(len(lat))
+    start = State(*(torch.as_tensor(data[f][pick]) for f in ("deter", "stoch", "logits")))
+    row_t, tok_t = torch.as_tensor(np.repeat(data["row"][pick], samples)), torch.as_tensor(tok)
+    out = np.zeros((N_ACTIONS, m * samples))
     with torch.no_grad():
-        ctx = model.context(tok_t, len(lat))
-        first = torch.zeros(len(lat))
-        for k in range(horizon):
-            noise = rng.standard_normal((len(lat), DRAWS_PER_STEP))
-            lat = process.step_checked(lat, action, task_idx, noise[:, :LATENT_DIM])
-            obs, reward = process.observe(lat, noise[:, LATENT_DIM:])
-            total += gamma**k * reward
-            prev = behavior.actor.encode(torch.as_tensor(action))
-            embed = model.post_embed(model.embed(torch.as_tensor(obs, dtype=torch.float32)))
-            state, _ = model.observe_step(state, prev, first, embed, ctx)
-            feat = Behavior.policy_features(model, state, row_t, tok_t)
-            action = behavior.actor.act(feat, deterministic=False).numpy()
-    return total.reshape(m, N_ACTIONS, samples)
+        ctx = model.context(tok_t, len(tok))
+        first = torch.zeros(len(tok))
+        for first_action in range(N_ACTIONS):
+            rng = np.random.default_rng(seed)
+            torch.manual_seed(seed)
+            lat = np.repeat(data["latent"][pick], samples, axis=0)
+            state = _repeat_state(start, samples)
+            action = np.full(len(lat), first_action)
+            for k in range(horizon):
+                noise = rng.standard_normal((len(lat), DRAWS_PER_STEP))
+                lat = process.step_checked(lat, action, task_idx, noise[:, :LATENT_DIM])
+                obs, reward = process.observe(lat, noise[:, LATENT_DIM:])
+                out[first_action] += gamma**k * reward
+                prev = behavior.actor.encode(torch.as_tensor(action))
+                embed = model.post_embed(model.embed(torch.as_tensor(obs, dtype=torch.float32)))
+                state, _ = model.observe_step(state, prev, first, embed, ctx)
+                feat = Behavior.policy_features(model, state, row_t, tok_t)
+                action = behavior.actor.act(feat, deterministic=False).numpy()
+    return out.reshape(N_ACTIONS, m, samples).transpose(1, 0, 2)
+
+
+class ModelSearchAgent:
+    """A policy from the run's world model alone: the agent's filter, then at each step every 3^h action
+    sequence scored by the model's predicted rewards (prior modes), the first action of the best.
+
+    Set against the actor on the same episodes, it says whether the world model knows enough to beat
+    each task's best constant action (then the actor-critic loses it) or not."""
+
+    def __init__(self, agent: WM3CAgent, horizon: int = PLANNER_HORIZON):
+        self.agent, self.horizon = agent, int(horizon)
+        self.name = f"model-search(h={self.horizon})"
+        self.sequences = torch.as_tensor(PlannerAgent(horizon=self.horizon).sequences)
+        self._batch: tuple[PolicyState, np.ndarray, np.ndarray] | None = None
+
+    def describe(self) -> str:
+        return f"model-search(horizon={self.horizon}, run={self.agent.source}, step={self.agent.step})"
+
+    def clone(self) -> ModelSearchAgent:
+        return ModelSearchAgent(self.agent.clone(), self.horizon)
+
+    def reset(self, task: Any) -> None:
+        self.start_batch([task])
+
+    def act(self, obs: Any, info: dict[str, Any] | None = None) -> int:
+        return int(self.act_batch(np.asarray(obs)[None])[0])
+
+    def start_batch(self, tasks: list[Any]) -> None:
+        specs = [compenv.get_task(t) for t in tasks]
+        ids = np.array([self.agent.task_id(s) for s in specs])
+        tokens = np.stack([np.asarray(s.token_ids, dtype=np.int64) for s in specs])
+        self._batch = (PolicyState(self.agent.model, self.agent.behavior, len(specs), seed=0), ids, tokens)
+
+    @torch.no_grad()
+    def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
+        if self._batch is None:
+            raise RuntimeError("call start_batch(tasks) before act_batch()")
+        policy, ids, tokens = self._batch
+        model = self.agent.model
+        row, tok = torch.as_tensor(ids), torch.as_tensor(tokens)
+        ctx = model.context(tok, len(ids))
+        embed = model.post_embed(model.embed(torch.as_tensor(np.asarray(obs), dtype=torch.float32)))
+        with policy.rng:
+            post, _ = model.observe_step(policy.state, policy.prev_action, policy.first, embed, ctx)
+        scores = search_scores(self.agent, post, row, tok, self.sequences)
+        action = torch.as_tensor(scores.argmax(1))
+        policy.state, policy.prev_action = post, self.agent.behavior.actor.encode(action)
+        policy.first[:] = 0.0
+        return action.numpy()
+
+
+def search_scores(
+    agent: WM3CAgent, start: State, row: torch.Tensor, tok: torch.Tensor, seqs: torch.Tensor
+) -> np.ndarray:
+    """``(m, 3)``: for each first action, the model's best sum of predicted rewards over the sequences ``seqs``
+    (every 3^h of them), through the prior's modes from the states ``start``."""
+    model, behavior = agent.model, agent.behavior
+    m, k, horizon = start.deter.shape[0], len(seqs), seqs.shape[1]
+    state = _repeat_state(start, k)
+    row_k, tok_k = torch.repeat_interleave(row, k), torch.repeat_interleave(tok, k, 0)
+    ctx = model.context(tok_k, len(row_k))
+    z = model.task_vector(row_k, tok_k)
+    acts = seqs.repeat(m, 1)
+    total = torch.zeros(len(row_k))
+    for step in range(horizon):
+        state = model.img_step(state, behavior.actor.encode(acts[:, step]), ctx, sample=False)
+        f, _ = model.features(state, row_k, tok_k, heads=("reward",), z=z, penalties=False)
+        total += model.reward_head.mean(model.reward_head(f["reward"]))
+    total = total.reshape(m, k).numpy()
+    first = seqs[:, 0].numpy()
+    return np.stack([total[:, first == a].max(1) for a in range(N_ACTIONS)], 1)
+
+
+def policy_scores(agent: WM3CAgent, split: str, phase: str, horizons: tuple[int, ...]) -> dict[str, float]:
+    """Normalized score (per task ``(return - random) / (planner - random)``, mean over tasks) on the
+    protocol's episodes (5 a task, seed 0) of the actor (greedy), of :class:`ModelSearchAgent` at each
+    horizon and of each task's best constant action."""
+    kw = agent.env_kwargs
+    run = lambda a: compenv.evaluate(a, split, phase=phase, episodes=5, seed=0, progress=False, **kw)  # noqa: E731
+    means = lambda r: {t: float(v.mean()) for t, v in r.score_matrix().items()}  # noqa: E731
+    low, high = means(run("random")), means(run("planner"))
+    norm = lambda r: float(np.mean([(v - low[t]) / (high[t] - low[t]) for t, v in means(r).items()]))  # noqa: E731
+    constants = {k: run(f"constant:{k}") for k in range(N_ACTIONS)}
+    out = {
+        "actor (greedy)": norm(run(agent)),
+        "best constant per task": norm(best_constant_actions(constants)["report"]),
+    }
+    for h in horizons:
+        out[f"model search, h={h}"] = norm(run(ModelSearchAgent(agent, h)))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- the model
 def model_predictions(
-    agent: WM3CAgent, data: dict[str, Any], pick: np.ndarray, samples: int, plan_horizon: int
+    agent: WM3CAgent, data: dict[str, Any], pick: np.ndarray, samples: int, plan_horizon: int, seed: int
 ) -> dict[str, np.ndarray]:
     """The model's view of each first action from the posterior at each picked state.
 
@@ -179,57 +282,49 @@ def model_predictions(
     the actor (as :meth:`Behavior.imagine`); ``ret (m, 3, samples)``: its lambda-return with the
     critic; ``value (m,)``: the critic's value of the start state."""
     model, behavior, cfg = agent.model, agent.behavior, agent.cfg.behavior
-    m, rep = len(pick), N_ACTIONS * samples
+    m = len(pick)
     start = State(*(torch.as_tensor(data[f][pick]) for f in ("deter", "stoch", "logits")))
     row = torch.as_tensor(data["row"][pick])
     tok = torch.as_tensor(data["tokens"][pick])
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, list] = {"imagined": [], "ret": [], "reward1": []}
     with torch.no_grad():
         value = behavior.critic.mean(behavior.critic(Behavior.policy_features(model, start, row, tok)))
-        out["value"] = value.numpy()
-        # the behaviour horizon's imagination with a forced first action
-        state = _repeat_state(start, rep)
-        row_r, tok_r = torch.repeat_interleave(row, rep), torch.repeat_interleave(tok, rep, 0)
+        row_r, tok_r = torch.repeat_interleave(row, samples), torch.repeat_interleave(tok, samples, 0)
         ctx = model.context(tok_r, len(row_r))
         z = model.task_vector(row_r, tok_r)
-        action = torch.as_tensor(np.tile(np.repeat(np.arange(N_ACTIONS), samples), m))
-        feats, conts = [], []
-        for k in range(cfg.horizon + 1):
-            heads, _ = model.features(state, row_r, tok_r, heads=("reward", "cont"), z=z, penalties=False)
-            feats.append(heads["reward"])
-            conts.append(heads["cont"])
-            if k == cfg.horizon:
-                break
-            if k > 0:
-                action = behavior.actor.act(heads["reward"], deterministic=False)
-            state = model.img_step(state, behavior.actor.encode(action), ctx)
-        feat = torch.stack(feats, 0)
-        reward = model.reward_head.mean(model.reward_head(feat))
-        cont = torch.sigmoid(model.cont_head(torch.stack(conts, 0)))
-        cont[0] = 1.0
-        values = behavior.critic.mean(behavior.critic(feat))
-        ret = lambda_returns(reward, values, cont, cfg.discount, cfg.return_lambda)[0]
         disc = torch.tensor([cfg.discount**k for k in range(cfg.horizon)])[:, None]
-        out["imagined"] = (disc * reward[1:]).sum(0).reshape(m, N_ACTIONS, samples).numpy()
-        out["ret"] = ret.reshape(m, N_ACTIONS, samples).numpy()
-        out["reward1"] = reward[1].reshape(m, N_ACTIONS, samples).mean(-1).numpy()
-        # the model's own search: every 3^h sequence through prior modes
+        for first_action in range(N_ACTIONS):  # the behaviour horizon's imagination, first action forced
+            torch.manual_seed(seed)  # the same draws for each first action (common random numbers)
+            state = _repeat_state(start, samples)
+            action = torch.full((len(row_r),), first_action)
+            feats, conts = [], []
+            for k in range(cfg.horizon + 1):
+                heads, _ = model.features(state, row_r, tok_r, heads=("reward", "cont"), z=z, penalties=False)
+                feats.append(heads["reward"])
+                conts.append(heads["cont"])
+                if k == cfg.horizon:
+                    break
+                if k > 0:
+                    action = behavior.actor.act(heads["reward"], deterministic=False)
+                state = model.img_step(state, behavior.actor.encode(action), ctx)
+            feat = torch.stack(feats, 0)
+            reward = model.reward_head.mean(model.reward_head(feat))
+            cont = torch.sigmoid(model.cont_head(torch.stack(conts, 0)))
+            cont[0] = 1.0
+            values = behavior.critic.mean(behavior.critic(feat))
+            ret = lambda_returns(reward, values, cont, cfg.discount, cfg.return_lambda)[0]
+            out["imagined"].append((disc * reward[1:]).sum(0).reshape(m, samples).numpy())
+            out["ret"].append(ret.reshape(m, samples).numpy())
+            out["reward1"].append(reward[1].reshape(m, samples).mean(-1).numpy())
         seqs = torch.as_tensor(PlannerAgent(horizon=plan_horizon).sequences)
-        k = len(seqs)
-        state = _repeat_state(start, k)
-        row_k, tok_k = torch.repeat_interleave(row, k), torch.repeat_interleave(tok, k, 0)
-        ctx = model.context(tok_k, len(row_k))
-        z = model.task_vector(row_k, tok_k)
-        acts = seqs.repeat(m, 1)
-        total = torch.zeros(len(row_k))
-        for step in range(plan_horizon):
-            state = model.img_step(state, behavior.actor.encode(acts[:, step]), ctx, sample=False)
-            f, _ = model.features(state, row_k, tok_k, heads=("reward",), z=z, penalties=False)
-            total += model.reward_head.mean(model.reward_head(f["reward"]))
-        total = total.reshape(m, k).numpy()
-        first = seqs[:, 0].numpy()
-        out["plan"] = np.stack([total[:, first == a].max(1) for a in range(N_ACTIONS)], 1)
-    return out
+        plan = search_scores(agent, start, row, tok, seqs)
+    return {
+        "value": value.numpy(),
+        "imagined": np.stack(out["imagined"], 1),
+        "ret": np.stack(out["ret"], 1),
+        "reward1": np.stack(out["reward1"], 1),
+        "plan": plan,
+    }
 
 
 # ---------------------------------------------------------------------------------------------- statistics
@@ -282,6 +377,7 @@ def diagnose(
     horizon: int | None = None,
     length: int | None = None,
     progress: bool = True,
+    search_horizons: tuple[int, ...] = (1, PLANNER_HORIZON),
 ) -> dict[str, Any]:
     """Every number of the module docstring, for the train and the unseen (test) tasks of ``run``'s split."""
     torch.set_num_threads(1)
@@ -298,11 +394,20 @@ def diagnose(
     result: dict[str, Any] = {
         "run": str(run),
         "step": agent.step,
-        "settings": {"episodes": episodes, "probe_states": probe_states, "samples": samples, "seed": seed,
-                     "horizon": horizon, "length": length, "planner_horizon": PLANNER_HORIZON, "env": kw},
+        "settings": {
+            "episodes": episodes,
+            "probe_states": probe_states,
+            "samples": samples,
+            "seed": seed,
+            "horizon": horizon,
+            "length": length,
+            "planner_horizon": PLANNER_HORIZON,
+            "search_horizons": list(search_horizons),
+            "env": kw,
+        },
     }
     for phase, tasks in (("train", list(sp.train)), ("unseen", list(sp.test))):
-        say = (lambda msg: print(f"[{phase}] {msg}", file=sys.stderr, flush=True)) if progress else (lambda msg: None)
+        say = _say(phase, progress)
         say("best constant actions on the protocol's episodes")
         const_map = constant_actions(split, "train" if phase == "train" else "test", kw)
         const = np.array([const_map[t] for t in tasks])
@@ -317,14 +422,16 @@ def diagnose(
         for i, t in enumerate(tasks):
             sel = data["task"] == i
             b, p = best[sel], plan[sel]
-            per_task.append({
-                "task": t,
-                "constant": int(const[i]),
-                "best_differs": float((b != const[i]).mean()),
-                "plan_gap": float((p.max(1) - p[:, const[i]]).mean()),
-                "modal_best": float(np.bincount(b, minlength=N_ACTIONS).max() / len(b)),
-                "agent_return": float(data["returns"][data["episode_task"] == i].mean()),
-            })
+            per_task.append(
+                {
+                    "task": t,
+                    "constant": int(const[i]),
+                    "best_differs": float((b != const[i]).mean()),
+                    "plan_gap": float((p.max(1) - p[:, const[i]]).mean()),
+                    "modal_best": float(np.bincount(b, minlength=N_ACTIONS).max() / len(b)),
+                    "agent_return": float(data["returns"][data["episode_task"] == i].mean()),
+                }
+            )
         train_rows = (data["episode"] % 2) == 0
         onehot = np.eye(len(tasks))[data["task"]]
         feats = _policy_features(agent, data)
@@ -334,44 +441,73 @@ def diagnose(
             "obs + task, linear": probe_accuracy(np.hstack([data["obs"], onehot]), best, train_rows, "linear", seed),
             "obs x task, linear": probe_accuracy(
                 np.hstack([(data["obs"][:, :, None] * onehot[:, None, :]).reshape(n, -1), onehot]),
-                best, train_rows, "linear", seed),
+                best,
+                train_rows,
+                "linear",
+                seed,
+            ),
             "obs + task, MLP": probe_accuracy(np.hstack([data["obs"], onehot]), best, train_rows, "mlp", seed),
             "latent + task, MLP": probe_accuracy(np.hstack([data["latent"], onehot]), best, train_rows, "mlp", seed),
             "actor's input, linear": probe_accuracy(feats, best, train_rows, "linear", seed),
             "actor's input, MLP": probe_accuracy(feats, best, train_rows, "mlp", seed),
+            "whole posterior (unmasked) + task, MLP": probe_accuracy(
+                np.hstack([data["deter"].reshape(n, -1), np.exp(data["logits"]).reshape(n, -1), onehot]),
+                best,
+                train_rows,
+                "mlp",
+                seed,
+            ),
         }
         # 2. and 3. on a subsample of the states
-        pick = np.concatenate([
-            rng.choice(np.flatnonzero(data["task"] == i), min(probe_states, int((data["task"] == i).sum())),
-                       replace=False)
-            for i in range(len(tasks))
-        ])
+        pick = np.concatenate(
+            [
+                rng.choice(
+                    np.flatnonzero(data["task"] == i), min(probe_states, int((data["task"] == i).sum())), replace=False
+                )
+                for i in range(len(tasks))
+            ]
+        )
+        say("policies on the protocol's episodes (the actor, the model's own search)")
+        scores = policy_scores(agent, split, "train" if phase == "train" else "test", search_horizons)
         say(f"true returns of each action then the actor at {len(pick)} states ({samples} samples each)")
-        true_q = true_actor_returns(agent, process, data, pick, samples, horizon, rng)
+        true_q = true_actor_returns(agent, process, data, pick, samples, horizon, seed)
         say("the model's predictions")
-        pred = model_predictions(agent, data, pick, samples, PLANNER_HORIZON)
+        pred = model_predictions(agent, data, pick, samples, PLANNER_HORIZON, seed)
         r1_true = one_step_rewards(process, data["latent"][pick], data["tokens"][pick])
         q_true, q_img, q_ret = true_q.mean(-1), pred["imagined"].mean(-1), pred["ret"].mean(-1)
         bp, cp = best[pick], c[pick]
         probs = data["probs"]
         actor_arg = probs.argmax(1)
-        modal_actor = np.array([np.bincount(actor_arg[data["task"] == i], minlength=N_ACTIONS).argmax()
-                                for i in range(len(tasks))])
+        modal_actor = np.array(
+            [np.bincount(actor_arg[data["task"] == i], minlength=N_ACTIONS).argmax() for i in range(len(tasks))]
+        )
         adv_img = pred["ret"] - pred["value"][:, None, None]
+        task_p = data["task"][pick]
+        plan_p = plan[pick]
+
+        def regret(chosen: np.ndarray, plan_p: np.ndarray = plan_p) -> float:
+            return float((plan_p.max(1) - plan_p[np.arange(len(plan_p)), chosen]).mean())
+
         spread_actions = np.abs(q_ret - q_ret.mean(1, keepdims=True)).mean()
         result[phase] = {
             "tasks": len(tasks),
             "states": int(n),
             "probe_states": int(len(pick)),
             "agent_return": float(data["returns"].mean()),
+            "policies": scores,
             "headroom": {
                 "best_differs_from_constant": float((best != c).mean()),
                 "plan_gap_mean": float((plan.max(1) - plan[np.arange(n), c]).mean()),
                 "plan_gap_where_differs": float((plan.max(1) - plan[np.arange(n), c])[best != c].mean())
-                if (best != c).any() else 0.0,
-                "true_actor_return_gap": float((q_true[np.arange(len(pick)), bp] - q_true[np.arange(len(pick)), cp]).mean()),
+                if (best != c).any()
+                else 0.0,
+                "true_actor_return_gap": float(
+                    (q_true[np.arange(len(pick)), bp] - q_true[np.arange(len(pick)), cp]).mean()
+                ),
                 "true_actor_return_spread": float(np.abs(q_true - q_true.mean(1, keepdims=True)).mean()),
-                "true_actor_return_noise": float(true_q.std(-1).mean() / math.sqrt(samples)),
+                "true_actor_return_noise": float(
+                    (true_q - true_q.mean(1, keepdims=True)).std(-1).mean() / math.sqrt(samples)
+                ),
                 "per_task": per_task,
             },
             "predictability": probes,
@@ -383,6 +519,15 @@ def diagnose(
                     "imagined reward sum (H)": float((q_img.argmax(1) == bp).mean()),
                     "true one-step reward": float((r1_true.argmax(1) == bp).mean()),
                     "true actor return (MC)": float((q_true.argmax(1) == bp).mean()),
+                },
+                "planner_score_regret": {
+                    "per-task constant": regret(cp),
+                    "one-step reward": regret(pred["reward1"].argmax(1)),
+                    "model search (4 steps)": regret(pred["plan"].argmax(1)),
+                    "imagined reward sum (H)": regret(q_img.argmax(1)),
+                    "advantage (lambda-return - value)": regret(q_ret.argmax(1)),
+                    "actor (greedy)": regret(actor_arg[pick]),
+                    "true actor return (MC)": regret(q_true.argmax(1)),
                 },
                 "centred_corr": {
                     "one-step reward vs true": centred_corr(pred["reward1"], r1_true),
@@ -401,8 +546,9 @@ def diagnose(
                 },
             },
             "actor_critic": {
-                "actor_prob_std_across_states": float(np.mean([probs[data["task"] == i].std(0).mean()
-                                                               for i in range(len(tasks))])),
+                "actor_prob_std_across_states": float(
+                    np.mean([probs[data["task"] == i].std(0).mean() for i in range(len(tasks))])
+                ),
                 "actor_argmax_not_task_mode": float((actor_arg != modal_actor[data["task"]]).mean()),
                 "actor_argmax_is_constant": float((actor_arg == c).mean()),
                 "actor_argmax_is_best": float((actor_arg == best).mean()),
@@ -414,11 +560,22 @@ def diagnose(
                 "advantage_spread_across_actions": float(spread_actions),
                 "advantage_noise_per_sample": float(pred["ret"].std(-1).mean()),
                 "advantage_mean": float(adv_img.mean()),
+                "advantage_offset_std_across_states": float(adv_img.mean((1, 2)).std()),
+                "advantage_offset_std_within_tasks": float(
+                    np.mean([adv_img[task_p == i].mean((1, 2)).std() for i in np.unique(task_p)])
+                ),
                 "advantage_positive": float((adv_img > 0).mean()),
                 "return_scale": float(agent.behavior.returns.scale().mean()),
             },
         }
     return result
+
+
+def _say(phase: str, progress: bool):
+    """A progress line printer for ``phase`` (to stderr), or a no-op."""
+    if not progress:
+        return lambda msg: None
+    return lambda msg: print(f"[{phase}] {msg}", file=sys.stderr, flush=True)
 
 
 def _policy_features(agent: WM3CAgent, data: dict[str, Any]) -> np.ndarray:
@@ -462,34 +619,66 @@ def format_tables(result: dict[str, Any]) -> str:
             out.append(v)
         return out
 
-    table("the episodes", [("states visited", pick("states")), ("states probed (2, 3)", pick("probe_states")),
-                           ("agent's mean return (greedy)", pick("agent_return"))])
-    table("1. headroom: the planner's best action against the task's best constant action", [
-        ("states where the best action is not the constant", pick("headroom", "best_differs_from_constant")),
-        ("planner score gap (4-step reward sum), all states", pick("headroom", "plan_gap_mean")),
-        ("  the same, where they differ", pick("headroom", "plan_gap_where_differs")),
-        ("true return gap after best vs constant, then the actor (H steps)", pick("headroom", "true_actor_return_gap")),
-        ("true return: mean |centred| spread over actions", pick("headroom", "true_actor_return_spread")),
-        ("  its Monte Carlo standard error", pick("headroom", "true_actor_return_noise")),
-    ])
-    table("1. predictability of the best action (test accuracy, held-out episodes)",
-          [(k, pick("predictability", k)) for k in result[phases[0]]["predictability"]])
+    table(
+        "the episodes",
+        [
+            ("states visited", pick("states")),
+            ("states probed (2, 3)", pick("probe_states")),
+            ("agent's mean return (greedy)", pick("agent_return")),
+        ],
+    )
+    table(
+        "normalized score on the protocol's episodes (5 a task, seed 0)",
+        [(k, pick("policies", k)) for k in result[phases[0]]["policies"]],
+    )
+    table(
+        "1. headroom: the planner's best action against the task's best constant action",
+        [
+            ("states where the best action is not the constant", pick("headroom", "best_differs_from_constant")),
+            ("planner score gap (4-step reward sum), all states", pick("headroom", "plan_gap_mean")),
+            ("  the same, where they differ", pick("headroom", "plan_gap_where_differs")),
+            (
+                "true return gap after best vs constant, then the actor (H steps)",
+                pick("headroom", "true_actor_return_gap"),
+            ),
+            ("true return: mean |centred| spread over actions", pick("headroom", "true_actor_return_spread")),
+            ("  its Monte Carlo standard error (common random numbers)", pick("headroom", "true_actor_return_noise")),
+        ],
+    )
+    table(
+        "1. predictability of the best action (test accuracy, held-out episodes)",
+        [(k, pick("predictability", k)) for k in result[phases[0]]["predictability"]],
+    )
     wm = result[phases[0]]["world_model"]
-    table("2. world model: argmax agreement with the planner's best action",
-          [(k, pick("world_model", "argmax_match", k)) for k in wm["argmax_match"]])
-    table("2. world model: correlation of per-state centred values (ranks actions within a state)",
-          [(k, pick("world_model", "centred_corr", k)) for k in wm["centred_corr"]])
-    table("2. world model: pooled Spearman over (state, action)",
-          [(k, pick("world_model", "pooled_spearman", k)) for k in wm["pooled_spearman"]])
-    table("2. world model: spread over actions, model / true",
-          [(k, pick("world_model", "spread", k)) for k in wm["spread"]])
+    table(
+        "2. world model: argmax agreement with the planner's best action",
+        [(k, pick("world_model", "argmax_match", k)) for k in wm["argmax_match"]],
+    )
+    table(
+        "2. world model: planner-score regret of each chooser's action (4-step reward sum lost to the planner's)",
+        [(k, pick("world_model", "planner_score_regret", k)) for k in wm["planner_score_regret"]],
+    )
+    table(
+        "2. world model: correlation of per-state centred values (ranks actions within a state)",
+        [(k, pick("world_model", "centred_corr", k)) for k in wm["centred_corr"]],
+    )
+    table(
+        "2. world model: pooled Spearman over (state, action)",
+        [(k, pick("world_model", "pooled_spearman", k)) for k in wm["pooled_spearman"]],
+    )
+    table(
+        "2. world model: spread over actions, model / true",
+        [(k, pick("world_model", "spread", k)) for k in wm["spread"]],
+    )
     table("3. critic and actor", [(k, pick("actor_critic", k)) for k in result[phases[0]]["actor_critic"]])
     lines.append("**1. per task (train)**")
     lines.append("")
     lines.append("| task | constant | best differs | plan gap | modal best | agent return |\n|---|---|---|---|---|---|")
     for row in result.get("train", result[phases[0]])["headroom"]["per_task"]:
-        lines.append(f"| {row['task']} | {row['constant']} | {_fmt(row['best_differs'])} | {_fmt(row['plan_gap'])} "
-                     f"| {_fmt(row['modal_best'])} | {_fmt(row['agent_return'])} |")
+        lines.append(
+            f"| {row['task']} | {row['constant']} | {_fmt(row['best_differs'])} | {_fmt(row['plan_gap'])} "
+            f"| {_fmt(row['modal_best'])} | {_fmt(row['agent_return'])} |"
+        )
     return "\n".join(lines)
 
 

@@ -37,7 +37,7 @@ from agents.wm3c.config import ConfigError, WM3CConfig
 from agents.wm3c.networks import TwoHotHead, mlp
 from agents.wm3c.world_model import State, WorldModel
 
-__all__ = ["Actor", "Behavior", "ReturnNormalizer", "lambda_returns"]
+__all__ = ["Actor", "AdvantageNormalizer", "Behavior", "ReturnNormalizer", "lambda_returns"]
 
 
 def lambda_returns(
@@ -108,6 +108,28 @@ class ReturnNormalizer(nn.Module):
 
     def scale(self) -> torch.Tensor:
         return torch.clamp(self.hi - self.lo, min=1.0)
+
+
+class AdvantageNormalizer(nn.Module):
+    """The debiased EMA of the advantages' mean and second moment; advantages become ``(adv - mean) / std``
+    (``advantage_norm: meanstd``; dreamerv3 e3f0224 agent.py:409-410, embodied/jax/utils.py:16-91: rate
+    0.01, std at least 1e-8, the EMAs divided by the EMA of ones, so the first updates are not shrunk)."""
+
+    def __init__(self, rate: float = 0.01, limit: float = 1e-8):
+        super().__init__()
+        self.rate, self.limit = rate, limit
+        for name in ("mean", "sqrs", "corr"):
+            self.register_buffer(name, torch.zeros(()))
+
+    def forward(self, adv: torch.Tensor) -> torch.Tensor:
+        """Update the statistics with the batch ``adv`` (detached), then normalize it by them."""
+        x = adv.detach().float()
+        for buf, value in ((self.mean, x.mean()), (self.sqrs, x.square().mean()), (self.corr, 1.0)):
+            buf.mul_(1 - self.rate).add_(self.rate * value)
+        corr = 1.0 / torch.clamp(self.corr, min=self.rate)
+        mean = self.mean * corr
+        std = torch.sqrt(F.relu(self.sqrs * corr - mean.square())).clamp(min=self.limit)
+        return (adv - mean) / std
 
 
 class Actor(nn.Module):
@@ -181,6 +203,8 @@ class Behavior(nn.Module):
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         slots = model.n_tasks + 1 if cfg.behavior.return_norm == "per_task" else None
         self.returns = ReturnNormalizer(cfg.behavior.return_norm_decay, slots=slots)
+        if cfg.behavior.advantage_norm == "meanstd":  # only then: older checkpoints have no such buffers
+            self.advantages = AdvantageNormalizer()
 
     @property
     def grad_clip(self) -> float:
@@ -289,6 +313,8 @@ class Behavior(nn.Module):
             weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]], 0), 0)
             scale = self.returns.update(ret, task)  # a scalar, or per start state (return_norm: per_task)
             adv = (ret - value[:-1]) / scale
+            if cfg.behavior.advantage_norm == "meanstd":
+                adv = self.advantages(adv)
         # critic: returns and the slow critic's predictions as two-hot targets, on detached states
         logits = self.critic(feats[:-1].detach())
         critic_loss = self.critic.loss(logits, ret) + cfg.behavior.critic_slow_reg * self.critic.loss(logits, slow[:-1])

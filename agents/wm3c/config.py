@@ -328,6 +328,11 @@ class BehaviorConfig:
     # one return normalizer for all tasks ("shared"), or one per task ("per_task"): each task's
     # advantages are divided by its own return range # dreamerv3 8fa35f8 agent.py:254-255 (one per critic)
     return_norm: Literal["shared", "per_task"] = "shared"
+    # how the actor's (return-normalized) advantages are normalized once more: "none", or "meanstd",
+    # minus the EMA of their mean and divided by the EMA of their std (rate 0.01, debiased), which
+    # removes the offset a lagging critic leaves in every advantage
+    # # dreamerv3 e3f0224 agent.py:407-410 (advnorm), configs.yaml:113, embodied/jax/utils.py:16-91 (Normalize)
+    advantage_norm: Literal["none", "meanstd"] = "none"
     # Adam eps and gradient-norm clip of the actor's and critic's optimizers (null: optim.eps, optim.grad_clip)
     # # dreamerv3 8fa35f8 configs.yaml:80-81 (eps 1e-5, clip 100)
     behavior_eps: float | None = None
@@ -515,7 +520,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     critic_replay return_norm behavior_eps behavior_grad_clip eval_policy mae_patch mae_dim mae_depth mae_heads
     mae_mask_ratio mae_decoder_dim mae_decoder_depth mae_decoder_heads mae_early_conv mae_reward
     mae_loss_patches mae_pixel_norm mae_frames vit_dim vit_depth vit_heads vit_decoder_depth adapt_vit mae_lr
-    mae_warmup mae_weight_decay mae_grad_clip
+    mae_warmup mae_weight_decay mae_grad_clip advantage_norm
     """.split()
 )
 
@@ -534,6 +539,7 @@ ADDED_KEYS: dict[str, Any] = {
     "actor_detach_input": False,
     "critic_replay": 0.0,
     "return_norm": "shared",
+    "advantage_norm": "none",
     "behavior_eps": None,
     "behavior_grad_clip": None,
     "eval_policy": "mode",
