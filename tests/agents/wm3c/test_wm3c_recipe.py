@@ -13,7 +13,7 @@ import yaml
 
 import compenv
 from agents.common import ConfigError
-from agents.wm3c.behavior import ReturnNormalizer, lambda_returns
+from agents.wm3c.behavior import AdvantageNormalizer, ReturnNormalizer, lambda_returns
 from agents.wm3c.config import ADDED_KEYS, WM3CConfig, load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.world_model import State
@@ -182,6 +182,39 @@ def test_behavior_builds_one_normalizer_per_task_and_old_checkpoints_keep_the_sh
     batch = {"task": torch.tensor([0, 1]), "tokens": torch.zeros(2, 3, dtype=torch.long), "cont": torch.ones(2, 4)}
     per_task.update(model, post, batch, per_task.make_optimizers())
     assert per_task.returns.count.tolist() == [0, 1, 1]
+
+
+# ------------------------------------------------------------------ the advantages' mean and std (advnorm)
+def test_advantage_normalizer_is_the_debiased_ema_of_mean_and_std():
+    """dreamerv3 e3f0224 embodied/jax/utils.py Normalize(impl=meanstd, rate=0.01): EMAs from zero, divided
+    by the EMA of ones, so that the first batch is normalized by its own mean and std."""
+    norm = AdvantageNormalizer()
+    first = torch.linspace(4.0, 6.0, 101)  # a lagging critic: every advantage positive
+    out = norm(first)
+    torch.testing.assert_close(out.mean(), torch.tensor(0.0), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.std(unbiased=False), torch.tensor(1.0), atol=1e-4, rtol=0)
+    second = torch.linspace(-1.0, 1.0, 101)
+    out = norm(second)
+    w1, w2 = 0.99 * 0.01, 0.01  # the two batches' weights in the EMAs; the EMA of ones is their sum
+    mean = (w1 * first.mean() + w2 * second.mean()) / (w1 + w2)
+    sqrs = (w1 * first.square().mean() + w2 * second.square().mean()) / (w1 + w2)
+    torch.testing.assert_close(out, (second - mean) / torch.sqrt(sqrs - mean**2), atol=1e-5, rtol=1e-5)
+    assert float(norm(torch.full((5,), 3.0)).abs().max()) < 1e6  # a constant batch: std floored, finite
+
+
+def test_advantage_norm_updates_its_statistics_and_is_off_in_older_checkpoints():
+    _, _, legacy = _parts()
+    assert not any(k.startswith("advantages.") for k in legacy.state_dict())  # older checkpoints load
+    cfg, model, behavior = _parts(["advantage_norm=meanstd"], n_tasks=2, task="synth-000")
+    assert cfg.behavior.advantage_norm == "meanstd"
+    start = _starts(model, 8)
+    post = State(*(getattr(start, f).reshape(2, 4, *getattr(start, f).shape[1:]) for f in FIELDS))
+    batch = {"task": torch.tensor([0, 1]), "tokens": torch.zeros(2, 3, dtype=torch.long), "cont": torch.ones(2, 4)}
+    behavior.update(model, post, batch, behavior.make_optimizers())
+    assert float(behavior.advantages.corr) == pytest.approx(0.01) and float(behavior.advantages.sqrs) > 0
+    assert {"advantages.mean", "advantages.sqrs", "advantages.corr"} <= set(behavior.state_dict())
+    with pytest.raises(ConfigError, match=r"advantage_norm: 'bogus' is not allowed; allowed: 'none', 'meanstd'"):
+        load_wm3c_config("tiny", ["advantage_norm=bogus"])
 
 
 # ------------------------------------------------------------------ 7. optimizers, initial state
