@@ -1,0 +1,69 @@
+"""scripts/diagnose_control.py: its truth is the planner's, its statistics rank actions within a state."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+from project_paths import ROOT
+
+from compenv.envs.synthetic.process import get_process
+from compenv.reference import PlannerAgent
+
+ENV = {"process_seed": 5, "process_config": {"action_strength": 2.0, "action_binding": 0.8}}
+
+
+@pytest.fixture(scope="module")
+def diag():
+    spec = importlib.util.spec_from_file_location("diagnose_control", ROOT / "scripts" / "diagnose_control.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _states(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    tokens = rng.integers(0, 3, (n, 3))
+    return rng.normal(0.0, 1.5, (n, 6)), tokens
+
+
+def test_the_best_action_is_the_planners(diag):
+    """The diagnostic's true best action (argmax of its per-action planner scores) is the action the
+    reference planner takes, and each score is the best 4-step reward sum that starts with it."""
+    process = get_process(ENV["process_seed"], ENV["process_config"])
+    latents, tokens = _states()
+    scores = diag.planner_scores(process, latents, tokens, 4)
+    planner = PlannerAgent(horizon=4, **ENV)
+    assert np.array_equal(scores.argmax(1), planner.plan(latents, tokens))
+    # a first action's score is at least the reward sum of repeating it (one of the sequences it maximizes over)
+    for a in range(3):
+        s, total = latents, np.zeros(len(latents))
+        for _ in range(4):
+            s = process.transition_mean(s, np.full(len(s), a), tokens)
+            total += process.emit(s)[1]
+        assert np.all(scores[:, a] >= total - 1e-9)
+    one = diag.one_step_rewards(process, latents, tokens)
+    np.testing.assert_allclose(one, diag.planner_scores(process, latents, tokens, 1), rtol=0, atol=1e-12)
+
+
+def test_centred_correlation_ignores_per_state_offsets_and_sees_the_ranking(diag):
+    rng = np.random.default_rng(1)
+    true = rng.normal(size=(200, 3))
+    offset = rng.normal(0, 50, (200, 1))  # a state-blind offset, e.g. a lagging critic's
+    assert diag.centred_corr(true + offset, true) == pytest.approx(1.0, abs=1e-12)
+    assert diag.centred_corr(2 * true + offset, true) == pytest.approx(1.0, abs=1e-12)
+    assert diag.centred_corr(-true, true) == pytest.approx(-1.0, abs=1e-12)
+    # the pooled rank correlation is high for any offset shared by the actions of a state; the centred one is not
+    noise = rng.normal(size=(200, 3))
+    assert diag.spearman(noise + offset, true + offset) > 0.9
+    assert abs(diag.centred_corr(noise + offset, true)) < 0.2
+
+
+def test_the_task_only_classifier_is_each_tasks_majority_on_the_training_rows(diag):
+    task = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    best = np.array([2, 2, 1, 2, 0, 1, 0, 0])
+    train = np.array([True, True, True, False, True, True, True, False])
+    assert diag._majority(task, best, train) == 1.0  # task 0: 2, task 1: 0, both held-out rows right
+    best[3] = 1
+    assert diag._majority(task, best, train) == 0.5
