@@ -566,9 +566,34 @@ def diagnose(
                 ),
                 "advantage_positive": float((adv_img > 0).mean()),
                 "return_scale": float(agent.behavior.returns.scale().mean()),
+                **_seen_advantage(agent, adv_img, data["row"][pick]),
             },
         }
     return result
+
+
+def _seen_advantage(agent: WM3CAgent, adv: np.ndarray, row: np.ndarray) -> dict[str, float]:
+    """The advantages ``(m, 3, samples)`` as the actor's loss reads them: divided by the return scale (the
+    shared one, or that of each state's task-table ``row``), then with ``advantage_norm: meanstd``
+    normalized by the run's statistics (read, not updated); their mean, share above 0 and spread over
+    actions per unit of offset."""
+    behavior = agent.behavior
+    scale = behavior.returns.scale().numpy()
+    if scale.ndim:  # per task: the slot of task-table row r is r + 1 (0: no row)
+        scale = scale[np.asarray(row) + 1][:, None, None]
+    seen = adv / scale
+    norm = getattr(behavior, "advantages", None)
+    if norm is not None:
+        corr = 1.0 / max(float(norm.corr), norm.rate)
+        mean = float(norm.mean) * corr
+        std = max(math.sqrt(max(float(norm.sqrs) * corr - mean**2, 0.0)), norm.limit)
+        seen = (seen - mean) / std
+    spread = float(np.abs(seen.mean(-1) - seen.mean((1, 2))[:, None]).mean())
+    return {
+        "seen_advantage_mean": float(seen.mean()),
+        "seen_advantage_positive": float((seen > 0).mean()),
+        "seen_advantage_spread_over_abs_offset": spread / float(np.abs(seen.mean((1, 2))).mean()),
+    }
 
 
 def _say(phase: str, progress: bool):
