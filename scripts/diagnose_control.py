@@ -450,6 +450,12 @@ def diagnose(
             "latent + task, MLP": probe_accuracy(np.hstack([data["latent"], onehot]), best, train_rows, "mlp", seed),
             "actor's input, linear": probe_accuracy(feats, best, train_rows, "linear", seed),
             "actor's input, MLP": probe_accuracy(feats, best, train_rows, "mlp", seed),
+            "posterior code probabilities + task, MLP": probe_accuracy(
+                np.hstack([np.exp(data["logits"]).reshape(n, -1), onehot]), best, train_rows, "mlp", seed
+            ),
+            "sampled codes (one-hot) + task, MLP": probe_accuracy(
+                np.hstack([data["stoch"].reshape(n, -1), onehot]), best, train_rows, "mlp", seed
+            ),
             "whole posterior (unmasked) + task, MLP": probe_accuracy(
                 np.hstack([data["deter"].reshape(n, -1), np.exp(data["logits"]).reshape(n, -1), onehot]),
                 best,
