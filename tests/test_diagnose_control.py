@@ -67,3 +67,54 @@ def test_the_task_only_classifier_is_each_tasks_majority_on_the_training_rows(di
     assert diag._majority(task, best, train) == 1.0  # task 0: 2, task 1: 0, both held-out rows right
     best[3] = 1
     assert diag._majority(task, best, train) == 0.5
+
+
+def test_the_model_search_scores_each_first_action_by_its_best_predicted_reward_sum(diag):
+    """``search_scores`` at horizon 1 is the reward head on the prior's mode after each action, and at
+    horizon 2 the best continuation's sum; ``ModelSearchAgent`` acts by its argmax (a tiny untrained model)."""
+    import torch
+
+    import compenv
+    from agents.wm3c.agent import WM3CAgent
+    from agents.wm3c.config import load_wm3c_config
+    from agents.wm3c.loop import build_agent_parts
+
+    cfg = load_wm3c_config("tiny", ["encoder=mlp", "eval_every=0"])
+    env = compenv.make("synth-012", **ENV)
+    torch.manual_seed(0)
+    model, behavior = build_agent_parts(cfg, env.observation_space, env.action_space, 1, "synthetic")
+    model.eval()
+    with torch.no_grad():  # the reward head starts at zero output (every reward alike): give it a ranking
+        for p in model.reward_head.parameters():
+            p.normal_(0.0, 0.5)
+    agent = WM3CAgent(model, behavior, cfg, ["synth-012"], "synthetic", ENV)
+    start = model.initial(2)
+    start = type(start)(torch.randn_like(start.deter), start.stoch, start.logits)
+    row, tok = torch.tensor([0, -1]), torch.tensor([[0, 1, 2], [0, 1, 2]])
+
+    def reward_after(state, actions):
+        ctx = model.context(tok, 2)
+        nxt = model.img_step(state, behavior.actor.encode(torch.as_tensor(actions)), ctx, sample=False)
+        feats, _ = model.features(nxt, row, tok, heads=("reward",), penalties=False)
+        return nxt, model.reward_head.mean(model.reward_head(feats["reward"]))
+
+    with torch.no_grad():
+        one = diag.search_scores(agent, start, row, tok, torch.as_tensor(PlannerAgent(horizon=1).sequences))
+        two = diag.search_scores(agent, start, row, tok, torch.as_tensor(PlannerAgent(horizon=2).sequences))
+        assert float(np.ptp(one, axis=1).min()) > 1e-3  # the actions' predicted rewards differ
+        for a in range(3):
+            nxt, r1 = reward_after(start, [a, a])
+            torch.testing.assert_close(torch.as_tensor(one[:, a]), r1, atol=1e-5, rtol=1e-5)
+            sums = torch.stack([r1 + reward_after(nxt, [b, b])[1] for b in range(3)], 1)
+            torch.testing.assert_close(torch.as_tensor(two[:, a]), sums.max(1).values, atol=1e-5, rtol=1e-5)
+    searcher = diag.ModelSearchAgent(agent, horizon=2)
+    searcher.start_batch(["synth-012"])
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        action = searcher.act_batch(obs[None])
+        post = searcher._batch[0].state  # the posterior the search started from
+        with torch.no_grad():
+            scores = diag.search_scores(agent, post, torch.tensor([0]), torch.tensor([[0, 1, 2]]), searcher.sequences)
+        assert action.shape == (1,) and int(action[0]) == int(scores.argmax(1)[0])
+        obs, *_ = env.step(int(action[0]))
+    env.close()
