@@ -23,6 +23,9 @@ latents kept). At the visited states it measures, against the true process (the 
         [--seed 100] [--out diag.json]
 
 Only CompSynth runs (Discrete(3) actions, the process known): the truth comes from its latents.
+
+Over 400 lines, for a reason: one diagnostic, whose three parts read the same visited states and
+the same true returns and are printed as one set of tables; each measurement is its own function.
 """
 
 from __future__ import annotations
@@ -142,6 +145,7 @@ def true_actor_returns(
     process: SynthProcess,
     data: dict[str, Any],
     pick: np.ndarray,
+    *,
     samples: int,
     horizon: int,
     seed: int,
@@ -370,6 +374,7 @@ def constant_actions(split: str, phase: str, env_kwargs: dict[str, Any]) -> dict
 
 def diagnose(
     run: str | Path,
+    *,
     episodes: int = 8,
     probe_states: int = 30,
     samples: int = 8,
@@ -476,7 +481,7 @@ def diagnose(
         say("policies on the protocol's episodes (the actor, the model's own search)")
         scores = policy_scores(agent, split, "train" if phase == "train" else "test", search_horizons)
         say(f"true returns of each action then the actor at {len(pick)} states ({samples} samples each)")
-        true_q = true_actor_returns(agent, process, data, pick, samples, horizon, seed)
+        true_q = true_actor_returns(agent, process, data, pick, samples=samples, horizon=horizon, seed=seed)
         say("the model's predictions")
         pred = model_predictions(agent, data, pick, samples, PLANNER_HORIZON, seed)
         r1_true = one_step_rewards(process, data["latent"][pick], data["tokens"][pick])
@@ -734,7 +739,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--episodes must be >= 2 (the classifiers train on half the episodes), got {args.episodes}")
     if args.out is not None and args.out.exists():
         parser.error(f"--out {args.out} exists; this script writes only new files")
-    result = diagnose(args.run, args.episodes, args.probe_states, args.samples, args.seed, args.horizon)
+    result = diagnose(
+        args.run,
+        episodes=args.episodes,
+        probe_states=args.probe_states,
+        samples=args.samples,
+        seed=args.seed,
+        horizon=args.horizon,
+    )
     print(format_tables(result))
     if args.out is not None:
         from compenv.io import atomic_write_text

@@ -87,7 +87,7 @@ def test_the_model_search_scores_each_first_action_by_its_best_predicted_reward_
     with torch.no_grad():  # the reward head starts at zero output (every reward alike): give it a ranking
         for p in model.reward_head.parameters():
             p.normal_(0.0, 0.5)
-    agent = WM3CAgent(model, behavior, cfg, ["synth-012"], "synthetic", ENV)
+    agent = WM3CAgent(model, behavior, cfg, ["synth-012"], "synthetic", env_kwargs=ENV)
     start = model.initial(2)
     start = type(start)(torch.randn_like(start.deter), start.stoch, start.logits)
     row, tok = torch.tensor([0, -1]), torch.tensor([[0, 1, 2], [0, 1, 2]])
