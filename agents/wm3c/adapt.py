@@ -131,6 +131,7 @@ class Adaptation:
                 self.loop = OnlineLoop(
                     self.cfg, self.model, self.behavior, self.replay, vec, [self.row], tokens, seed, prefill=0
                 )
+                self.loop.pretrain_mae = False  # the trained model's MAE: no MAE-only updates before adapting
             else:
                 self.loop.vec = vec
             self.loop.start(seed)

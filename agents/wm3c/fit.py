@@ -9,6 +9,7 @@ of ``batch_length`` steps at random episodes and offsets; the state is reset at 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,8 @@ __all__ = [
     "fit",
     "load_model",
     "load_wm3c_checkpoint",
+    "mae_frames",
+    "mae_pretrain",
     "sample_batch",
     "snapshot_path",
     "snapshots",
@@ -160,11 +163,20 @@ def fit(
 
     if cfg.offline.snapshot_every and start == 0:  # the curve starts at the untrained model
         snapshot(0)
+
+    def sample(batch_size: int, length: int) -> dict[str, torch.Tensor]:
+        return sample_batch(data, batch_size, length, rng, cfg.run.device)
+
+    if start == 0:  # a resumed run (step > 0) did its MAE-only updates before its first checkpoint
+        pre = mae_pretrain(model, sample, optimizers, cfg, progress)
+        if pre:
+            logger.log(0, pre)
     bar = tqdm(total=cfg.run.steps, initial=start, desc="wm3c train", disable=not progress, dynamic_ncols=True)
     t0 = time.perf_counter()  # updates per second since this process began, as the online loop logs it
     try:
         while int(model.step) < cfg.run.steps:
-            batch = sample_batch(data, cfg.optim.batch_size, cfg.optim.batch_length, rng, cfg.run.device)
+            batch = sample(cfg.optim.batch_size, cfg.optim.batch_length)
+            batch.update(mae_frames(model, sample, cfg))
             metrics = model.update(batch, optimizers)
             step = int(model.step)
             bar.update(1)
@@ -188,6 +200,47 @@ def fit(
         bar.close()
         logger.close()
     return metrics
+
+
+def mae_frames(
+    model: WorldModel, sample: Callable[[int, int], dict[str, torch.Tensor]], cfg: WM3CConfig
+) -> dict[str, torch.Tensor]:
+    """The MAE's own batch (``optim.mae_batch`` > 0 and a trainable MAE; else nothing, and the MAE
+    trains on the world model's batch): ``mae_batch`` single frames and their rewards, drawn by
+    ``sample(batch_size, length)`` as windows of one step, apart from the world model's windows
+    (MWM draws its MAE batches from the replay by themselves, train.py:175)."""
+    if not cfg.optim.mae_batch or not model.mae_parameters():
+        return {}
+    frames = sample(cfg.optim.mae_batch, 1)
+    return {"mae_obs": frames["obs"][:, 0], "mae_reward": frames["reward"][:, 0]}
+
+
+def mae_pretrain(
+    model: WorldModel,
+    sample: Callable[[int, int], dict[str, torch.Tensor]],
+    optimizers: dict[str, torch.optim.Optimizer],
+    cfg: WM3CConfig,
+    progress: bool = True,
+) -> dict[str, float]:
+    """``optim.mae_pretrain_updates`` updates of the MAE alone, before the world model's first
+    (MWM train.py:189-190): its own batches (:func:`mae_frames`) or, ``mae_batch`` 0, the frames of a
+    world-model batch drawn by ``sample``. Returns the last update's metrics under ``mae_pretrain/``
+    with the updates done and their wall time (empty when there are none to do)."""
+    n = cfg.optim.mae_pretrain_updates
+    if not n or not model.mae_parameters():
+        return {}
+    metrics: dict[str, float] = {}
+    t0 = time.perf_counter()
+    with tqdm(total=n, desc="mae pretrain", disable=not progress, dynamic_ncols=True) as bar:
+        for i in range(n):
+            batch = mae_frames(model, sample, cfg) or sample(cfg.optim.batch_size, cfg.optim.batch_length)
+            metrics = model.mae_update(batch, optimizers, mae_step=i)
+            bar.update(1)
+            if (i + 1) % max(1, cfg.run.log_every) == 0 or i + 1 == n:
+                bar.set_postfix(recon=f"{metrics['mae/recon']:.4f}")
+    out = {f"mae_pretrain/{k.split('/')[-1]}": v for k, v in metrics.items()}
+    out.update({"mae_pretrain/updates": float(n), "mae_pretrain/seconds": time.perf_counter() - t0})
+    return out
 
 
 def snapshot_path(run_dir: str | Path, step: int) -> Path:

@@ -21,6 +21,7 @@ import compenv
 from agents.wm3c.acting import PolicyState, action_spec, observation_spec
 from agents.wm3c.behavior import Behavior
 from agents.wm3c.config import WM3CConfig, resolve_encoder
+from agents.wm3c.fit import mae_frames, mae_pretrain
 from agents.wm3c.replay import EpisodeBuilder, EpisodeReplay
 from agents.wm3c.world_model import WorldModel
 
@@ -122,6 +123,10 @@ class OnlineLoop:
         self.per_update = cfg.run.train_ratio / (cfg.optim.batch_size * cfg.optim.batch_length)
         #: the update's arithmetic: "float32", or "bf16" (autocast; :meth:`autocast`)
         self.precision = "float32"
+        #: the MAE-only updates before the first update (``optim.mae_pretrain_updates``; adaptation
+        #: turns them off: its MAE is trained) and their progress bar
+        self.pretrain_mae = True
+        self.progress = False
 
     # ------------------------------------------------------------------ acting
     def start(self, seed: int) -> None:
@@ -181,10 +186,20 @@ class OnlineLoop:
     def update(self) -> dict[str, float]:
         """One world-model update, then one behaviour update on the same batch's posterior states."""
         cfg = self.cfg
-        batch = self.replay.sample(cfg.optim.batch_size, cfg.optim.batch_length, self.rng, self.model.step.device)
+
+        def sample(batch_size: int, length: int) -> dict[str, torch.Tensor]:
+            return self.replay.sample(batch_size, length, self.rng, self.model.step.device)
+
+        pre: dict[str, float] = {}
+        if self.state.updates == 0 and self.pretrain_mae:  # MWM: the MAE alone, after the prefill (train.py:186-190)
+            with self.autocast():
+                pre = mae_pretrain(self.model, sample, self.optimizers, cfg, progress=self.progress)
+        batch = sample(cfg.optim.batch_size, cfg.optim.batch_length)
+        batch.update(mae_frames(self.model, sample, cfg))
         extras: dict[str, Any] = {}
         with self.autocast():
             metrics = self.model.update(batch, self.optimizers, extras_out=extras)
+            metrics.update(pre)
             metrics.update(self.behavior.update(self.model, extras["post"], batch, self.optimizers))
         self.state.updates += 1
         return metrics

@@ -106,7 +106,7 @@ def train(
         loop = OnlineLoop(
             cfg, model, behavior, replay, vec, list(range(len(specs))), tokens, cfg.run.seed, cfg.run.prefill
         )
-        loop.precision = precision
+        loop.precision, loop.progress = precision, progress
         resume_step = None
         if resume and run.checkpoint_path.exists():
             payload = load_wm3c_checkpoint(run.checkpoint_path, cfg, RESUMABLE_KEYS, map_location=cfg.run.device)
@@ -202,6 +202,9 @@ def train(
                 for _ in range(loop.due_updates()):
                     with timer:  # the first update of a compiled run compiles its steps
                         metrics = loop.update()
+                    if "mae_pretrain/updates" in metrics:  # the MAE-only updates ran before this first update
+                        pre = {k: v for k, v in metrics.items() if k.startswith("mae_pretrain/")}
+                        logger.log(loop.state.env_steps, pre)
                     if "compile_s" in speed and not timer.pending and not timer.stamped:
                         timer.stamped = True
                         run.stamp("speed", dict(speed))

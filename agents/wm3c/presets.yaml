@@ -143,6 +143,8 @@ paper-mae:
   optim:
     mae_lr: 3.0e-4
     mae_warmup: 2500
+    mae_pretrain_updates: 5000  # MWM configs.yaml:20
+    mae_batch: 1024  # MWM's Meta-World MAE batch, 32 x 32 frames (configs.yaml:28)
 
 # `small-mae`: `small` with the MAE at half the widths and depths of `paper-mae` (64x64 pixels).
 small-mae:
@@ -162,7 +164,9 @@ small-mae:
     vit_heads: 4
     vit_decoder_depth: 1
   optim:
-    mae_warmup: 500
+    mae_warmup: 500  # MWM's schedules / 5: warmup 2500, MAE-only updates 5000
+    mae_pretrain_updates: 1000
+    mae_batch: 256  # MWM's MAE batch at its ratio to the world model's (1024 : 50 x 50) of small's 16 x 32
 
 # `tiny-mae`: CPU tests and smoke runs of the MAE variant (`tiny`, pixels at 16x16: --env size=16),
 # patches of 4 (a 4x4 grid, 4 of 16 patches kept).

@@ -656,13 +656,48 @@ class WorldModel(nn.Module):
             total = total + cfg.loss.post_entropy * entropy
         metrics["loss/total"] = total.detach()
         if self.mae_parameters():  # the MAE's own loss on masked frames (its optimizer, MWM agent.py:138-146)
-            frames = batch["obs"].reshape(-1, *self.obs_shape)
-            rewards = batch["reward"].reshape(-1)
-            n = cfg.model.mae_frames or frames.shape[0]
-            mae_loss, terms = self.mae.loss(frames[:n], rewards[:n])
+            mae_loss, terms = self.mae.loss(*self.mae_inputs(batch))
             extras["mae_loss"] = mae_loss
             metrics.update({k: v.detach() for k, v in terms.items()})
         return total, host_scalars(metrics), extras
+
+    def mae_inputs(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The frames ``(N, H, W, C)`` and rewards ``(N,)`` the MAE trains on: the batch's own MAE frames
+        (``mae_obs``/``mae_reward``, :func:`agents.wm3c.fit.mae_frames`) where given, else the world
+        model's batch, flattened and cut to its first ``model.mae_frames``."""
+        if "mae_obs" in batch:
+            return batch["mae_obs"], batch["mae_reward"]
+        frames = batch["obs"].reshape(-1, *self.obs_shape)
+        n = self.cfg.model.mae_frames or frames.shape[0]
+        return frames[:n], batch["reward"].reshape(-1)[:n]
+
+    def _mae_step(self, mae_opt: torch.optim.Optimizer, mae_step: int) -> float:
+        """Clip the MAE's gradients and step its optimizer at the lr of its ``mae_step``-th update (a
+        linear warmup, MWM configs.yaml:60, warmup 2500); the gradient norm."""
+        o = self.cfg.optim
+        for group in mae_opt.param_groups:
+            group["lr"] = o.mae_lr * min(1.0, (mae_step + 1) / o.mae_warmup) if o.mae_warmup else o.mae_lr
+        norm = float(nn.utils.clip_grad_norm_(self.mae_parameters(), o.mae_grad_clip))
+        mae_opt.step()
+        return norm
+
+    def mae_update(
+        self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer], mae_step: int
+    ) -> dict[str, float]:
+        """One update of the MAE alone (its loss, its optimizer; the world model does not move, ``step``
+        does not advance): the MAE-only updates before the world model starts (MWM train.py:189-190).
+        ``batch``: MAE frames (``mae_obs``, ``mae_reward``) or a world-model batch; ``mae_step``: how
+        many MAE updates came before (its lr warmup)."""
+        if not self.mae_parameters():
+            raise ValueError("mae_update needs encoder mae with a trainable MAE (it is frozen or absent)")
+        self.train()
+        loss, terms = self.mae.loss(*self.mae_inputs(batch))
+        mae_opt = optimizers["mae"]
+        mae_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        metrics = host_scalars({k: v.detach() for k, v in terms.items()})
+        metrics["grad/mae_norm"] = self._mae_step(mae_opt, mae_step)
+        return metrics
 
     def update(
         self, batch: dict[str, torch.Tensor], optimizers: dict[str, torch.optim.Optimizer], extras_out=None
@@ -688,12 +723,8 @@ class WorldModel(nn.Module):
             self.token_embedding.weight.grad.mul_(self.token_rows)  # adaptation: only novel tokens' rows move
         metrics["grad/model_norm"] = nn.utils.clip_grad_norm_(self.world_model_parameters(), self.cfg.optim.grad_clip)
         opt.step()
-        if mae_opt is not None:
-            o = self.cfg.optim  # linear warmup of the MAE's learning rate (MWM configs.yaml:60, warmup 2500)
-            for group in mae_opt.param_groups:
-                group["lr"] = o.mae_lr * min(1.0, (step + 1) / o.mae_warmup) if o.mae_warmup else o.mae_lr
-            metrics["grad/mae_norm"] = float(nn.utils.clip_grad_norm_(self.mae_parameters(), o.mae_grad_clip))
-            mae_opt.step()
+        if mae_opt is not None:  # its warmup counts the MAE-only updates that came first
+            metrics["grad/mae_norm"] = self._mae_step(mae_opt, self.cfg.optim.mae_pretrain_updates + step)
         if "mine_inputs" in extras and self.schedules(step)["optimize_mine"]:
             label, x, shared, _ = extras["mine_inputs"]
             for _ in range(self.cfg.mine.mine_updates):  # a fresh shuffle of the labels each time

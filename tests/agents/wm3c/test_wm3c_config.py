@@ -65,7 +65,7 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         # the MAE's keys (encoder mae): at their defaults
         **{k: v for k, v in ADDED_KEYS.items() if k.startswith(("mae_", "vit_")) or k == "adapt_vit"},
     }
-    assert len(new) == 38  # 16 keys before the MAE, 22 of it
+    assert len(new) == 40  # 16 keys before the MAE, 24 of it
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new

@@ -5,6 +5,7 @@ the frozen visual module of adaptation, and the compiled update."""
 from __future__ import annotations
 
 import copy
+import json
 import math
 
 import pytest
@@ -228,6 +229,85 @@ def test_an_update_trains_the_mae_with_its_own_optimizer_and_warmup():
     assert any(not torch.equal(before[k], v) for k, v in model.mae.state_dict().items())
 
 
+def test_mae_only_updates_move_the_mae_and_nothing_of_the_world_model():
+    cfg, model = _model(["mae_warmup=10", "mae_lr=1e-3"])
+    opts = model.make_optimizers()
+    world = copy.deepcopy({n: p.detach().clone() for n, p in model.named_parameters() if not n.startswith("mae.")})
+    mae = copy.deepcopy(model.mae.state_dict())
+    metrics = model.mae_update(_batch(cfg), opts, mae_step=3)
+    assert opts["mae"].param_groups[0]["lr"] == pytest.approx(1e-3 * 4 / 10)  # its 4th warmup update
+    assert metrics["grad/mae_norm"] > 0 and metrics["mae/recon"] > 0
+    assert any(not torch.equal(mae[k], v) for k, v in model.mae.state_dict().items())
+    assert all(torch.equal(world[n], p) for n, p in model.named_parameters() if not n.startswith("mae."))
+    assert int(model.step) == 0 and not opts["model"].state  # the world model's optimizer never stepped
+    for p in model.mae.parameters():
+        p.requires_grad_(False)
+    with pytest.raises(ValueError, match="mae_update needs encoder mae with a trainable MAE"):
+        model.mae_update(_batch(cfg), opts, mae_step=0)
+
+
+def test_the_warmup_of_the_first_update_counts_the_mae_only_updates():
+    cfg, model = _model(["mae_warmup=10", "mae_lr=1e-3", "mae_pretrain_updates=4"])
+    opts = model.make_optimizers()
+    model.update(_batch(cfg), opts)
+    assert opts["mae"].param_groups[0]["lr"] == pytest.approx(1e-3 * 5 / 10)
+
+
+def test_the_mae_trains_on_its_own_batch_of_mae_batch_frames():
+    cfg, model = _model(["mae_batch=5"])
+    batch = _batch(cfg)
+    frames = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
+    batch.update({"mae_obs": frames, "mae_reward": torch.rand(5)})
+    seen = []
+    loss = model.mae.loss
+    model.mae.loss = lambda obs, reward: seen.append(obs) or loss(obs, reward)
+    model.update(batch, model.make_optimizers())
+    assert len(seen) == 1 and seen[0] is frames
+    del batch["mae_obs"]
+    model.update(batch, model.make_optimizers())  # without its own frames: the world model's batch
+    assert seen[1].shape[0] == cfg.optim.batch_size * cfg.optim.batch_length
+
+
+def test_fit_runs_the_mae_only_updates_first_on_batches_of_mae_batch_frames(tmp_path):
+    from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit
+
+    cfg, model = _model(["mae_pretrain_updates=3", "mae_batch=5", "steps=2", "log_every=1", "checkpoint_every=1"])
+    e, t = 3, 6
+    data = Sequences(
+        obs=torch.randint(0, 256, (e, t, 16, 16, 3), dtype=torch.uint8),
+        prev_action=torch.zeros(e, t, 4),
+        reward=torch.rand(e, t),
+        cont=torch.ones(e, t),
+        task=torch.tensor([0, 1, 0]),
+        tokens=torch.tensor([[0, 1], [2, 3], [0, 1]]),
+    )
+    calls = []  # (the world model's step, frames) of every MAE loss
+    loss = model.mae.loss
+    model.mae.loss = lambda obs, reward: calls.append((int(model.step), obs.shape[0])) or loss(obs, reward)
+    run = create_run(tmp_path / "run", cfg, False, RESUMABLE_KEYS)
+    fit(model, data, cfg, run, progress=False)
+    assert calls == [(0, 5)] * 4 + [(1, 5)]  # 3 MAE-only updates, then one with each world-model update
+    rows = [r for r in run.metrics() if "mae_pretrain/updates" in r]
+    assert len(rows) == 1 and rows[0]["step"] == 0 and rows[0]["mae_pretrain/updates"] == 3
+    calls.clear()
+    cfg = load_wm3c_config("tiny-mae", [*SMALL, "mae_pretrain_updates=3", "mae_batch=5", "steps=3"])
+    fit(model, data, cfg, create_run(tmp_path / "run", cfg, True, RESUMABLE_KEYS), resume=True, progress=False)
+    assert calls == [(2, 5)]  # a resumed run does not repeat them
+
+
+def test_the_mae_schedule_keys_are_checked_and_old_configs_run_without_them():
+    from agents.wm3c.config import ADDED_KEYS
+
+    for key in ("mae_pretrain_updates", "mae_batch"):
+        with pytest.raises(ConfigError, match=f"optim.{key} must be >= 0, got -1"):
+            load_wm3c_config("tiny-mae", [f"{key}=-1"])
+        assert ADDED_KEYS[key] == 0
+    o = load_wm3c_config("paper-mae").optim
+    assert (o.mae_pretrain_updates, o.mae_batch) == (5000, 1024)  # MWM configs.yaml:20,28 (32 x 32 frames)
+    o = load_wm3c_config("small-mae").optim
+    assert (o.mae_pretrain_updates, o.mae_batch, o.mae_warmup) == (1000, 256, 500)
+
+
 def test_dynamics_only_adaptation_freezes_the_mae_by_name():
     _, model = _model()
     trained, frozen = trainable_split(model, full=False)
@@ -332,12 +412,15 @@ def test_the_mae_switch_runs_train_adapt_pretrain_intervene_and_identify(tmp_pat
     run = tmp_path / "train"
     env = ["--env", "size=16", "--env", "action_repeat=8"]
     sets = ["--set", "prefill=16", "--set", "eval_every=0", "--set", "log_every=16", "--set", "checkpoint_every=32"]
+    sets += ["--set", "mae_pretrain_updates=2", "--set", "mae_batch=6"]
     args = ["train", "--preset", "tiny-mae", "--tasks", "box-close,bin-picking", *env, *sets, "--no-progress"]
-    assert main([*args, "--steps", "40", "--out", str(run)]) == 0
+    assert main([*args, "--steps", "128", "--out", str(run)]) == 0  # two episodes of 62 steps: 6 updates
     payload = torch.load(run / "checkpoint.pt", weights_only=True)
     assert payload["config"]["model"]["encoder"] == "mae" and "mae" in payload["optimizers"]
-    assert main([*args, "--steps", "56", "--out", str(run), "--resume"]) == 0
-    assert "56 env steps" in capsys.readouterr().out
+    assert main([*args, "--steps", "144", "--out", str(run), "--resume"]) == 0
+    assert "144 env steps" in capsys.readouterr().out
+    pre = [r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "mae_pretrain/updates" in r]
+    assert [r["mae_pretrain/updates"] for r in pre] == [2]  # once, after the prefill; not again on resume
     adapt = ["adapt", "--checkpoint", str(run), "--task", "faucet-close", "--steps", "16", "--budgets", "0", "16"]
     assert main([*adapt, "--episodes", "1", "--out", str(tmp_path / "adapt")]) == 0
     assert (tmp_path / "adapt" / "adaptation.json").exists()
