@@ -139,6 +139,7 @@ class Adaptation:
                     seed=seed,
                     prefill=0,
                 )
+                self.loop.pretrain_mae = False  # the trained model's MAE: no MAE-only updates before adapting
             else:
                 self.loop.vec = vec
             self.loop.start(seed)
