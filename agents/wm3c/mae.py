@@ -121,6 +121,7 @@ class MaskedAutoencoder(nn.Module):
         self,
         image_size: int,
         channels: int,
+        *,
         patch: int,
         dim: int,
         depth: int,

@@ -174,6 +174,7 @@ def model_for(cfg: WM3CConfig, split: compenv.Split) -> tuple[WorldModel, dict[s
 def pretrain(
     cfg: WM3CConfig,
     out: str,
+    *,
     split: str = "wm3c",
     resume: bool = False,
     progress: bool = True,

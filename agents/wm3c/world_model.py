@@ -135,10 +135,21 @@ class WorldModel(nn.Module):
                 mc = cfg.model
                 # the visual module, trained by its own loss and optimizer (:meth:`make_optimizers`)
                 self.mae = MaskedAutoencoder(
-                    mc.image_size, self.obs_shape[-1], mc.mae_patch, mc.mae_dim, mc.mae_depth, mc.mae_heads,
-                    mc.mae_decoder_dim, mc.mae_decoder_depth, mc.mae_decoder_heads, mc.mae_mask_ratio,
-                    mc.mae_early_conv, mc.mae_reward, mc.mae_loss_patches, mc.mae_pixel_norm,
-                )  # fmt: skip
+                    mc.image_size,
+                    self.obs_shape[-1],
+                    patch=mc.mae_patch,
+                    dim=mc.mae_dim,
+                    depth=mc.mae_depth,
+                    heads=mc.mae_heads,
+                    decoder_dim=mc.mae_decoder_dim,
+                    decoder_depth=mc.mae_decoder_depth,
+                    decoder_heads=mc.mae_decoder_heads,
+                    mask_ratio=mc.mae_mask_ratio,
+                    early_conv=mc.mae_early_conv,
+                    reward=mc.mae_reward,
+                    loss_patches=mc.mae_loss_patches,
+                    pixel_norm=mc.mae_pixel_norm,
+                )
                 # the dynamics module's small ViT on the MAE's features (the table's image size = the grid)
                 self.encoder = FeatureEncoder(mc.mae_dim, self.mae.grid, mc.vit_dim, mc.vit_depth, mc.vit_heads)
             else:
