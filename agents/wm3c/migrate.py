@@ -27,8 +27,6 @@ __all__ = ["MIGRATION", "upgrade_config"]
 OLDER_SUMMARY = {"process_seed": 0, "block_features": "probs"}
 
 
-
-
 def upgrade_config(saved: Mapping[str, Any]) -> dict[str, Any]:
     """A saved WM3C config (flat or by sections, with or without the added keys) as the current
     layout writes it: by sections, every key, checked."""

@@ -30,6 +30,7 @@ class Report(Protocol):
     @property
     def metric(self) -> str: ...
 
+
 __all__ = [
     "AGENT_IDENTITY",
     "PURPOSES",

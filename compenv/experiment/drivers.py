@@ -23,6 +23,7 @@ from compenv.experiment.schema import AgentSpec, Experiment, ExperimentError, fl
 
 __all__ = ["DRIVERS", "Driver", "MTSACDriver", "WM3CDriver"]
 
+
 def _agents_package() -> Path | None:
     """The folder of the installed ``agents`` package (found, not imported), or None."""
     try:

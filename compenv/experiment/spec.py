@@ -150,9 +150,7 @@ def _read_adapt(source: str, value: Any) -> dict[str, Any] | None:
         raise ExperimentError(f"{source}: adapt.budgets must be a list of env-step budgets, got {budgets!r}")
     budgets = [integer(source, "adapt.budgets[]", b, 0) for b in budgets]
     if budgets != sorted(set(budgets)) or budgets[-1] < 1:
-        raise ExperimentError(
-            f"{source}: adapt.budgets must be strictly increasing with the last >= 1, got {budgets}"
-        )
+        raise ExperimentError(f"{source}: adapt.budgets must be strictly increasing with the last >= 1, got {budgets}")
     return {
         "budgets": [0, *budgets] if budgets[0] != 0 else budgets,
         "episodes": integer(source, "adapt.episodes", a.get("episodes", 10), 1),
@@ -160,17 +158,14 @@ def _read_adapt(source: str, value: Any) -> dict[str, Any] | None:
     }
 
 
-def _read_agent(
-    source: str, name: str, value: Any, split: Split, defaults: tuple[Resources, Resources]
-) -> AgentSpec:
+def _read_agent(source: str, name: str, value: Any, split: Split, defaults: tuple[Resources, Resources]) -> AgentSpec:
     """One entry of ``agents:``, checked against its kind's driver."""
     where = f"agents.{name}"
     a = check_keys(where, value, AGENT_KEYS, source)
     kind = a.get("kind")
     if kind not in DRIVERS:
         raise ExperimentError(
-            f"{source}: {where}.kind: unknown agent kind {kind!r}{hint(kind, DRIVERS)}; "
-            f"allowed: {', '.join(DRIVERS)}"
+            f"{source}: {where}.kind: unknown agent kind {kind!r}{hint(kind, DRIVERS)}; allowed: {', '.join(DRIVERS)}"
         )
     driver: Driver = DRIVERS[kind]
     if split.family not in driver.families:
