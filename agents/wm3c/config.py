@@ -293,12 +293,20 @@ class OptimConfig:
     # MAE-only updates before the world model's first (its own batches; 0: none): MWM trains the MAE
     # alone for its first 5000 # MWM 8394788 configs.yaml:20, train.py:189-192
     mae_pretrain_updates: int = 0
-    # frames of the MAE's own batch, single frames drawn apart from the world model's windows (0: the MAE
-    # trains on the world model's batch, cut by model.mae_frames) # MWM 8394788 configs.yaml:28, train.py:175
+    # frames of the MAE's own batch, drawn apart from the world model's windows (0: the MAE trains on the
+    # world model's batch, cut by model.mae_frames) # MWM 8394788 configs.yaml:28, train.py:175
     mae_batch: int = 0
+    # steps of each window the MAE's own batch is drawn as (mae_batch / mae_batch_length windows; 1:
+    # single frames); MWM draws 32 windows of 32 steps (mae_dataset: {batch: 32, length: 32}, configs.yaml:28)
+    mae_batch_length: int = 1
 
     def __post_init__(self) -> None:
-        require_at_least(self, 1, ("batch_size", "batch_length"), prefix="optim.")
+        require_at_least(self, 1, ("batch_size", "batch_length", "mae_batch_length"), prefix="optim.")
+        if self.mae_batch % self.mae_batch_length:
+            raise ConfigError(
+                f"optim.mae_batch ({self.mae_batch}) must be a multiple of optim.mae_batch_length "
+                f"({self.mae_batch_length}): the MAE's batch is mae_batch / mae_batch_length windows"
+            )
         require_at_least(
             self, 0, ("mae_warmup", "mae_weight_decay", "mae_pretrain_updates", "mae_batch"), prefix="optim."
         )
@@ -532,7 +540,7 @@ FLAT_KEYS: tuple[str, ...] = tuple(
     critic_replay return_norm behavior_eps behavior_grad_clip eval_policy mae_patch mae_dim mae_depth mae_heads
     mae_mask_ratio mae_decoder_dim mae_decoder_depth mae_decoder_heads mae_early_conv mae_reward
     mae_loss_patches mae_pixel_norm mae_frames vit_dim vit_depth vit_heads vit_decoder_depth adapt_vit mae_lr
-    mae_warmup mae_weight_decay mae_grad_clip advantage_norm mae_pretrain_updates mae_batch
+    mae_warmup mae_weight_decay mae_grad_clip advantage_norm mae_pretrain_updates mae_batch mae_batch_length
     """.split()
 )
 

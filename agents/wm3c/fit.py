@@ -207,13 +207,15 @@ def mae_frames(
     model: WorldModel, sample: Callable[[int, int], dict[str, torch.Tensor]], cfg: WM3CConfig
 ) -> dict[str, torch.Tensor]:
     """The MAE's own batch (``optim.mae_batch`` > 0 and a trainable MAE; else nothing, and the MAE
-    trains on the world model's batch): ``mae_batch`` single frames and their rewards, drawn by
-    ``sample(batch_size, length)`` as windows of one step, apart from the world model's windows
+    trains on the world model's batch): ``mae_batch`` frames and their rewards, drawn by
+    ``sample(batch_size, length)`` as ``mae_batch / mae_batch_length`` windows of
+    ``optim.mae_batch_length`` steps (1: single frames), apart from the world model's windows
     (MWM draws its MAE batches from the replay by themselves, train.py:175)."""
     if not cfg.optim.mae_batch or not model.mae_parameters():
         return {}
-    frames = sample(cfg.optim.mae_batch, 1)
-    return {"mae_obs": frames["obs"][:, 0], "mae_reward": frames["reward"][:, 0]}
+    length = cfg.optim.mae_batch_length
+    frames = sample(cfg.optim.mae_batch // length, length)
+    return {"mae_obs": frames["obs"].flatten(0, 1), "mae_reward": frames["reward"].flatten(0, 1)}
 
 
 def mae_pretrain(

@@ -145,6 +145,7 @@ paper-mae:
     mae_warmup: 2500
     mae_pretrain_updates: 5000  # MWM configs.yaml:20
     mae_batch: 1024  # MWM's Meta-World MAE batch, 32 x 32 frames (configs.yaml:28)
+    mae_batch_length: 32  # as 32 windows of 32 steps (configs.yaml:28)
 
 # `small-mae`: `small` with the MAE at half the widths and depths of `paper-mae` (64x64 pixels).
 small-mae:

@@ -66,7 +66,7 @@ def test_a_flat_config_of_an_older_run_loads_into_the_sections():
         **{k: v for k, v in ADDED_KEYS.items() if k.startswith(("mae_", "vit_")) or k == "adapt_vit"},
         "advantage_norm": "none",
     }
-    assert len(new) == 41  # 16 keys before the MAE, 24 of it (22, then 2 more), advantage_norm
+    assert len(new) == 42  # 16 keys before the MAE, 25 of it (22, then 3 more), advantage_norm
     assert {k: v for k, v in cfg.flat().items() if k not in new} == flat
     assert [k for k in cfg.flat() if k not in new] == list(flat)
     assert {k: cfg.flat()[k] for k in new} == new

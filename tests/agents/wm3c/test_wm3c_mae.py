@@ -308,6 +308,33 @@ def test_the_mae_schedule_keys_are_checked_and_old_configs_run_without_them():
     assert (o.mae_pretrain_updates, o.mae_batch, o.mae_warmup) == (1000, 256, 500)
 
 
+def test_the_mae_batch_is_drawn_as_windows_of_mae_batch_length_steps():
+    from agents.wm3c.fit import mae_frames
+
+    cfg, model = _model(["mae_batch=8", "mae_batch_length=4"])
+    asked = []
+
+    def sample(batch: int, length: int) -> dict[str, torch.Tensor]:
+        asked.append((batch, length))  # frame (b, t) holds the number 10 b + t in every pixel
+        ids = (10 * torch.arange(batch)[:, None] + torch.arange(length)[None]).to(torch.uint8)
+        return {"obs": ids[..., None, None, None].expand(batch, length, 16, 16, 3), "reward": ids.float()}
+
+    frames = mae_frames(model, sample, cfg)
+    assert asked == [(2, 4)]  # 8 frames as 2 windows of 4 steps, MWM's way
+    assert frames["mae_obs"].shape == (8, 16, 16, 3)
+    assert frames["mae_obs"][:, 0, 0, 0].tolist() == [0, 1, 2, 3, 10, 11, 12, 13]  # each window in order
+    assert frames["mae_reward"].tolist() == [0, 1, 2, 3, 10, 11, 12, 13]
+    cfg1, model1 = _model(["mae_batch=8"])
+    asked.clear()
+    assert mae_frames(model1, sample, cfg1)["mae_obs"].shape[0] == 8 and asked == [(8, 1)]  # single frames
+    with pytest.raises(ConfigError, match=r"optim.mae_batch \(6\) must be a multiple of optim.mae_batch_length \(4\)"):
+        load_wm3c_config("tiny-mae", ["mae_batch=6", "mae_batch_length=4"])
+    from agents.wm3c.config import ADDED_KEYS
+
+    assert ADDED_KEYS["mae_batch_length"] == 1  # older runs drew single frames
+    assert load_wm3c_config("paper-mae").optim.mae_batch_length == 32  # MWM configs.yaml:28
+
+
 def test_dynamics_only_adaptation_freezes_the_mae_by_name():
     _, model = _model()
     trained, frozen = trainable_split(model, full=False)
