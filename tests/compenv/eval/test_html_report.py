@@ -10,6 +10,7 @@ from headless_browser import MISSING, dump_dom, find_chromium, near, open_page
 
 from compenv.cli import main
 from compenv.eval import html as H
+from compenv.eval.evaluation import split_info
 from compenv.eval.report import EpisodeRecord, Report
 from compenv.tasks.splits import load_split
 
@@ -26,13 +27,7 @@ def _report(agent: str = "html-agent", episodes: int = 3) -> Report:
         for t in split.train + split.test
         for i in range(episodes)
     ]
-    data = {
-        "name": split.name,
-        "digest": split.digest,
-        "family": split.family,
-        "kinds": dict(split.kinds),
-        "tokens": {t.name: dict(t.tokens) for t in split.tasks()},
-    }
+    data = split_info(split, split.tasks())
     stamp = {"agent": agent, "agent_name": agent, "env_kwargs": {"obs_mode": "state"}, "seeds": [0]}
     return Report(data, records, stamp)
 

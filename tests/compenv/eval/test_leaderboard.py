@@ -11,6 +11,7 @@ from project_paths import ROOT
 
 from compenv.cli import main
 from compenv.eval import html as H
+from compenv.eval.evaluation import split_info
 from compenv.eval.leaderboard import build_boards, read_reports
 from compenv.eval.report import EpisodeRecord, Report, ReportError
 from compenv.tasks.splits import load_split
@@ -25,13 +26,7 @@ def _report(name, successes, seed=0, fingerprint=None, episodes=4, run=None, **e
         for t in SPLIT.train + SPLIT.test
         for i in range(episodes)
     ]
-    split = {
-        "name": SPLIT.name,
-        "digest": SPLIT.digest,
-        "family": SPLIT.family,
-        "kinds": dict(SPLIT.kinds),
-        "tokens": {t.name: dict(t.tokens) for t in SPLIT.tasks()},
-    }
+    split = split_info(SPLIT, SPLIT.tasks())
     stamp = {"agent": name, "env_kwargs": {"obs_mode": "state", "action_repeat": 2, **env}, "seeds": [seed]}
     if fingerprint is not None:
         stamp.update(agent_name=name, agent_fingerprint=fingerprint)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import compenv.io
+from compenv.eval.evaluation import split_info
 from compenv.eval.report import EpisodeRecord, Report
 from compenv.tasks.splits import load_split
 
@@ -41,13 +42,7 @@ def _test_only_report(successes: dict[str, int], episodes: int = 5) -> Report:
         for task in split.test
         for i in range(episodes)
     ]
-    data = {
-        "name": split.name,
-        "digest": split.digest,
-        "family": split.family,
-        "kinds": dict(split.kinds),
-        "tokens": {t.name: dict(t.tokens) for t in split.tasks()},
-    }
+    data = split_info(split, split.tasks())
     return Report(data, records, {"agent": "test-agent"})
 
 
