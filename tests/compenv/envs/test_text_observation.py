@@ -39,3 +39,12 @@ def test_agents_read_each_tasks_text_and_only_a_set_text_is_stamped(tiny_split):
     assert seen == {compenv.get_task(t).description for t in ("door-close", "window-open")}
     assert report.stamp["env_kwargs"]["include_text"] is True
     assert "include_text" not in resolved_env_kwargs({"obs_mode": "state"})  # reports written before it still merge
+
+
+def test_the_stamp_records_the_envs_keyword_only_settings():
+    """CompMWEnv's settings past ``camera`` are keyword-only: the stamp still records each at its default,
+    and CompSynth's keyword-only ``include_tokens`` too."""
+    settings = resolved_env_kwargs({}, "metaworld")
+    assert settings["action_repeat"] == 2 and settings["variations"] == "continuous"
+    assert settings["render_quality"] == "fast" and settings["include_tokens"] is False
+    assert resolved_env_kwargs({}, "synthetic")["include_tokens"] is False
