@@ -11,7 +11,36 @@
 - :mod:`agents.wm3c.intervene`: latent interventions on a trained run (``wm3c intervene``).
 """
 
-from agents.wm3c.config import PRESETS_FILE, WM3CConfig, load_wm3c_config
-from agents.wm3c.world_model import State, WorldModel, categorical_kl
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+#: the package's names and the module each comes from, imported on first use (PEP 562), so that
+#: ``wm3c --help`` and the command line's usage errors do not wait for torch
+_EXPORTS = {
+    "PRESETS_FILE": "agents.wm3c.config",
+    "WM3CConfig": "agents.wm3c.config",
+    "load_wm3c_config": "agents.wm3c.config",
+    "State": "agents.wm3c.world_model",
+    "WorldModel": "agents.wm3c.world_model",
+    "categorical_kl": "agents.wm3c.world_model",
+}
 
 __all__ = ["PRESETS_FILE", "State", "WM3CConfig", "WorldModel", "categorical_kl", "load_wm3c_config"]
+
+if TYPE_CHECKING:
+    from agents.wm3c.config import PRESETS_FILE, WM3CConfig, load_wm3c_config
+    from agents.wm3c.world_model import State, WorldModel, categorical_kl
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'agents.wm3c' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})

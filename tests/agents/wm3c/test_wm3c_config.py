@@ -275,3 +275,30 @@ def test_a_run_folder_written_before_a_key_existed_resumes_after_migration_and_a
         create_run(tmp_path / "run", load_wm3c_config("tiny", ["actor_grad=dynamics"]), True, ())
     run = create_run(tmp_path / "run", cfg, True, ())
     assert run.config()["behavior"]["actor_grad"] == "reinforce"  # the behaviour it had
+
+
+def test_the_command_lines_help_and_usage_errors_do_not_import_torch():
+    import subprocess
+    import sys
+
+    # a fresh interpreter: the package's names are imported on first use, so `wm3c --help` and a
+    # usage error answer without the seconds that importing torch takes
+    code = (
+        "import sys\n"
+        "import agents.wm3c.cli as cli\n"
+        "for argv in (['--help'], ['train', '--help'], ['train', '--steps', 'x']):\n"
+        "    try:\n"
+        "        cli.main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print('torch' in sys.modules)\n"
+        "import agents.wm3c\n"
+        "print(agents.wm3c.WorldModel.__name__, 'torch' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-2:] == ["False", "WorldModel True"], done.stdout[-500:]
+    with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
+        import agents.wm3c
+
+        agents.wm3c.NoSuchName  # noqa: B018
