@@ -6,27 +6,22 @@ config names the resolved encoder, so runs that named ``cnn`` / ``mlp`` resume u
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 
 import pytest
 import yaml
+from cli_in_process import run_main
 
 import compenv
 from agents.common import ConfigError
+from agents.wm3c.cli import main as wm3c_main
 from agents.wm3c.config import load_wm3c_config, resolve_encoder
 from agents.wm3c.loop import build_agent_parts
 
 
 def _wm3c(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "agents.wm3c.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    """``wm3c ARGS`` in this process (tests/cli_in_process.py), reported as by ``subprocess.run``."""
+    return run_main(wm3c_main, args)
 
 
 def test_auto_resolves_to_cnn_at_the_images_size_and_mlp_for_vectors():

@@ -13,11 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from cli_in_process import run_main
 
 import compenv
 from agents.common import CheckpointError, ConfigError
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
+from agents.wm3c.cli import main as wm3c_main
 from agents.wm3c.config import load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
@@ -39,13 +41,8 @@ def _parts(overrides=(), n_tasks=2, task="synth-000", **env_kwargs):
 
 
 def _wm3c(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "agents.wm3c.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    """``wm3c ARGS`` in this process (tests/cli_in_process.py), reported as by ``subprocess.run``."""
+    return run_main(wm3c_main, args)
 
 
 def _tiny_args(out, steps: int, *overrides: str) -> list[str]:
