@@ -3,11 +3,11 @@ overwrite someone else's files in (compenv.io.check_output), unless told (--forc
 
 from __future__ import annotations
 
+import importlib
 import os
-import subprocess
-import sys
 
 import pytest
+from cli_in_process import run_main
 
 from compenv.cli import DEMO_FILES, EXPERIMENT_FILES, REPORT_FILES
 from compenv.cli import main as _compenv_main
@@ -179,9 +179,9 @@ def test_render_show_demo_and_experiment_refuse_before_any_work(tmp_path, capsys
     assert _untouched(foreign) and sorted(p.name for p in foreign.iterdir()) == sorted(FOREIGN)
 
 
-def _agent_cli(*args):
-    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+def _agent_cli(module, *args):
+    """``python -m MODULE ARGS`` in this process (tests/cli_in_process.py), reported as by ``subprocess.run``."""
+    return run_main(importlib.import_module(module).main, args)
 
 
 @pytest.mark.slow
