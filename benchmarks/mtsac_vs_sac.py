@@ -14,6 +14,11 @@ runs only the (agent, task, seed) triples it lacks, so that one folder gathers s
     python benchmarks/mtsac_vs_sac.py --out /tmp/cmp --tasks button-press --seeds 1 2 3
     python benchmarks/mtsac_vs_sac.py --out /tmp/cmp --resume --agents mtsac --mtsac-set learning_starts=100
     python benchmarks/mtsac_vs_sac.py --plot /tmp/cmp/results.csv     # redraw the figure only
+    python benchmarks/mtsac_vs_sac.py --summary /tmp/cmp/results.csv /tmp/other/results.csv
+
+``--summary`` prints, per (agent, task) and seed, the mean success over the run's evaluations,
+its last evaluation and the first evaluation step at ``--reach`` or more (``-``: none), and each
+row's mean over the seeds, as a markdown table; a run folder gets it as ``OUT/summary.md``.
 """
 
 from __future__ import annotations
@@ -231,12 +236,45 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
     return out
 
 
+def summary(rows: list[dict[str, Any]], reach: float = 0.8) -> str:
+    """The markdown table of ``--summary``: one row per (agent, task), one column per seed, then the mean.
+
+    A cell is ``mean / last / first``: the mean success over the run's evaluations, the success at
+    its last evaluation, and the first evaluation step with success >= ``reach`` (``-``: none).
+    The mean column averages the cells' first numbers over the seeds that row has.
+    """
+    runs: dict[tuple[str, str, int], list[tuple[int, float]]] = {}
+    for r in rows:
+        runs.setdefault((r["agent"], r["task"], int(r["seed"])), []).append((int(r["step"]), float(r["success"])))
+    seeds = sorted({seed for _, _, seed in runs})
+    lines = [
+        "| agent | task | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
+        "|---|---|" + "---|" * (len(seeds) + 1),
+    ]
+    for agent, task in sorted({(a, t) for a, t, _ in runs}):
+        cells, means = [], []
+        for seed in seeds:
+            points = sorted(runs.get((agent, task, seed), []))
+            if not points:
+                cells.append("")
+                continue
+            mean = float(np.mean([v for _, v in points]))
+            first = next((step for step, v in points if v >= reach), None)
+            reached = "-" if first is None else (f"{first // 1000}k" if first % 1000 == 0 else str(first))
+            cells.append(f"{mean:.2f} / {points[-1][1]:.1f} / {reached}")
+            means.append(mean)
+        lines.append(f"| {agent} | {task} | " + " | ".join(cells) + f" | {np.mean(means):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--out", help="output folder (results.csv, curves.png, runs/)")
     p.add_argument("--plot", metavar="CSV", help="only redraw the figure of this results.csv (next to it)")
+    p.add_argument("--summary", metavar="CSV", nargs="+", help="only print the summary table of these results.csv")
+    p.add_argument("--reach", type=float, default=0.8, help="the success of the summary's first-step column")
     p.add_argument("--tasks", nargs="+", default=["button-press"], help="CompMW train tasks of the wm3c split")
     p.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3], help="training seeds")
     p.add_argument("--agents", nargs="+", default=list(AGENTS), choices=AGENTS)
@@ -260,6 +298,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.plot:
             print(plot(read_rows(Path(args.plot)), Path(args.plot).with_name("curves.png")))
+            return 0
+        if args.summary:
+            missing = [p for p in args.summary if not Path(p).is_file()]
+            if missing:
+                raise ValueError(f"--summary: no such file: {', '.join(missing)}")
+            print(summary([r for p in args.summary for r in read_rows(Path(p))], args.reach), end="")
             return 0
         if not args.out:
             raise ValueError("give --out (or --plot CSV)")
@@ -309,6 +353,9 @@ def main(argv: list[str] | None = None) -> int:
                     )
         if rows:
             print(plot(rows, out / "curves.png"))
+            from compenv.io import atomic_write_text
+
+            print(atomic_write_text(out / "summary.md", summary(rows, args.reach)))
         print(csv_path)
         return 0
     except ValueError as err:

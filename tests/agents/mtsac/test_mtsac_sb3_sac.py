@@ -207,3 +207,16 @@ def test_comparison_script_refuses_bad_input_and_keeps_its_rows(tmp_path, capsys
     assert script.read_rows(tmp_path / "results.csv") == rows
     assert script.main(["--plot", str(tmp_path / "results.csv")]) == 0
     assert (tmp_path / "curves.png").stat().st_size > 1000
+    # the summary, computed by hand: seed 3 only for sac, reaching 0.8 at its second evaluation
+    more = [{**rows[0], "agent": "sac", "seed": 3, "step": k, "success": v} for k, v in ((2000, 0.2), (4000, 0.9))]
+    script.write_rows(tmp_path / "more.csv", more)
+    capsys.readouterr()
+    assert script.main(["--summary", str(tmp_path / "results.csv"), str(tmp_path / "more.csv")]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0] == "| agent | task | seed 1 | seed 2 | seed 3 | mean |"
+    assert table[2] == "| mtsac | button-press | 0.75 / 1.0 / 4k | 0.75 / 1.0 / 4k |  | 0.75 |"
+    assert table[3] == "| sac | button-press | 0.75 / 1.0 / 4k | 0.75 / 1.0 / 4k | 0.55 / 0.9 / 4k | 0.68 |"
+    assert script.main(["--summary", str(tmp_path / "results.csv"), "--reach", "0.5"]) == 0
+    assert "0.75 / 1.0 / 2k" in capsys.readouterr().out  # 2000 / 4000 = 0.5 reaches 0.5
+    assert script.main(["--summary", str(tmp_path / "nope.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
