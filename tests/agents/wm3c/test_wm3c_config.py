@@ -298,7 +298,7 @@ def test_the_command_lines_help_and_usage_errors_do_not_import_torch():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[-2:] == ["False", "WorldModel True"], done.stdout[-500:]
-    with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
-        import agents.wm3c
+    import agents.wm3c
 
+    with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
         agents.wm3c.NoSuchName  # noqa: B018
