@@ -44,6 +44,7 @@ import compenv
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.agent import WM3CAgent, load_agent
 from agents.wm3c.behavior import Behavior, lambda_returns
+from agents.wm3c.planning import PlanSettings, sequence_returns
 from agents.wm3c.world_model import State
 from compenv.envs.synthetic.config import DRAWS_PER_STEP, FAMILY, LATENT_DIM, N_ACTIONS
 from compenv.envs.synthetic.process import SynthProcess, get_process
@@ -184,80 +185,36 @@ def true_actor_returns(
     return out.reshape(N_ACTIONS, m, samples).transpose(1, 0, 2)
 
 
-class ModelSearchAgent:
-    """A policy from the run's world model alone: the agent's filter, then at each step every 3^h action
-    sequence scored by the model's predicted rewards (prior modes), the first action of the best.
+def model_search(agent: WM3CAgent, horizon: int = PLANNER_HORIZON) -> WM3CAgent:
+    """A policy from the run's world model alone: the agent with ``policy=plan`` (every 3^h action
+    sequence scored by the model's predicted rewards through the prior's modes, no critic;
+    :mod:`agents.wm3c.planning`), the first action of the best.
 
     Set against the actor on the same episodes, it says whether the world model knows enough to beat
     each task's best constant action (then the actor-critic loses it) or not."""
-
-    def __init__(self, agent: WM3CAgent, horizon: int = PLANNER_HORIZON):
-        self.agent, self.horizon = agent, int(horizon)
-        self.name = f"model-search(h={self.horizon})"
-        self.sequences = torch.as_tensor(PlannerAgent(horizon=self.horizon).sequences)
-        self._batch: tuple[PolicyState, np.ndarray, np.ndarray] | None = None
-
-    def describe(self) -> str:
-        return f"model-search(horizon={self.horizon}, run={self.agent.source}, step={self.agent.step})"
-
-    def clone(self) -> ModelSearchAgent:
-        return ModelSearchAgent(self.agent.clone(), self.horizon)
-
-    def reset(self, task: Any) -> None:
-        self.start_batch([task])
-
-    def act(self, obs: Any, info: dict[str, Any] | None = None) -> int:
-        return int(self.act_batch(np.asarray(obs)[None])[0])
-
-    def start_batch(self, tasks: list[Any]) -> None:
-        specs = [compenv.get_task(t) for t in tasks]
-        ids = np.array([self.agent.task_id(s) for s in specs])
-        tokens = np.stack([np.asarray(s.token_ids, dtype=np.int64) for s in specs])
-        self._batch = (PolicyState(self.agent.model, self.agent.behavior, len(specs), seed=0), ids, tokens)
-
-    @torch.no_grad()
-    def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
-        if self._batch is None:
-            raise RuntimeError("call start_batch(tasks) before act_batch()")
-        policy, ids, tokens = self._batch
-        model = self.agent.model
-        row, tok = torch.as_tensor(ids), torch.as_tensor(tokens)
-        ctx = model.context(tok, len(ids))
-        embed = model.post_embed(model.embed(torch.as_tensor(np.asarray(obs), dtype=torch.float32)))
-        with policy.rng:
-            post, _ = model.observe_step(policy.state, policy.prev_action, policy.first, embed, ctx)
-        scores = search_scores(self.agent, post, row, tok, self.sequences)
-        action = torch.as_tensor(scores.argmax(1))
-        policy.state, policy.prev_action = post, self.agent.behavior.actor.encode(action)
-        policy.first[:] = 0.0
-        return action.numpy()
+    searcher = agent.clone()
+    searcher.plan = PlanSettings(horizon=int(horizon), value=False)
+    return searcher
 
 
 def search_scores(
     agent: WM3CAgent, start: State, row: torch.Tensor, tok: torch.Tensor, seqs: torch.Tensor
 ) -> np.ndarray:
-    """``(m, 3)``: for each first action, the model's best sum of predicted rewards over the sequences ``seqs``
-    (every 3^h of them), through the prior's modes from the states ``start``."""
-    model, behavior = agent.model, agent.behavior
-    m, k, horizon = start.deter.shape[0], len(seqs), seqs.shape[1]
-    state = _repeat_state(start, k)
-    row_k, tok_k = torch.repeat_interleave(row, k), torch.repeat_interleave(tok, k, 0)
-    ctx = model.context(tok_k, len(row_k))
-    z = model.task_vector(row_k, tok_k)
-    acts = seqs.repeat(m, 1)
-    total = torch.zeros(len(row_k))
-    for step in range(horizon):
-        state = model.img_step(state, behavior.actor.encode(acts[:, step]), ctx, sample=False)
-        f, _ = model.features(state, row_k, tok_k, heads=("reward",), z=z, penalties=False)
-        total += model.reward_head.mean(model.reward_head(f["reward"]))
-    total = total.reshape(m, k).numpy()
+    """``(m, 3)``: for each first action, the model's best plan score (:func:`agents.wm3c.planning.sequence_returns`,
+    no critic) over the sequences ``seqs`` (every 3^h of them), from the states ``start``."""
+    m, k = start.deter.shape[0], len(seqs)
+    actions = agent.behavior.actor.encode(seqs.T).repeat(1, m, 1)  # (h, m*k, 3): state i's are rows i*k..
+    total = sequence_returns(
+        agent.model, agent.behavior, _repeat_state(start, k), torch.repeat_interleave(row, k),
+        torch.repeat_interleave(tok, k, 0), actions, value=False,
+    ).reshape(m, k).numpy()  # fmt: skip
     first = seqs[:, 0].numpy()
     return np.stack([total[:, first == a].max(1) for a in range(N_ACTIONS)], 1)
 
 
 def policy_scores(agent: WM3CAgent, split: str, phase: str, horizons: tuple[int, ...]) -> dict[str, float]:
     """Normalized score (per task ``(return - random) / (planner - random)``, mean over tasks) on the
-    protocol's episodes (5 a task, seed 0) of the actor (greedy), of :class:`ModelSearchAgent` at each
+    protocol's episodes (5 a task, seed 0) of the actor (greedy), of :func:`model_search` at each
     horizon and of each task's best constant action."""
     kw = agent.env_kwargs
     run = lambda a: compenv.evaluate(a, split, phase=phase, episodes=5, seed=0, progress=False, **kw)  # noqa: E731
@@ -270,7 +227,7 @@ def policy_scores(agent: WM3CAgent, split: str, phase: str, horizons: tuple[int,
         "best constant per task": norm(best_constant_actions(constants)["report"]),
     }
     for h in horizons:
-        out[f"model search, h={h}"] = norm(run(ModelSearchAgent(agent, h)))
+        out[f"model search, h={h}"] = norm(run(model_search(agent, h)))
     return out
 
 

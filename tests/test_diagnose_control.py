@@ -69,9 +69,10 @@ def test_the_task_only_classifier_is_each_tasks_majority_on_the_training_rows(di
     assert diag._majority(task, best, train) == 0.5
 
 
-def test_the_model_search_scores_each_first_action_by_its_best_predicted_reward_sum(diag):
+def test_the_model_search_scores_each_first_action_by_its_best_predicted_return(diag):
     """``search_scores`` at horizon 1 is the reward head on the prior's mode after each action, and at
-    horizon 2 the best continuation's sum; ``ModelSearchAgent`` acts by its argmax (a tiny untrained model)."""
+    horizon 2 the best continuation's discounted sum (weighted by the predicted continuation);
+    ``model_search`` acts by its argmax (a tiny untrained model)."""
     import torch
 
     import compenv
@@ -84,37 +85,39 @@ def test_the_model_search_scores_each_first_action_by_its_best_predicted_reward_
     torch.manual_seed(0)
     model, behavior = build_agent_parts(cfg, env.observation_space, env.action_space, 1, "synthetic")
     model.eval()
-    with torch.no_grad():  # the reward head starts at zero output (every reward alike): give it a ranking
-        for p in model.reward_head.parameters():
+    with torch.no_grad():  # the heads start at zero output (every reward alike): give them a ranking
+        for p in [*model.reward_head.parameters(), *model.cont_head.parameters()]:
             p.normal_(0.0, 0.5)
     agent = WM3CAgent(model, behavior, cfg, ["synth-012"], "synthetic", env_kwargs=ENV)
     start = model.initial(2)
     start = type(start)(torch.randn_like(start.deter), start.stoch, start.logits)
     row, tok = torch.tensor([0, -1]), torch.tensor([[0, 1, 2], [0, 1, 2]])
+    discount = cfg.behavior.discount
 
-    def reward_after(state, actions):
+    def step(state, actions):
         ctx = model.context(tok, 2)
         nxt = model.img_step(state, behavior.actor.encode(torch.as_tensor(actions)), ctx, sample=False)
-        feats, _ = model.features(nxt, row, tok, heads=("reward",), penalties=False)
-        return nxt, model.reward_head.mean(model.reward_head(feats["reward"]))
+        out = model.decode(nxt, row, tok)
+        return nxt, out["reward"], out["cont"]
 
     with torch.no_grad():
         one = diag.search_scores(agent, start, row, tok, torch.as_tensor(PlannerAgent(horizon=1).sequences))
         two = diag.search_scores(agent, start, row, tok, torch.as_tensor(PlannerAgent(horizon=2).sequences))
         assert float(np.ptp(one, axis=1).min()) > 1e-3  # the actions' predicted rewards differ
         for a in range(3):
-            nxt, r1 = reward_after(start, [a, a])
+            nxt, r1, c1 = step(start, [a, a])
             torch.testing.assert_close(torch.as_tensor(one[:, a]), r1, atol=1e-5, rtol=1e-5)
-            sums = torch.stack([r1 + reward_after(nxt, [b, b])[1] for b in range(3)], 1)
+            sums = torch.stack([r1 + discount * c1 * step(nxt, [b, b])[1] for b in range(3)], 1)
             torch.testing.assert_close(torch.as_tensor(two[:, a]), sums.max(1).values, atol=1e-5, rtol=1e-5)
-    searcher = diag.ModelSearchAgent(agent, horizon=2)
+    searcher = diag.model_search(agent, horizon=2)
     searcher.start_batch(["synth-012"])
     obs, _ = env.reset(seed=0)
+    seqs = torch.as_tensor(PlannerAgent(horizon=2).sequences)
     for _ in range(3):
         action = searcher.act_batch(obs[None])
         post = searcher._batch[0].state  # the posterior the search started from
         with torch.no_grad():
-            scores = diag.search_scores(agent, post, torch.tensor([0]), torch.tensor([[0, 1, 2]]), searcher.sequences)
+            scores = diag.search_scores(agent, post, torch.tensor([0]), torch.tensor([[0, 1, 2]]), seqs)
         assert action.shape == (1,) and int(action[0]) == int(scores.argmax(1)[0])
         obs, *_ = env.step(int(action[0]))
     env.close()

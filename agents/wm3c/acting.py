@@ -3,7 +3,8 @@
 :class:`PolicyState` holds the posterior ``s_t`` and the last action of ``n`` environments; each
 :meth:`PolicyState.act` call takes the ``n`` observations at once, advances every posterior
 (transition from ``s_{t-1}, a_{t-1}``, then representation from ``o_t``) and samples the ``n``
-actions from the actor on the reward-masked features. An environment whose episode starts is
+actions from the actor on the reward-masked features (or, given a :class:`~agents.wm3c.planning.Planner`'s
+settings, plans them with the world model). An environment whose episode starts is
 marked with :meth:`PolicyState.reset`: its state starts afresh (:meth:`WorldModel.reset_state`) and
 its last action is zeroed, as in training.
 
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 
 from agents.wm3c.behavior import Behavior
+from agents.wm3c.planning import Planner, PlanSettings
 from agents.wm3c.world_model import State, WorldModel
 
 __all__ = ["PolicyState", "PrivateRNG", "action_spec", "observation_spec", "stream_seed"]
@@ -88,8 +90,12 @@ def action_spec(space: gym.Space) -> tuple[int, bool]:
 class PolicyState:
     """The posterior and last action of ``n`` environments, advanced together."""
 
-    def __init__(self, model: WorldModel, behavior: Behavior, n: int, seed: int | None = None):
+    def __init__(
+        self, model: WorldModel, behavior: Behavior, n: int, seed: int | None = None, plan: PlanSettings | None = None
+    ):
         self.model, self.behavior, self.n = model, behavior, int(n)
+        #: with ``plan``, the world model's search chooses the actions (:mod:`agents.wm3c.planning`)
+        self.planner = Planner(plan, model, behavior, self.n) if plan is not None else None
         dev = model.step.device
         self.rng = PrivateRNG(seed, dev) if seed is not None else None
         self.state: State = model.initial(self.n)
@@ -126,8 +132,10 @@ class PolicyState:
         ctx = model.context(tokens_t, self.n)
         embed_proj = model.post_embed(model.embed(obs_t))
         post, _ = model.observe_step(self.state, self.prev_action, self.first, embed_proj, ctx)
-        feat = Behavior.policy_features(model, post, task_t, tokens_t)
-        sample = self.behavior.actor.act(feat, deterministic)
+        if self.planner is not None:
+            sample = self.planner.act(post, task_t, tokens_t, self.first)
+        else:
+            sample = self.behavior.actor.act(Behavior.policy_features(model, post, task_t, tokens_t), deterministic)
         self.prev_action = self.behavior.actor.encode(sample)
         self.state = post
         self.first[:] = 0.0

@@ -30,6 +30,7 @@ from agents.wm3c.adapt import Adaptation
 from agents.wm3c.behavior import Behavior
 from agents.wm3c.config import ADDED_KEYS, WM3CConfig, wm3c_config_from_dict
 from agents.wm3c.loop import AGENT, build_agent_parts
+from agents.wm3c.planning import PlanSettings
 from agents.wm3c.world_model import WorldModel
 
 __all__ = ["NOT_DESCRIBED", "WM3CAgent", "load_agent", "load_run"]
@@ -76,12 +77,15 @@ class WM3CAgent:
         step: int | None = None,
         deterministic: bool = True,
         full: bool = False,
+        plan: PlanSettings | None = None,
     ):
         self.model, self.behavior, self.cfg = model, behavior, cfg
         self.tasks = list(tasks)  # row i of the task table is task tasks[i]
         self.family, self.env_kwargs = family, dict(env_kwargs or {})
         self.obs_shape = tuple(model.obs_shape)
         self.source, self.step, self.deterministic, self.full = source, step, deterministic, full
+        #: ``policy=plan``: the world model plans each action (:mod:`agents.wm3c.planning`) instead of the actor
+        self.plan = plan
         self.adapted_steps = 0
         self._task: compenv.TaskSpec | None = None
         self._policy: PolicyState | None = None
@@ -106,6 +110,8 @@ class WM3CAgent:
         zero_shot = f", zero_shot={self.model.zero_shot}" if self.cfg.use_task_embedding else ""
         # greedy (the default) is unstamped, as the added keys at their defaults are
         policy = "" if self.deterministic else ", policy=sample"
+        if self.plan is not None:
+            policy = f", policy=plan({self.plan.describe(self.behavior.actor.discrete)})"
         return f"{self.cfg.variant}({keys}{zero_shot}{adapted}{policy})"
 
     def clone(self) -> WM3CAgent:
@@ -135,7 +141,8 @@ class WM3CAgent:
                 f"this WM3C run was trained on the {self.family!r} family; task {self._task.name!r} "
                 f"is of family {self._task.family!r}"
             )
-        self._policy = PolicyState(self.model, self.behavior, 1, seed=self._episode_seed(self._task.name))
+        seed = self._episode_seed(self._task.name)
+        self._policy = PolicyState(self.model, self.behavior, 1, seed=seed, plan=self.plan)
 
     def _check_obs(self, obs: np.ndarray, batch: bool) -> np.ndarray:
         obs = np.asarray(obs)
@@ -163,7 +170,7 @@ class WM3CAgent:
         ids = np.array([self.task_id(s) for s in specs])
         tokens = np.stack([np.asarray(s.token_ids, dtype=np.int64) for s in specs])
         seed = self._episode_seed("|".join(s.name for s in specs))
-        self._batch = (PolicyState(self.model, self.behavior, len(specs), seed=seed), ids, tokens)
+        self._batch = (PolicyState(self.model, self.behavior, len(specs), seed=seed, plan=self.plan), ids, tokens)
 
     def act_batch(self, obs: Any, infos: Any = None) -> np.ndarray:
         """Actions for the observations of every env started by :meth:`start_batch`, in one forward pass."""
@@ -217,12 +224,21 @@ def load_agent(
 
     ``arg`` may carry options after ``?``: ``full`` (``adapt`` fine-tunes everything), ``mean``
     (a task without a row acts with the mean train ``z``), ``policy=sample`` or ``policy=mode`` (how
-    it acts; ``stochastic`` is ``policy=sample``), e.g. ``compenv eval --agent "wm3c:runs/NAME?mean"``.
+    the actor acts; ``stochastic`` is ``policy=sample``), ``policy=plan`` (the world model plans each
+    action, :mod:`agents.wm3c.planning`) with ``plan_<setting>=<value>`` options of
+    :class:`~agents.wm3c.planning.PlanSettings`, e.g. ``compenv eval --agent "wm3c:runs/NAME?mean"``
+    or ``"wm3c:runs/NAME?policy=plan&plan_horizon=3"``.
     ``deterministic`` None (and no ``policy`` option): the run's ``eval_policy``.
     """
     text, _, query = str(arg).partition("?")
+    planning, plan_options = False, {}
     for option in filter(None, query.split("&")):
-        if option == "full":
+        if option.startswith("plan_") and "=" in option:
+            name, _, value = option[len("plan_") :].partition("=")
+            plan_options[name] = value
+        elif option == "policy=plan":
+            planning = True
+        elif option == "full":
             full = True
         elif option == "mean":
             zero_shot = "mean"
@@ -233,8 +249,11 @@ def load_agent(
         else:
             raise ValueError(
                 f"unknown wm3c agent option {option!r} in {str(arg)!r}; allowed: full, mean, policy=sample, "
-                "policy=mode, stochastic"
+                "policy=mode, policy=plan (with plan_<setting>=<value>), stochastic"
             )
+    if plan_options and not planning:
+        raise ValueError(f"plan_ options in {str(arg)!r} need policy=plan")
+    plan = PlanSettings.from_options(plan_options) if planning else None
     if zero_shot not in ("map", "mean"):
         raise ValueError(f"zero_shot must be 'map' or 'mean', got {zero_shot!r}")
     payload, cfg = load_run(text, device)
@@ -249,6 +268,8 @@ def load_agent(
         env.close()
     model.load_state_dict(payload["modules"]["world_model"])
     behavior.load_state_dict(payload["modules"]["behavior"])
+    if plan is not None:
+        plan.check(behavior.actor.action_dim, behavior.actor.discrete)
     model.eval()
     model.zero_shot = zero_shot
     tasks = list(meta["tasks"])
@@ -263,6 +284,7 @@ def load_agent(
         step=int(payload["step"]),
         deterministic=deterministic,
         full=full,
+        plan=plan,
     )
     agent.train_meta = dict(meta)
     return agent

@@ -333,7 +333,7 @@ def test_an_evaluation_gives_the_same_episodes_whatever_drew_random_numbers_befo
         assert torch.equal(torch.get_rng_state(), before)  # the caller's stream is untouched
         return [(e.task, e.episode, e.episode_return) for e in report.episodes]
 
-    for arg in (str(tiny_run), f"{tiny_run}?stochastic"):
+    for arg in (str(tiny_run), f"{tiny_run}?stochastic", f"{tiny_run}?policy=plan&plan_horizon=2"):
         for batched in (True, False):
             first = records(load_agent(arg), 0, batched)
             assert records(load_agent(arg), 12345, batched) == first
@@ -457,6 +457,13 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
         agent.reset("button-press")
     with pytest.raises(ValueError, match="unknown wm3c agent option 'fast'"):
         load_agent(f"{tiny_run}?fast")
+    with pytest.raises(ValueError, match="plan_ options in .* need policy=plan"):
+        load_agent(f"{tiny_run}?plan_horizon=2")
+    with pytest.raises(ValueError, match="plan_horizon=9 with 3 actions searches 19683 sequences"):
+        load_agent(f"{tiny_run}?policy=plan&plan_horizon=9")
+    planner = load_agent(f"{tiny_run}?policy=plan&plan_horizon=2&plan_value=false")
+    assert planner.describe().endswith(", policy=plan(horizon=2, value=false))")
+    assert planner.clone().plan == planner.plan
     cfg = load_wm3c_config("tiny", ["encoder=cnn"])
     env = compenv.make("synth-000")
     with pytest.raises(ValueError, match="need encoder mlp"):

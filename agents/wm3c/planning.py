@@ -1,0 +1,239 @@
+"""Planning with a WM3C world model at decision time: ``policy=plan``.
+
+At each step the agent filters the observation into its posterior as always, then, instead of
+reading the actor, imagines candidate action sequences of ``horizon`` steps from it through the
+prior's modes and takes the first action of the best (the rest is replanned at the next step).
+A sequence's score is the imagined return the behaviour learns from, cut at the horizon:
+
+    G = sum_{k=1..H} w_k r_k + value * w_{H+1} V(s_H),    w_1 = 1,  w_{k+1} = w_k * discount * c_k
+
+with ``r_k`` and ``c_k`` the reward and continuation heads at the ``k``-th imagined state, ``V``
+the critic and ``discount`` the behaviour's (as :func:`agents.wm3c.behavior.lambda_returns` with
+``lambda = 1``).
+
+- **Discrete actions**: every one of the ``n ** horizon`` sequences is scored (exact search),
+  refused beyond ``max_sequences``.
+- **Box actions**: MPPI as TD-MPC2 plans (nicklashansen/tdmpc2 e9f5932, tdmpc2/tdmpc2.py:138-202,
+  its settings config.yaml:34-42): ``samples`` sequences of which ``policy_samples`` come from the
+  actor and the rest from a per-step normal (mean warm-started from the previous step's plan
+  shifted by one, std ``max_std``), ``iterations`` refits of that normal to the ``elites`` best,
+  weighted by ``exp(temperature * (G - max G))``; the action is the first of one elite drawn by
+  those weights (TD-MPC2's evaluation, without its exploration noise). Random draws come from the
+  acting policy's stream, so a seeded evaluation repeats.
+
+Planning trusts the world model beyond the actor: it is a test of what the model knows (on an
+unseen composition, the model may transfer where the actor does not), at the cost of
+``horizon x candidates`` imagined steps per env step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from agents.wm3c.world_model import State
+
+__all__ = ["PlanSettings", "Planner", "sequence_returns"]
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """How ``policy=plan`` searches; the Box defaults are TD-MPC2's (config.yaml:34-42)."""
+
+    horizon: int = 4
+    value: bool = True  # add the critic's value of the last imagined state
+    max_sequences: int = 4096  # discrete: refuse an exhaustive search larger than this
+    samples: int = 512
+    iterations: int = 6
+    elites: int = 64
+    policy_samples: int = 24
+    temperature: float = 0.5
+    min_std: float = 0.05
+    max_std: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "max_sequences", "samples", "iterations", "elites"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"plan {name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.policy_samples < self.samples:
+            raise ValueError(f"plan policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
+        if self.elites > self.samples:
+            raise ValueError(f"plan elites must be <= samples={self.samples}, got {self.elites}")
+        if not 0 < self.min_std <= self.max_std:
+            raise ValueError(f"plan needs 0 < min_std <= max_std, got {self.min_std} and {self.max_std}")
+        if self.temperature <= 0:
+            raise ValueError(f"plan temperature must be > 0, got {self.temperature}")
+
+    @classmethod
+    def from_options(cls, options: dict[str, str]) -> PlanSettings:
+        """Settings from ``{name: text}`` (the ``plan_<name>=<value>`` options of an agent spec)."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, Any] = {}
+        for name, text in options.items():
+            if name not in fields:
+                raise ValueError(f"unknown plan setting {name!r}; allowed: {', '.join('plan_' + f for f in fields)}")
+            kind = type(getattr(cls, name))
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0", "on", "off"):
+                    raise ValueError(f"plan_{name} must be true or false, got {text!r}")
+                values[name] = text.lower() in ("true", "1", "on")
+            else:
+                try:
+                    values[name] = kind(text)
+                except ValueError:
+                    raise ValueError(
+                        f"plan_{name} must be a{'n int' if kind is int else ' number'}, got {text!r}"
+                    ) from None
+        return cls(**values)
+
+    def check(self, action_dim: int, discrete: bool) -> None:
+        """Refuse an exhaustive search over more than ``max_sequences`` sequences."""
+        count = action_dim**self.horizon
+        if discrete and count > self.max_sequences:
+            raise ValueError(
+                f"plan_horizon={self.horizon} with {action_dim} actions searches {count} sequences, "
+                f"more than plan_max_sequences={self.max_sequences}: lower the horizon or raise the limit"
+            )
+
+    def describe(self, discrete: bool) -> str:
+        """The settings that shape the plan for this kind of action space, as ``key=value, ...``."""
+        keys = (
+            ("horizon", "value")
+            if discrete
+            else (
+                "horizon",
+                "value",
+                "samples",
+                "iterations",
+                "elites",
+                "policy_samples",
+                "temperature",
+                "min_std",
+                "max_std",
+            )
+        )
+        return ", ".join(f"{k}={str(getattr(self, k)).lower()}" for k in keys)
+
+
+def sequence_returns(
+    model: Any,
+    behavior: Any,
+    start: State,
+    task: torch.Tensor,
+    tokens: torch.Tensor,
+    actions: torch.Tensor,
+    *,
+    value: bool,
+) -> torch.Tensor:
+    """``(N,)``: the score ``G`` (module docstring) of each of ``N`` action sequences ``actions (H, N, A)``
+    (as the world model reads them: one-hot or in [-1, 1]) from the states ``start`` (batch ``N``)."""
+    ctx = model.context(tokens, len(task))
+    z = model.task_vector(task, tokens) if model.cfg.use_task_embedding else None
+    discount = float(behavior.cfg.behavior.discount)
+    state, weight = start, torch.ones(len(task), device=actions.device)
+    total = torch.zeros(len(task), device=actions.device)
+    for step in range(actions.shape[0]):
+        state = model.img_step(state, actions[step], ctx, sample=False)
+        heads, _ = model.features(state, task, tokens, heads=("reward", "cont"), z=z, penalties=False)
+        total = total + weight * model.reward_head.mean(model.reward_head(heads["reward"]))
+        weight = weight * discount * torch.sigmoid(model.cont_head(heads["cont"]))
+        last = heads["reward"]
+    if value:
+        total = total + weight * behavior.critic.mean(behavior.critic(last))
+    return total
+
+
+def _repeat(state: State, times: int) -> State:
+    return State(*(torch.repeat_interleave(getattr(state, f), times, 0) for f in ("deter", "stoch", "logits")))
+
+
+class Planner:
+    """The search of ``n`` environments acted on together (the Box plan's warm start is per env)."""
+
+    def __init__(self, settings: PlanSettings, model: Any, behavior: Any, n: int):
+        self.settings, self.model, self.behavior, self.n = settings, model, behavior, int(n)
+        actor = behavior.actor
+        self.discrete, self.action_dim = actor.discrete, actor.action_dim
+        dev = model.step.device
+        settings.check(self.action_dim, self.discrete)
+        if self.discrete:
+            seqs = list(itertools.product(range(self.action_dim), repeat=settings.horizon))
+            #: every action sequence, (K, H); row k's first action is sequences[k, 0]
+            self.sequences = torch.tensor(seqs, dtype=torch.long, device=dev)
+        else:
+            self.prev_mean = torch.zeros(self.n, settings.horizon, self.action_dim, device=dev)
+
+    def act(self, post: State, task: torch.Tensor, tokens: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
+        """The planned actions from the posteriors ``post`` (batch ``n``): ids ``(n,)`` or ``(n, A)``;
+        ``first (n,)`` marks envs whose episode starts (their warm start is dropped)."""
+        if self.discrete:
+            return self._exhaustive(post, task, tokens)
+        return self._mppi(post, task, tokens, first)
+
+    def _exhaustive(self, post: State, task: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        seqs, n = self.sequences, self.n
+        k = len(seqs)
+        onehot = torch.nn.functional.one_hot(seqs.T, self.action_dim).float()  # (H, K, A)
+        actions = onehot.repeat(1, n, 1)  # (H, n*K, A): env i's candidates are rows i*K .. i*K+K-1
+        scores = sequence_returns(
+            self.model,
+            self.behavior,
+            _repeat(post, k),
+            torch.repeat_interleave(task, k),
+            torch.repeat_interleave(tokens, k, 0),
+            actions,
+            value=self.settings.value,
+        )
+        return seqs[scores.reshape(n, k).argmax(1), 0]
+
+    def initial_mean(self, first: torch.Tensor) -> torch.Tensor:
+        """``(n, H, A)``: where each env's search starts, its previous plan shifted by one step (the
+        last step zero), or zero for an env whose episode starts (tdmpc2.py:165-167)."""
+        mean = torch.zeros_like(self.prev_mean)
+        mean[:, :-1] = self.prev_mean[:, 1:] * (1.0 - first).reshape(-1, 1, 1)
+        return mean
+
+    def _mppi(self, post: State, task: torch.Tensor, tokens: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
+        cfg, n, a_dim = self.settings, self.n, self.action_dim
+        h, s, p, e = cfg.horizon, cfg.samples, cfg.policy_samples, cfg.elites
+        model, actor = self.model, self.behavior.actor
+        start = _repeat(post, s)
+        task_s, tokens_s = torch.repeat_interleave(task, s), torch.repeat_interleave(tokens, s, 0)
+        actions = torch.empty(h, n, s, a_dim, device=post.deter.device)
+        if p:  # the actor's own sequences through the prior's modes (tdmpc2.py:153-159)
+            state = _repeat(post, p)
+            task_p, tokens_p = torch.repeat_interleave(task, p), torch.repeat_interleave(tokens, p, 0)
+            ctx = model.context(tokens_p, len(task_p))
+            for step in range(h):
+                feat, _ = model.features(state, task_p, tokens_p, heads=("reward",), penalties=False)
+                act = actor.act(feat["reward"])
+                actions[step, :, :p] = act.reshape(n, p, a_dim)
+                if step + 1 < h:
+                    state = model.img_step(state, actor.encode(act), ctx, sample=False)
+        mean = self.initial_mean(first)
+        std = torch.full_like(mean, cfg.max_std)
+        rows = torch.arange(n, device=mean.device)[:, None]
+        for _ in range(cfg.iterations):
+            noise = torch.randn(n, s - p, h, a_dim, device=mean.device)
+            drawn = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)  # (n, s-p, h, A)
+            actions[:, :, p:] = drawn.permute(2, 0, 1, 3)
+            returns = (
+                sequence_returns(
+                    model, self.behavior, start, task_s, tokens_s, actions.reshape(h, n * s, a_dim), value=cfg.value
+                )
+                .reshape(n, s)
+                .nan_to_num(0.0)
+            )
+            elite_value, idx = torch.topk(returns, e, dim=1)  # (n, e)
+            elite = actions.permute(1, 2, 0, 3)[rows, idx]  # (n, e, h, A)
+            score = torch.exp(cfg.temperature * (elite_value - elite_value.max(1, keepdim=True).values))
+            score = score / score.sum(1, keepdim=True)
+            mean = (score[..., None, None] * elite).sum(1)
+            std = (score[..., None, None] * (elite - mean[:, None]) ** 2).sum(1).sqrt().clamp(cfg.min_std, cfg.max_std)
+        pick = torch.multinomial(score, 1)[:, 0]  # one elite per env, by its weight (tdmpc2.py:195-197)
+        self.prev_mean = mean
+        return elite[torch.arange(n, device=mean.device), pick, 0].clamp(-1.0, 1.0)
