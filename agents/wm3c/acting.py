@@ -132,11 +132,27 @@ class PolicyState:
         ctx = model.context(tokens_t, self.n)
         embed_proj = model.post_embed(model.embed(obs_t))
         post, _ = model.observe_step(self.state, self.prev_action, self.first, embed_proj, ctx)
-        if self.planner is not None:
-            sample = self.planner.act(post, task_t, tokens_t, self.first)
-        else:
-            sample = self.behavior.actor.act(Behavior.policy_features(model, post, task_t, tokens_t), deterministic)
+        sample = self._choose(post, task_t, tokens_t, deterministic)
         self.prev_action = self.behavior.actor.encode(sample)
         self.state = post
         self.first[:] = 0.0
         return sample.cpu().numpy()
+
+    def _choose(self, post: State, task: torch.Tensor, tokens: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """The actions from the posteriors: the planner's where it plans (every env, or with
+        ``plan_tasks=unseen`` the envs of tasks without a row, ``task == -1``), the actor's elsewhere."""
+        planner = self.planner
+
+        def actor() -> torch.Tensor:
+            return self.behavior.actor.act(Behavior.policy_features(self.model, post, task, tokens), deterministic)
+
+        if planner is None:
+            return actor()
+        rows = task < 0 if planner.settings.tasks == "unseen" else torch.ones_like(task, dtype=torch.bool)
+        if not bool(rows.any()):
+            return actor()
+        planned = planner.act(post, task, tokens, self.first)
+        if bool(rows.all()):
+            return planned
+        acted = actor()
+        return torch.where(rows.reshape(-1, *([1] * (acted.dim() - 1))), planned.to(acted.dtype), acted)

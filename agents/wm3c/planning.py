@@ -46,6 +46,7 @@ class PlanSettings:
 
     horizon: int = 4
     value: bool = True  # add the critic's value of the last imagined state
+    tasks: str = "all"  # plan on every task, or on "unseen" ones only (no row of the task table)
     max_sequences: int = 4096  # discrete: refuse an exhaustive search larger than this
     samples: int = 512
     iterations: int = 6
@@ -65,6 +66,8 @@ class PlanSettings:
             raise ValueError(f"plan elites must be <= samples={self.samples}, got {self.elites}")
         if not 0 < self.min_std <= self.max_std:
             raise ValueError(f"plan needs 0 < min_std <= max_std, got {self.min_std} and {self.max_std}")
+        if self.tasks not in ("all", "unseen"):
+            raise ValueError(f"plan_tasks must be 'all' or 'unseen', got {self.tasks!r}")
         if self.temperature <= 0:
             raise ValueError(f"plan temperature must be > 0, got {self.temperature}")
 
@@ -81,6 +84,8 @@ class PlanSettings:
                 if text.lower() not in ("true", "false", "1", "0", "on", "off"):
                     raise ValueError(f"plan_{name} must be true or false, got {text!r}")
                 values[name] = text.lower() in ("true", "1", "on")
+            elif kind is str:
+                values[name] = text
             else:
                 try:
                     values[name] = kind(text)
@@ -101,21 +106,8 @@ class PlanSettings:
 
     def describe(self, discrete: bool) -> str:
         """The settings that shape the plan for this kind of action space, as ``key=value, ...``."""
-        keys = (
-            ("horizon", "value")
-            if discrete
-            else (
-                "horizon",
-                "value",
-                "samples",
-                "iterations",
-                "elites",
-                "policy_samples",
-                "temperature",
-                "min_std",
-                "max_std",
-            )
-        )
+        box = ("samples", "iterations", "elites", "policy_samples", "temperature", "min_std", "max_std")
+        keys = ("horizon", "value", "tasks", *(() if discrete else box))
         return ", ".join(f"{k}={str(getattr(self, k)).lower()}" for k in keys)
 
 

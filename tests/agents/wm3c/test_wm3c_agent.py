@@ -462,7 +462,7 @@ def test_agent_errors_name_the_value_and_what_is_allowed(tiny_run):
     with pytest.raises(ValueError, match="plan_horizon=9 with 3 actions searches 19683 sequences"):
         load_agent(f"{tiny_run}?policy=plan&plan_horizon=9")
     planner = load_agent(f"{tiny_run}?policy=plan&plan_horizon=2&plan_value=false")
-    assert planner.describe().endswith(", policy=plan(horizon=2, value=false))")
+    assert planner.describe().endswith(", policy=plan(horizon=2, value=false, tasks=all))")
     assert planner.clone().plan == planner.plan
     cfg = load_wm3c_config("tiny", ["encoder=cnn"])
     env = compenv.make("synth-000")

@@ -166,4 +166,23 @@ def test_plan_settings_errors_name_the_value_and_what_is_allowed():
         PlanSettings(horizon=8).check(3, discrete=True)
     PlanSettings(horizon=8).check(4, discrete=False)  # MPPI samples; no limit by the horizon
     assert PlanSettings.from_options({"horizon": "2", "value": "off"}) == PlanSettings(horizon=2, value=False)
-    assert PlanSettings(horizon=2).describe(discrete=True) == "horizon=2, value=true"
+    assert PlanSettings(horizon=2).describe(discrete=True) == "horizon=2, value=true, tasks=all"
+    with pytest.raises(ValueError, match="plan_tasks must be 'all' or 'unseen', got 'train'"):
+        PlanSettings.from_options({"tasks": "train"})
+
+
+def test_plan_tasks_unseen_plans_only_for_tasks_without_a_row():
+    """In one batch, envs of tasks with a row act as the actor does, the others as the planner."""
+    model, behavior = _parts()
+    obs = np.random.default_rng(0).normal(size=(4, 6)).astype(np.float32)
+    task, tokens = np.array([0, -1, 1, -1]), np.array([[0, 1, 2], [2, 1, 0], [1, 1, 1], [0, 0, 2]])
+
+    def acts(plan):
+        policy = PolicyState(model, behavior, 4, seed=0, plan=plan)
+        return np.stack([policy.act(obs, task, tokens, deterministic=True) for _ in range(3)])
+
+    actor, planner = acts(None), acts(PlanSettings(horizon=2, value=False))
+    mixed = acts(PlanSettings(horizon=2, value=False, tasks="unseen"))
+    assert (actor != planner).any()  # the two choosers differ on these states
+    np.testing.assert_array_equal(mixed[:, [0, 2]], actor[:, [0, 2]])
+    np.testing.assert_array_equal(mixed[:, [1, 3]], planner[:, [1, 3]])
