@@ -59,17 +59,19 @@ class PlanSettings:
     def __post_init__(self) -> None:
         for name in ("horizon", "max_sequences", "samples", "iterations", "elites"):
             if getattr(self, name) < 1:
-                raise ValueError(f"plan {name} must be >= 1, got {getattr(self, name)}")
+                raise ValueError(f"plan_{name} must be >= 1, got {getattr(self, name)}")
         if not 0 <= self.policy_samples < self.samples:
-            raise ValueError(f"plan policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
+            raise ValueError(
+                f"plan_policy_samples must be in [0, plan_samples={self.samples}), got {self.policy_samples}"
+            )
         if self.elites > self.samples:
-            raise ValueError(f"plan elites must be <= samples={self.samples}, got {self.elites}")
+            raise ValueError(f"plan_elites must be <= plan_samples={self.samples}, got {self.elites}")
         if not 0 < self.min_std <= self.max_std:
-            raise ValueError(f"plan needs 0 < min_std <= max_std, got {self.min_std} and {self.max_std}")
+            raise ValueError(f"plan needs 0 < plan_min_std <= plan_max_std, got {self.min_std} and {self.max_std}")
         if self.tasks not in ("all", "unseen"):
             raise ValueError(f"plan_tasks must be 'all' or 'unseen', got {self.tasks!r}")
         if self.temperature <= 0:
-            raise ValueError(f"plan temperature must be > 0, got {self.temperature}")
+            raise ValueError(f"plan_temperature must be > 0, got {self.temperature}")
 
     @classmethod
     def from_options(cls, options: dict[str, str]) -> PlanSettings:

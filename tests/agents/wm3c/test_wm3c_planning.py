@@ -158,9 +158,9 @@ def test_plan_settings_errors_name_the_value_and_what_is_allowed():
         PlanSettings.from_options({"horizon": "x"})
     with pytest.raises(ValueError, match="plan_value must be true or false, got 'maybe'"):
         PlanSettings.from_options({"value": "maybe"})
-    with pytest.raises(ValueError, match="plan horizon must be >= 1, got 0"):
+    with pytest.raises(ValueError, match="plan_horizon must be >= 1, got 0"):
         PlanSettings(horizon=0)
-    with pytest.raises(ValueError, match="elites must be <= samples=8"):
+    with pytest.raises(ValueError, match="plan_elites must be <= plan_samples=8"):
         PlanSettings(samples=8, policy_samples=2)
     with pytest.raises(ValueError, match="searches 6561 sequences, more than plan_max_sequences=4096"):
         PlanSettings(horizon=8).check(3, discrete=True)
