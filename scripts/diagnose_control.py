@@ -44,7 +44,7 @@ import compenv
 from agents.wm3c.acting import PolicyState
 from agents.wm3c.agent import WM3CAgent, load_agent
 from agents.wm3c.behavior import Behavior, lambda_returns
-from agents.wm3c.planning import PlanSettings, sequence_returns
+from agents.wm3c.planning import PlanSettings, tree_returns
 from agents.wm3c.world_model import State
 from compenv.envs.synthetic.config import DRAWS_PER_STEP, FAMILY, LATENT_DIM, N_ACTIONS
 from compenv.envs.synthetic.process import SynthProcess, get_process
@@ -200,14 +200,9 @@ def model_search(agent: WM3CAgent, horizon: int = PLANNER_HORIZON) -> WM3CAgent:
 def search_scores(
     agent: WM3CAgent, start: State, row: torch.Tensor, tok: torch.Tensor, seqs: torch.Tensor
 ) -> np.ndarray:
-    """``(m, 3)``: for each first action, the model's best plan score (:func:`agents.wm3c.planning.sequence_returns`,
-    no critic) over the sequences ``seqs`` (every 3^h of them), from the states ``start``."""
-    m, k = start.deter.shape[0], len(seqs)
-    actions = agent.behavior.actor.encode(seqs.T).repeat(1, m, 1)  # (h, m*k, 3): state i's are rows i*k..
-    total = sequence_returns(
-        agent.model, agent.behavior, _repeat_state(start, k), torch.repeat_interleave(row, k),
-        torch.repeat_interleave(tok, k, 0), actions, value=False,
-    ).reshape(m, k).numpy()  # fmt: skip
+    """``(m, 3)``: for each first action, the model's best plan score (:func:`agents.wm3c.planning.tree_returns`,
+    no critic) over the sequences ``seqs`` (every 3^h of them, in product order), from the states ``start``."""
+    total = tree_returns(agent.model, agent.behavior, start, row, tok, seqs.shape[1], value=False).numpy()
     first = seqs[:, 0].numpy()
     return np.stack([total[:, first == a].max(1) for a in range(N_ACTIONS)], 1)
 

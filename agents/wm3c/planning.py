@@ -37,7 +37,7 @@ import torch
 
 from agents.wm3c.world_model import State
 
-__all__ = ["PlanSettings", "Planner", "sequence_returns"]
+__all__ = ["PlanSettings", "Planner", "sequence_returns", "tree_returns"]
 
 
 @dataclass(frozen=True)
@@ -125,20 +125,55 @@ def sequence_returns(
 ) -> torch.Tensor:
     """``(N,)``: the score ``G`` (module docstring) of each of ``N`` action sequences ``actions (H, N, A)``
     (as the world model reads them: one-hot or in [-1, 1]) from the states ``start`` (batch ``N``)."""
-    ctx = model.context(tokens, len(task))
-    z = model.task_vector(task, tokens) if model.cfg.use_task_embedding else None
+    ctx, z = _conditioning(model, task, tokens)
     discount = float(behavior.cfg.behavior.discount)
     state, weight = start, torch.ones(len(task), device=actions.device)
     total = torch.zeros(len(task), device=actions.device)
     for step in range(actions.shape[0]):
-        state = model.img_step(state, actions[step], ctx, sample=False)
-        heads, _ = model.features(state, task, tokens, heads=("reward", "cont"), z=z, penalties=False)
-        total = total + weight * model.reward_head.mean(model.reward_head(heads["reward"]))
-        weight = weight * discount * torch.sigmoid(model.cont_head(heads["cont"]))
-        last = heads["reward"]
+        state, reward, cont, last = _advance(model, state, actions[step], ctx, task, tokens, z)
+        total = total + weight * reward
+        weight = weight * discount * cont
     if value:
         total = total + weight * behavior.critic.mean(behavior.critic(last))
     return total
+
+
+def tree_returns(
+    model: Any, behavior: Any, start: State, task: torch.Tensor, tokens: torch.Tensor, horizon: int, *, value: bool
+) -> torch.Tensor:
+    """``(N, n ** horizon)``: the score ``G`` of every sequence of ``horizon`` discrete actions (of the
+    model's ``n``) from each of the ``N`` states ``start``, in :func:`itertools.product` order.
+
+    The same numbers as :func:`sequence_returns` over every sequence, with each shared prefix imagined
+    once (``n + n^2 + ... + n^H`` steps instead of ``H n^H``)."""
+    n_act, n = model.action_dim, len(task)
+    discount = float(behavior.cfg.behavior.discount)
+    eye = torch.eye(n_act, device=start.deter.device)
+    state, weight, total = start, torch.ones(n, device=eye.device), torch.zeros(n, device=eye.device)
+    for _ in range(horizon):  # each node's children are rows node * n_act + a (product order)
+        state, weight, total = _repeat(state, n_act), weight.repeat_interleave(n_act), total.repeat_interleave(n_act)
+        task, tokens = task.repeat_interleave(n_act), tokens.repeat_interleave(n_act, 0)
+        ctx, z = _conditioning(model, task, tokens)
+        state, reward, cont, last = _advance(model, state, eye.repeat(len(task) // n_act, 1), ctx, task, tokens, z)
+        total = total + weight * reward
+        weight = weight * discount * cont
+    if value:
+        total = total + weight * behavior.critic.mean(behavior.critic(last))
+    return total.reshape(n, n_act**horizon)
+
+
+def _conditioning(model: Any, task: torch.Tensor, tokens: torch.Tensor) -> tuple[dict[str, Any], Any]:
+    """The transition's token context and the task vector ``z`` (None without task embeddings) of a batch."""
+    return model.context(tokens, len(task)), (model.task_vector(task, tokens) if model.cfg.use_task_embedding else None)
+
+
+def _advance(model: Any, state: State, action: torch.Tensor, ctx: dict[str, Any], task, tokens, z):
+    """One imagined step through the prior's mode: the next state, its reward and continuation, and
+    its reward features (what the critic reads)."""
+    state = model.img_step(state, action, ctx, sample=False)
+    heads, _ = model.features(state, task, tokens, heads=("reward", "cont"), z=z, penalties=False)
+    reward = model.reward_head.mean(model.reward_head(heads["reward"]))
+    return state, reward, torch.sigmoid(model.cont_head(heads["cont"])), heads["reward"]
 
 
 def _repeat(state: State, times: int) -> State:
@@ -169,20 +204,9 @@ class Planner:
         return self._mppi(post, task, tokens, first)
 
     def _exhaustive(self, post: State, task: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-        seqs, n = self.sequences, self.n
-        k = len(seqs)
-        onehot = torch.nn.functional.one_hot(seqs.T, self.action_dim).float()  # (H, K, A)
-        actions = onehot.repeat(1, n, 1)  # (H, n*K, A): env i's candidates are rows i*K .. i*K+K-1
-        scores = sequence_returns(
-            self.model,
-            self.behavior,
-            _repeat(post, k),
-            torch.repeat_interleave(task, k),
-            torch.repeat_interleave(tokens, k, 0),
-            actions,
-            value=self.settings.value,
-        )
-        return seqs[scores.reshape(n, k).argmax(1), 0]
+        h = self.settings.horizon
+        scores = tree_returns(self.model, self.behavior, post, task, tokens, h, value=self.settings.value)
+        return self.sequences[scores.argmax(1), 0]
 
     def initial_mean(self, first: torch.Tensor) -> torch.Tensor:
         """``(n, H, A)``: where each env's search starts, its previous plan shifted by one step (the

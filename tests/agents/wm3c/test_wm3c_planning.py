@@ -56,6 +56,12 @@ def _one(state: State, i: int) -> State:
     return State(state.deter[i : i + 1], state.stoch[i : i + 1], state.logits[i : i + 1])
 
 
+def _repeat(state: State, i: int, times: int) -> State:
+    """Env ``i``'s state, ``times`` copies."""
+    one = _one(state, i)
+    return State(*(t.expand(times, *t.shape[1:]) for t in (one.deter, one.stoch, one.logits)))
+
+
 @torch.no_grad()
 def test_a_sequences_score_is_the_lambda_one_return_of_its_imagined_rollout():
     """G (rewards weighted by the discounted continuation, then the critic's value) is what
@@ -83,6 +89,21 @@ def test_a_sequences_score_is_the_lambda_one_return_of_its_imagined_rollout():
     without = sequence_returns(model, behavior, start, task, tokens, actions, value=False)
     weight = torch.stack(conts[1:]).prod(0) * discount**h
     torch.testing.assert_close(got - without, weight * last_value, rtol=1e-4, atol=1e-5)
+
+
+@torch.no_grad()
+def test_the_tree_search_scores_every_sequence_as_the_sequences_are_scored_one_by_one():
+    model, behavior = _parts()
+    start, task, tokens = _posterior(model, 3)
+    seqs = torch.tensor(list(itertools.product(range(3), repeat=3)))  # (27, 3), product order
+    for value in (False, True):
+        tree = planning.tree_returns(model, behavior, start, task, tokens, 3, value=value)
+        assert tree.shape == (3, 27)
+        for i in range(3):
+            acts = torch.nn.functional.one_hot(seqs.T, 3).float()  # (3, 27, 3)
+            flat = sequence_returns(model, behavior, _repeat(start, i, 27), task[i].repeat(27),
+                                    tokens[i].repeat(27, 1), acts, value=value)  # fmt: skip
+            torch.testing.assert_close(tree[i], flat, rtol=1e-5, atol=1e-5)
 
 
 @torch.no_grad()
