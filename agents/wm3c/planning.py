@@ -130,7 +130,7 @@ def sequence_returns(
     state, weight = start, torch.ones(len(task), device=actions.device)
     total = torch.zeros(len(task), device=actions.device)
     for step in range(actions.shape[0]):
-        state, reward, cont, last = _advance(model, state, actions[step], ctx, task, tokens, z)
+        state, reward, cont, last = _advance(model, state, actions[step], ctx, task=task, tokens=tokens, z=z)
         total = total + weight * reward
         weight = weight * discount * cont
     if value:
@@ -154,7 +154,9 @@ def tree_returns(
         state, weight, total = _repeat(state, n_act), weight.repeat_interleave(n_act), total.repeat_interleave(n_act)
         task, tokens = task.repeat_interleave(n_act), tokens.repeat_interleave(n_act, 0)
         ctx, z = _conditioning(model, task, tokens)
-        state, reward, cont, last = _advance(model, state, eye.repeat(len(task) // n_act, 1), ctx, task, tokens, z)
+        state, reward, cont, last = _advance(
+            model, state, eye.repeat(len(task) // n_act, 1), ctx, task=task, tokens=tokens, z=z
+        )
         total = total + weight * reward
         weight = weight * discount * cont
     if value:
@@ -167,7 +169,7 @@ def _conditioning(model: Any, task: torch.Tensor, tokens: torch.Tensor) -> tuple
     return model.context(tokens, len(task)), (model.task_vector(task, tokens) if model.cfg.use_task_embedding else None)
 
 
-def _advance(model: Any, state: State, action: torch.Tensor, ctx: dict[str, Any], task, tokens, z):
+def _advance(model: Any, state: State, action: torch.Tensor, ctx: dict[str, Any], *, task, tokens, z):
     """One imagined step through the prior's mode: the next state, its reward and continuation, and
     its reward features (what the critic reads)."""
     state = model.img_step(state, action, ctx, sample=False)
