@@ -29,12 +29,12 @@ unseen composition, the model may transfer where the actor does not), at the cos
 from __future__ import annotations
 
 import dataclasses
-import itertools
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 
+from agents.common.config import require_at_least
 from agents.wm3c.world_model import State
 
 __all__ = ["PlanSettings", "Planner", "sequence_returns", "tree_returns"]
@@ -57,9 +57,7 @@ class PlanSettings:
     max_std: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "max_sequences", "samples", "iterations", "elites"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"plan_{name} must be >= 1, got {getattr(self, name)}")
+        require_at_least(self, 1, ("horizon", "max_sequences", "samples", "iterations", "elites"), prefix="plan_")
         if not 0 <= self.policy_samples < self.samples:
             raise ValueError(
                 f"plan_policy_samples must be in [0, plan_samples={self.samples}), got {self.policy_samples}"
@@ -191,11 +189,7 @@ class Planner:
         self.discrete, self.action_dim = actor.discrete, actor.action_dim
         dev = model.step.device
         settings.check(self.action_dim, self.discrete)
-        if self.discrete:
-            seqs = list(itertools.product(range(self.action_dim), repeat=settings.horizon))
-            #: every action sequence, (K, H); row k's first action is sequences[k, 0]
-            self.sequences = torch.tensor(seqs, dtype=torch.long, device=dev)
-        else:
+        if not self.discrete:
             self.prev_mean = torch.zeros(self.n, settings.horizon, self.action_dim, device=dev)
 
     def act(self, post: State, task: torch.Tensor, tokens: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
@@ -208,7 +202,7 @@ class Planner:
     def _exhaustive(self, post: State, task: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
         h = self.settings.horizon
         scores = tree_returns(self.model, self.behavior, post, task, tokens, h, value=self.settings.value)
-        return self.sequences[scores.argmax(1), 0]
+        return scores.argmax(1) // self.action_dim ** (h - 1)  # product order: the first action leads
 
     def initial_mean(self, first: torch.Tensor) -> torch.Tensor:
         """``(n, H, A)``: where each env's search starts, its previous plan shifted by one step (the
