@@ -212,8 +212,8 @@ def train(
                     with timer:  # the first update of a compiled run compiles its steps
                         metrics = loop.update()
                     if "mae_pretrain/updates" in metrics:  # the MAE-only updates ran before this first update
-                        pre = {k: v for k, v in metrics.items() if k.startswith("mae_pretrain/")}
-                        logger.log(loop.state.env_steps, pre)
+                        pre = {k: metrics.pop(k) for k in [k for k in metrics if k.startswith("mae_pretrain/")]}
+                        logger.log(loop.state.env_steps, pre)  # their row only, not again in the next log row
                     if "compile_s" in speed and not timer.pending and not timer.stamped:
                         timer.stamped = True
                         run.stamp("speed", dict(speed))

@@ -107,7 +107,7 @@ tiny:
     steps: 20
     log_every: 5
     checkpoint_every: 10
-    train_ratio: 32
+    train_ratio: 8  # one update per 4 env steps at batch 4 x 8: the machinery, not learning
     prefill: 32
     replay_capacity: 20000
     eval_episodes_per_task: 1

@@ -441,7 +441,7 @@ def test_the_mae_switch_runs_train_adapt_pretrain_intervene_and_identify(tmp_pat
     sets = ["--set", "prefill=16", "--set", "eval_every=0", "--set", "log_every=16", "--set", "checkpoint_every=32"]
     sets += ["--set", "mae_pretrain_updates=2", "--set", "mae_batch=6"]
     args = ["train", "--preset", "tiny-mae", "--tasks", "box-close,bin-picking", *env, *sets, "--no-progress"]
-    assert main([*args, "--steps", "128", "--out", str(run)]) == 0  # two episodes of 62 steps: 6 updates
+    assert main([*args, "--steps", "128", "--out", str(run)]) == 0  # two episodes of 62 steps, then 1 update
     payload = torch.load(run / "checkpoint.pt", weights_only=True)
     assert payload["config"]["model"]["encoder"] == "mae" and "mae" in payload["optimizers"]
     assert main([*args, "--steps", "144", "--out", str(run), "--resume"]) == 0
