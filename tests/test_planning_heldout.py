@@ -1,0 +1,82 @@
+"""scripts/planning_heldout.py: the tables of the held-out planning comparison, from its data file."""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+
+import pytest
+from project_paths import ROOT
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("planning_heldout", ROOT / "scripts" / "planning_heldout.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# two seeds x two draws; train tasks a, b; one test task u. score = base[policy] + seed/10 + draw/100 (+ task)
+BASE = {"actor": 0.5, "plan": 0.4, "constant": 0.6}
+TASK = {"a": 0.0, "b": 0.2, "u": -0.3}
+
+
+def _score(seed, draw, task, policy):
+    if policy == "constant":  # the reference does not depend on the seed
+        seed = 0
+    return BASE[policy] + seed / 10 + draw / 100 + TASK[task] + (0.5 if (policy, task) == ("plan", "u") else 0.0)
+
+
+def _write(path, rows=None):
+    if rows is None:
+        rows = [
+            (s, d, "test" if t == "u" else "train", t, p, _score(s, d, t, p))
+            for s, d, t, p in itertools.product((1, 2), (3, 4), TASK, BASE)
+        ]
+    path.write_text("seed,draw,phase,task,policy,score\n" + "".join(",".join(map(str, r)) + "\n" for r in rows))
+    return path
+
+
+def test_the_tables_are_the_means_and_paired_differences_of_the_file(script, tmp_path):
+    cells = script.read_scores(_write(tmp_path / "s.csv"))
+    table = script.per_draw(cells)
+    # draw 3, actor, train: mean over seeds 1, 2 of mean over tasks a (0), b (0.2) of 0.5 + s/10 + 0.03
+    assert table[3]["actor"]["train"] == pytest.approx(0.5 + 0.15 + 0.03 + 0.1)
+    assert table[4]["plan"]["test"] == pytest.approx(0.4 + 0.15 + 0.04 - 0.3 + 0.5)
+    assert table[4]["constant"]["train"] == pytest.approx(0.6 + 0.04 + 0.1)
+    # plan - actor: -0.1 on every train pair; +0.4 on every unseen one
+    train = script.difference(cells, "plan", "actor", "train")
+    assert train["mean"] == pytest.approx(-0.1) and train["ci_seeds"] == pytest.approx((-0.1, -0.1))
+    assert (train["pairs"], train["above"], train["below"]) == (8, 0, 8)
+    unseen = script.difference(cells, "plan", "actor", "test")
+    assert unseen["mean"] == pytest.approx(0.4) and (unseen["pairs"], unseen["above"]) == (4, 4)
+    # actor - constant differs by seed: -0.1 + s/10, i.e. 0.0 and +0.1; the interval spans both
+    spread = script.difference(cells, "actor", "constant", "train")
+    assert spread["per_seed"] == {1: pytest.approx(0.0), 2: pytest.approx(0.1)}
+    assert spread["ci_seeds"][0] == pytest.approx(0.0) and spread["ci_seeds"][1] == pytest.approx(0.1)
+    assert (spread["above"], spread["below"]) == (4, 0)  # seed 1's four pairs are exactly 0
+    text = script.markdown(cells)
+    assert "| 3 | 0.780 / " in text and "| plan - actor | unseen | +0.400 [+0.400, +0.400] |" in text
+
+
+def test_the_figure_is_drawn_and_bad_files_are_refused(script, tmp_path, capsys):
+    data = _write(tmp_path / "s.csv")
+    png = tmp_path / "f.png"
+    assert script.main([str(data), "--figure", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    before = png.read_bytes()
+    assert script.main([str(data), "--figure", str(png)]) == 2  # an existing file is kept
+    assert "pass --force" in capsys.readouterr().err and png.read_bytes() == before
+    bad = _write(tmp_path / "bad.csv", [(1, 3, "train", "a", "greedy", 0.5)])
+    assert script.main([str(bad)]) == 2 and "policy 'greedy'" in capsys.readouterr().err
+    missing = _write(tmp_path / "missing.csv", [(1, 3, "train", "a", "actor", 0.5)])
+    assert script.main([str(missing)]) == 2 and "tasks differ or are missing" in capsys.readouterr().err
+
+
+def test_the_shipped_data_file_holds_every_cell(script):
+    cells = script.read_scores(ROOT / "docs" / "agent" / "planning-heldout.csv")
+    seeds, draws = script._axes(cells)
+    assert draws == [12, 13, 15] and len(seeds) >= 2
+    assert all(len(cells[s, d, "train", "actor"]) == 24 and len(cells[s, d, "test", "plan"]) == 3
+               for s in seeds for d in draws)  # fmt: skip
