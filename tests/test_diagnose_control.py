@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
-from project_paths import ROOT
+from project_paths import load_script
 
 from compenv.envs.synthetic.process import get_process
 from compenv.reference import PlannerAgent
@@ -16,10 +14,7 @@ ENV = {"process_seed": 5, "process_config": {"action_strength": 2.0, "action_bin
 
 @pytest.fixture(scope="module")
 def diag():
-    spec = importlib.util.spec_from_file_location("diagnose_control", ROOT / "scripts" / "diagnose_control.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/diagnose_control.py")
 
 
 def _states(n=64, seed=0):

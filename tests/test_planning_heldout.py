@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 
 import pytest
-from project_paths import ROOT
+from project_paths import ROOT, load_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("planning_heldout", ROOT / "scripts" / "planning_heldout.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/planning_heldout.py")
 
 
 # two seeds x two draws; train tasks a, b; one test task u. score = base[policy] + seed/10 + draw/100 (+ task)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from project_paths import ROOT
+from project_paths import load_script
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -174,13 +174,7 @@ def test_token_dim_zero_gives_extractors_without_task_input():
 
 
 def _comparison_script():
-    import importlib.util
-
-    path = ROOT / "benchmarks" / "mtsac_vs_sac.py"
-    spec = importlib.util.spec_from_file_location("mtsac_vs_sac", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/mtsac_vs_sac.py")
 
 
 def test_comparison_script_refuses_bad_input_and_keeps_its_rows(tmp_path, capsys):
