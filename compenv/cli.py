@@ -299,7 +299,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         files["profiles"] = profile_plot(result, out / "profiles.png")
         lo, hi = result["probability_of_improvement_ci"]
         print(
-            f"\nX = {result['x']}, Y = {result['y']} ({result['units']}): "
+            f"\nX = {result['labels'][0]}, Y = {result['labels'][1]} ({result['units']}): "
             f"P(X > Y) = {result['probability_of_improvement']:.3f} [{lo:.3f}, {hi:.3f}]"
         )
     print("\n" + halfwidth_lines(merged, args.target_halfwidth))

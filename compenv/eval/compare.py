@@ -54,6 +54,41 @@ def _units(x: Report, y: Report, tasks: list[str]) -> tuple[str, dict[str, tuple
     return "paired episodes", out
 
 
+def _settings(name: str) -> tuple[str, list[str]] | None:
+    """``"agent(a=1, b=f(c, d))"`` as ``("agent", ["a=1", "b=f(c, d)"])``; None if ``name`` is not of that form."""
+    head, sep, rest = name.partition("(")
+    if not sep or not head or not rest.endswith(")"):
+        return None
+    items, depth, current = [], 0, ""
+    for ch in rest[:-1]:
+        if ch == "," and depth == 0:
+            items.append(current.strip())
+            current = ""
+            continue
+        depth += (ch == "(") - (ch == ")")
+        current += ch
+    if current.strip():
+        items.append(current.strip())
+    return head, items
+
+
+def short_names(x: str, y: str) -> tuple[str, str]:
+    """Two agents' names without the settings they share (``...`` in their place), when both are one
+    agent's settings, e.g. ``wm3c(..., policy=plan(horizon=6))`` and ``wm3c(...)``; else as given."""
+    px, py = _settings(x), _settings(y)
+    if px is None or py is None or px[0] != py[0] or x == y:
+        return x, y
+    shared = set(px[1]) & set(py[1])
+    if not shared:
+        return x, y
+
+    def short(head: str, items: list[str]) -> str:
+        own = [i for i in items if i not in shared]
+        return f"{head}(" + ", ".join(["...", *own]) + ")"
+
+    return short(*px), short(*py)
+
+
 def _mann_whitney(a: np.ndarray, b: np.ndarray) -> float:
     """``P(a > b) + P(a = b) / 2`` over all pairs of one score of ``a`` and one of ``b``."""
     diff = a[:, None] - b[None, :]
@@ -103,9 +138,11 @@ def compare(x: Report, y: Report, taus: np.ndarray | None = None) -> dict[str, A
     if taus is None:
         lo, hi = min(scores_x.min(), scores_y.min()), max(scores_x.max(), scores_y.max())
         taus = np.linspace(lo, hi if hi > lo else lo + 1.0, 21)
+    names = x.stamp.get("agent_name", x.stamp.get("agent")), y.stamp.get("agent_name", y.stamp.get("agent"))
     return {
-        "x": x.stamp.get("agent_name", x.stamp.get("agent")),
-        "y": y.stamp.get("agent_name", y.stamp.get("agent")),
+        "x": names[0],
+        "y": names[1],
+        "labels": list(short_names(*map(str, names))),
         "metric": x.metric,
         "units": unit,
         "tasks": tasks,
@@ -137,8 +174,9 @@ def performance_profile(report: Report, taus: np.ndarray, tasks: list[str] | Non
 def comparison_markdown(result: dict[str, Any]) -> str:
     """The comparison as markdown: probability of improvement, per-task paired differences, profiles."""
     lo, hi = result["probability_of_improvement_ci"]
+    labels = result["labels"]
     lines = [
-        f"# {result['x']} (X) vs {result['y']} (Y)",
+        f"# {labels[0]} (X) vs {labels[1]} (Y)",
         "",
         f"- scored by: {result['metric']}; compared units: {result['units']}; {len(result['tasks'])} tasks",
         f"- probability of improvement P(X > Y): **{result['probability_of_improvement']:.3f}** [{lo:.3f}, {hi:.3f}]"
@@ -165,6 +203,8 @@ def comparison_markdown(result: dict[str, Any]) -> str:
     ]
     for i, tau in enumerate(prof["taus"]):
         lines.append(f"| {tau:.3f} | {prof['x']['fraction_above'][i]:.3f} | {prof['y']['fraction_above'][i]:.3f} |")
+    if labels != [result["x"], result["y"]]:  # the settings left out of the title
+        lines += ["", "## The two agents in full", "", f"- X: `{result['x']}`", f"- Y: `{result['y']}`"]
     return "\n".join(lines) + "\n"
 
 
@@ -175,9 +215,9 @@ def profile_plot(result: dict[str, Any], path: str | os.PathLike) -> Path:
     plt = pyplot()
     prof = result["profiles"]
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for key, colour in (("x", "tab:blue"), ("y", "tab:orange")):
+    for key, label, colour in zip("xy", result["labels"], ("tab:blue", "tab:orange"), strict=True):
         p = prof[key]
-        ax.plot(prof["taus"], p["fraction_above"], color=colour, label=f"{key.upper()}: {result[key]}"[:60])
+        ax.plot(prof["taus"], p["fraction_above"], color=colour, label=f"{key.upper()}: {label}"[:60])
         ax.fill_between(prof["taus"], p["ci_low"], p["ci_high"], color=colour, alpha=0.2)
     ax.set_xlabel(f"{result['metric']} threshold tau")
     ax.set_ylabel("fraction of runs x tasks > tau")

@@ -202,3 +202,29 @@ def test_the_spread_over_seeds_is_the_sample_std_everywhere():
     row = spread([1.0, None, 2.0, float("nan"), 3.0])
     assert row == {"mean": 2.0, "std": pytest.approx(1.0), "seeds": 3, "values": [1.0, 2.0, 3.0]}
     assert spread([None])["mean"] is None
+
+
+def test_a_comparison_of_two_settings_of_one_agent_is_titled_by_what_differs():
+    from compenv.eval.compare import compare, comparison_markdown, short_names
+
+    full = "wm3c(a=1, b=f(c, d), zero_shot=map, policy=plan(horizon=6, value=false))"
+    assert short_names(full, "wm3c(a=1, b=f(c, d), zero_shot=map)") == (
+        "wm3c(..., policy=plan(horizon=6, value=false))",
+        "wm3c(...)",
+    )
+    assert short_names("wm3c(a=1, b=2)", "wm3c(a=1, b=3)") == ("wm3c(..., b=2)", "wm3c(..., b=3)")
+    # a setting with commas of its own is one setting: it differs whole
+    assert short_names("w(a=1, p=plan(h=6, v=f))", "w(a=1, p=plan(h=4, v=f))") == (
+        "w(..., p=plan(h=6, v=f))",
+        "w(..., p=plan(h=4, v=f))",
+    )
+    for x, y in (("planner(horizon=4)", "random"), ("a(k=1)", "b(k=1)"), ("a(k=1)", "a(k=2)"), ("a(k=1)", "a(k=1)")):
+        assert short_names(x, y) == (x, y)  # another agent, nothing shared, or the same name: as given
+    reports = [
+        compenv.evaluate("planner", "synthetic", "test", tasks=["synth-012"], episodes=2, progress=False)
+        for _ in range(2)
+    ]
+    reports[0].stamp["agent_name"], reports[1].stamp["agent_name"] = "p(h=4, v=1)", "p(h=4, v=2)"
+    md = comparison_markdown(compare(*reports))
+    assert md.startswith("# p(..., v=1) (X) vs p(..., v=2) (Y)\n")
+    assert md.endswith("- X: `p(h=4, v=1)`\n- Y: `p(h=4, v=2)`\n")
