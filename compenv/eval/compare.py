@@ -73,10 +73,10 @@ def _settings(name: str) -> tuple[str, list[str]] | None:
 
 
 def short_names(x: str, y: str) -> tuple[str, str]:
-    """Two agents' names without the settings they share (``...`` in their place), when both are one
-    agent's settings, e.g. ``wm3c(..., policy=plan(horizon=6))`` and ``wm3c(...)``; else as given."""
+    """Two agents' names without the settings they share (``...`` in their place) when both are of the
+    form ``name(settings)``, e.g. ``wm3c(..., policy=plan(horizon=6))`` and ``wm3c(...)``; else as given."""
     px, py = _settings(x), _settings(y)
-    if px is None or py is None or px[0] != py[0] or x == y:
+    if px is None or py is None or x == y:
         return x, y
     shared = set(px[1]) & set(py[1])
     if not shared:

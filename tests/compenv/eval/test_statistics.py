@@ -218,8 +218,12 @@ def test_a_comparison_of_two_settings_of_one_agent_is_titled_by_what_differs():
         "w(..., p=plan(h=6, v=f))",
         "w(..., p=plan(h=4, v=f))",
     )
-    for x, y in (("planner(horizon=4)", "random"), ("a(k=1)", "b(k=1)"), ("a(k=1)", "a(k=2)"), ("a(k=1)", "a(k=1)")):
-        assert short_names(x, y) == (x, y)  # another agent, nothing shared, or the same name: as given
+    assert short_names("wm3c(k=1, f=True)", "dreamerv3(k=1, f=False)") == (
+        "wm3c(..., f=True)",
+        "dreamerv3(..., f=False)",
+    )
+    for x, y in (("planner(horizon=4)", "random"), ("a(k=1)", "a(k=2)"), ("a(k=1)", "a(k=1)")):
+        assert short_names(x, y) == (x, y)  # a name without settings, nothing shared, or the same name: as given
     reports = [
         compenv.evaluate("planner", "synthetic", "test", tasks=["synth-012"], episodes=2, progress=False)
         for _ in range(2)
