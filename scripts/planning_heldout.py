@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from compenv.eval.stats import percentile_ci
+
 POLICIES = ("actor", "plan", "constant")
 PHASES = {"train": "train", "test": "unseen"}
 LABELS = {"actor": "the actor (greedy)", "plan": "planning, horizon 6", "constant": "each task's best constant action"}
@@ -79,9 +81,9 @@ def per_draw(cells) -> dict[int, dict[str, dict[str, float]]]:
 
 
 def _bootstrap(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
+    """The 95% percentile interval of the mean of ``values`` (resampled whole, ``N_BOOTSTRAP`` times)."""
     idx = rng.integers(0, len(values), (N_BOOTSTRAP, len(values)))
-    lo, hi = np.percentile(values[idx].mean(axis=1), [2.5, 97.5])
-    return float(lo), float(hi)
+    return percentile_ci(values[idx].mean(axis=1))
 
 
 def difference(cells, a: str, b: str, phase: str, seed: int = 0) -> dict:
