@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from compenv.eval.stats import percentile_ci
+from compenv.io import check_output, pyplot, write_png
 
 POLICIES = ("actor", "plan", "constant")
 PHASES = {"train": "train", "test": "unseen"}
@@ -139,11 +140,7 @@ def markdown(cells) -> str:
 
 def figure(cells, out: str | Path) -> Path:
     """Per phase, per draw: each policy's mean over seeds (bar) and each seed's mean over tasks (dots)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     seeds, draws = _axes(cells)
     fig, axes = plt.subplots(1, len(PHASES), figsize=(9, 3.6), sharey=True)
     width = 0.8 / len(POLICIES)
@@ -165,12 +162,7 @@ def figure(cells, out: str | Path) -> Path:
     title = f"WM3C on held-out CompSynth draws, seeds {seeds[0]}-{seeds[-1]}: bars over seeds, dots per seed"
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out)
-    return out
+    return write_png(fig, out, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -180,8 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--force", action="store_true", help="replace an existing --figure file")
     args = parser.parse_args(argv)
     try:
-        if args.figure and Path(args.figure).exists() and not args.force:
-            raise ValueError(f"--figure {args.figure} exists: pass --force to replace it (nothing was written)")
+        if args.figure:
+            check_output(args.figure, folder=False, force=args.force, option="--figure")
         cells = read_scores(args.csv)
     except (OSError, ValueError) as e:
         print(f"planning_heldout: {e}", file=sys.stderr)
