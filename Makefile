@@ -21,11 +21,11 @@ demo: setup
 	$(VENV)/bin/wm3c plot results/demo/wm3c --references results/demo/references --out results/demo/wm3c/curves.png
 
 test: setup
-	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q
+	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -q
 
 # the edit loop: every test but those marked slow (a training run, an experiment; pyproject.toml)
 test-quick: setup
-	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) -q -m "not slow"
+	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -q -m "not slow"
 
 # mutation testing of the core modules against a fast test subset (docs/mutation.md)
 mutate: setup

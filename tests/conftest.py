@@ -49,10 +49,21 @@ def pytest_configure(config):
 SLOW_FIXTURES = frozenset({"smoke", "tiny_run", "run_dir", "mtsac_run", "state_run"})
 
 
+def _module_fixtures(item) -> set[str]:
+    """The module-scoped fixtures that ``item`` uses (pytest's fixture info; none if it has none)."""
+    info = getattr(item, "_fixtureinfo", None)
+    defs = getattr(info, "name2fixturedefs", {}) or {}
+    return {name for name, fixturedefs in defs.items() if fixturedefs and fixturedefs[-1].scope == "module"}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+        # the tests of a module that share a module fixture go to one pytest-xdist worker (`make test`
+        # runs `--dist loadgroup`), so that the fixture is built once, not once on each worker
+        if _module_fixtures(item):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 @pytest.fixture(autouse=True)
