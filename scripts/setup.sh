@@ -49,9 +49,13 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
         else
             # without a GPU, a bare `torch` requirement would pull a multi-GB CUDA build
             echo "setup: no NVIDIA GPU: installing torch's CPU build"
-            .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} "torch==2.13.0"
+            .venv/bin/python -m pip install -q --no-compile ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} "torch==2.13.0"
         fi
     fi
-    .venv/bin/python -m pip install -q ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} -e ".[test,agents,experiments,datasets]"
+    .venv/bin/python -m pip install -q --no-compile ${CONSTRAINTS[@]+"${CONSTRAINTS[@]}"} -e ".[test,agents,experiments,datasets]"
+    # the bytecode pip would compile one file after another, on every core at once (-j 0); like pip,
+    # it skips the few files that are not this Python's syntax (torch's tests of Python 3.12)
+    echo "setup: compiling the installed packages' bytecode"
+    .venv/bin/python -m compileall -qq -j 0 "$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" || true
     touch "$stamp"
 fi
