@@ -13,6 +13,11 @@ tables as markdown and draws its figure:
   tasks; a percentile bootstrap over seeds) and over the (seed, draw, task) pairs (a percentile
   bootstrap over pairs, with how many are above and below zero). The pairs of one run share its
   model, so the first is the interval to read; the second says how often a policy is ahead.
+
+``--baseline FILE`` compares WM3C with another agent's file of the same columns
+(``docs/agent/token-baseline-heldout.csv``: the DreamerV3-like baseline that reads the same tokens
+with one latent): its per-draw table, and WM3C minus it for each policy, paired over the seeds that
+both files hold; the figure then shows its bars beside WM3C's.
 """
 
 from __future__ import annotations
@@ -87,15 +92,23 @@ def _bootstrap(values: np.ndarray, rng: np.random.Generator) -> tuple[float, flo
     return percentile_ci(values[idx].mean(axis=1))
 
 
-def difference(cells, a: str, b: str, phase: str, seed: int = 0) -> dict:
-    """``a - b`` on ``phase``: over seeds (each seed's mean over draws and tasks) and over pairs."""
-    seeds, draws = _axes(cells)
+def difference(cells, a: str, b: str, phase: str, seed: int = 0, against=None) -> dict:
+    """``a - b`` on ``phase``: over seeds (each seed's mean over draws and tasks) and over pairs.
+
+    ``b`` is read from ``against`` (another agent's cells) when given, else from ``cells``; the
+    seeds are those that both hold, on the same draws and tasks.
+    """
+    other = cells if against is None else against
+    seeds = sorted(set(_axes(cells)[0]) & set(_axes(other)[0]))
+    draws = _axes(cells)[1]
+    if not seeds or draws != _axes(other)[1]:
+        raise ValueError(f"no seeds in common, or other draws: {_axes(cells)} against {_axes(other)}")
     rng = np.random.default_rng(seed)
-    gap = {s: [_mean(cells, s, d, phase, a) - _mean(cells, s, d, phase, b) for d in draws] for s in seeds}
+    gap = {s: [_mean(cells, s, d, phase, a) - _mean(other, s, d, phase, b) for d in draws] for s in seeds}
     per_seed = np.array([np.mean(gap[s]) for s in seeds])
     pairs = np.array(
         [
-            cells[s, d, phase, a][t] - cells[s, d, phase, b][t]
+            cells[s, d, phase, a][t] - other[s, d, phase, b][t]
             for s in seeds
             for d in draws
             for t in cells[s, d, phase, a]
@@ -112,7 +125,7 @@ def difference(cells, a: str, b: str, phase: str, seed: int = 0) -> dict:
     }
 
 
-def markdown(cells) -> str:
+def _draw_table(cells) -> list[str]:
     seeds, draws = _axes(cells)
     lines = [f"Seeds {', '.join(map(str, seeds))}; train / unseen, mean over seeds and tasks.", ""]
     lines += ["| draw | " + " | ".join(POLICIES) + " |", "|---|" + "---|" * len(POLICIES)]
@@ -122,44 +135,67 @@ def markdown(cells) -> str:
             f"| {d} | " + " | ".join(" / ".join(f"{table[d][p][ph]:.3f}" for ph in PHASES) for p in POLICIES) + " |"
         )
     means = {p: " / ".join(f"{np.mean([table[d][p][ph] for d in draws]):.3f}" for ph in PHASES) for p in POLICIES}
-    lines += ["| mean | " + " | ".join(means[p] for p in POLICIES) + " |", ""]
-    lines += ["| difference | phase | over seeds: mean [95% CI] | per seed | over (seed, draw, task) pairs |"]
+    return lines + ["| mean | " + " | ".join(means[p] for p in POLICIES) + " |", ""]
+
+
+def _difference_rows(cells, comparisons, against=None) -> list[str]:
+    lines = ["| difference | phase | over seeds: mean [95% CI] | per seed | over (seed, draw, task) pairs |"]
     lines += ["|---|---|---|---|---|"]
-    for a, b in COMPARISONS:
+    for name, a, b in comparisons:
         for ph, label in PHASES.items():
-            r = difference(cells, a, b, ph)
+            r = difference(cells, a, b, ph, against=against)
             lo, hi = r["ci_seeds"]
             plo, phi = r["ci_pairs"]
             per = ", ".join(f"{v:+.3f}" for v in r["per_seed"].values())
             lines.append(
-                f"| {a} - {b} | {label} | {r['mean']:+.3f} [{lo:+.3f}, {hi:+.3f}] | {per} | "
+                f"| {name} | {label} | {r['mean']:+.3f} [{lo:+.3f}, {hi:+.3f}] | {per} | "
                 f"[{plo:+.3f}, {phi:+.3f}]; above on {r['above']} of {r['pairs']}, below on {r['below']} |"
             )
+    return lines
+
+
+def markdown(cells, baseline=None) -> str:
+    """The tables of one agent's file; with ``baseline`` (another agent's cells), its table and the
+    differences WM3C minus it, policy by policy, over the seeds that both hold."""
+    lines = _draw_table(cells) + _difference_rows(cells, [(f"{a} - {b}", a, b) for a, b in COMPARISONS])
+    if baseline is not None:
+        seeds = sorted(set(_axes(cells)[0]) & set(_axes(baseline)[0]))
+        lines += ["", "The baseline:", "", *_draw_table(baseline)]
+        lines += [f"WM3C minus the baseline, paired over seeds {', '.join(map(str, seeds))}:", ""]
+        lines += _difference_rows(cells, [(f"{p}: WM3C - baseline", p, p) for p in ("actor", "plan")], baseline)
     return "\n".join(lines) + "\n"
 
 
-def figure(cells, out: str | Path) -> Path:
-    """Per phase, per draw: each policy's mean over seeds (bar) and each seed's mean over tasks (dots)."""
+def figure(cells, out: str | Path, baseline=None) -> Path:
+    """Per phase, per draw: each policy's mean over seeds (bar) and each seed's mean over tasks (dots);
+    with ``baseline``, its actor and plan beside WM3C's (hatched bars)."""
     plt = pyplot()
     seeds, draws = _axes(cells)
-    fig, axes = plt.subplots(1, len(PHASES), figsize=(9, 3.6), sharey=True)
-    width = 0.8 / len(POLICIES)
+    bars = [(cells, p, LABELS[p], f"C{i}", "") for i, p in enumerate(POLICIES)]
+    if baseline is not None:
+        bars[2:2] = [(baseline, p, f"baseline, {LABELS[p]}", f"C{i}", "///") for i, p in enumerate(POLICIES[:2])]
+    fig, axes = plt.subplots(1, len(PHASES), figsize=(9 if baseline is None else 11, 3.6), sharey=True)
+    width = 0.8 / len(bars)
     for ax, ph in zip(axes, PHASES, strict=True):
-        for i, p in enumerate(POLICIES):
-            x = np.arange(len(draws)) + (i - (len(POLICIES) - 1) / 2) * width
-            per_seed = np.array([[_mean(cells, s, d, ph, p) for s in seeds] for d in draws])
-            ax.bar(x, per_seed.mean(axis=1), width, label=LABELS[p], color=f"C{i}", alpha=0.75)
+        for i, (source, p, label, colour, hatch) in enumerate(bars):
+            x = np.arange(len(draws)) + (i - (len(bars) - 1) / 2) * width
+            its_seeds = _axes(source)[0]
+            per_seed = np.array([[_mean(source, s, d, ph, p) for s in its_seeds] for d in draws])
+            ax.bar(x, per_seed.mean(axis=1), width, label=label, color=colour, alpha=0.75, hatch=hatch)
             if p != "constant":  # the constant reference is the same for every seed
                 for j in range(len(draws)):
-                    ax.plot(np.full(len(seeds), x[j]), per_seed[j], "k.", markersize=3)
+                    ax.plot(np.full(len(its_seeds), x[j]), per_seed[j], "k.", markersize=3)
         ax.axhline(0.0, color="grey", linewidth=0.8)
         ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
         ax.set_xticks(np.arange(len(draws)), [f"draw {d}" for d in draws])
         ax.set_title("train tasks" if ph == "train" else "unseen recombinations (zero-shot)")
     axes[0].set_ylabel("normalized score (0 random, 1 planner)")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(POLICIES), fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(bars), fontsize=8, frameon=False)
     title = f"WM3C on held-out CompSynth draws, seeds {seeds[0]}-{seeds[-1]}: bars over seeds, dots per seed"
+    if baseline is not None:
+        base_seeds = _axes(baseline)[0]
+        title += f"; hatched: the token baseline, seeds {base_seeds[0]}-{base_seeds[-1]}"
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     return write_png(fig, out, dpi=110)
@@ -170,17 +206,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("csv", help="the data file (docs/agent/planning-heldout.csv)")
     parser.add_argument("--figure", metavar="PNG", help="also draw the figure into this file")
     parser.add_argument("--force", action="store_true", help="replace an existing --figure file")
+    parser.add_argument("--baseline", metavar="CSV", help="another agent's data file, compared with WM3C's")
     args = parser.parse_args(argv)
     try:
         if args.figure:
             check_output(args.figure, folder=False, force=args.force, option="--figure")
         cells = read_scores(args.csv)
+        baseline = None if args.baseline is None else read_scores(args.baseline)
+        text = markdown(cells, baseline)
     except (OSError, ValueError) as e:
         print(f"planning_heldout: {e}", file=sys.stderr)
         return 2
-    print(markdown(cells), end="")
+    print(text, end="")
     if args.figure:
-        print(f"wrote {figure(cells, args.figure)}")
+        print(f"wrote {figure(cells, args.figure, baseline)}")
     return 0
 
 

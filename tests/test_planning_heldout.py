@@ -76,3 +76,39 @@ def test_the_shipped_data_file_holds_every_cell(script):
     assert draws == [12, 13, 15] and len(seeds) >= 2
     assert all(len(cells[s, d, "train", "actor"]) == 24 and len(cells[s, d, "test", "plan"]) == 3
                for s in seeds for d in draws)  # fmt: skip
+
+
+def test_the_baseline_is_compared_policy_by_policy_over_the_seeds_both_files_hold(script, tmp_path, capsys):
+    ours = _write(tmp_path / "ours.csv")
+    # the baseline: seeds 1, 2 and 7 (7 has no WM3C run); below WM3C by 0.1 with the actor, by seed/10 with the plan
+    shift = {"actor": lambda s: 0.1, "plan": lambda s: s / 10, "constant": lambda s: 0.0}
+    rows = [
+        (s, d, "test" if t == "u" else "train", t, p, _score(s, d, t, p) - shift[p](s))
+        for s, d, t, p in itertools.product((1, 2, 7), (3, 4), TASK, BASE)
+    ]
+    theirs = _write(tmp_path / "theirs.csv", rows)
+    cells, base = script.read_scores(ours), script.read_scores(theirs)
+    actor = script.difference(cells, "actor", "actor", "test", against=base)
+    assert actor["per_seed"] == {1: pytest.approx(0.1), 2: pytest.approx(0.1)} and actor["pairs"] == 4
+    plan = script.difference(cells, "plan", "plan", "train", against=base)
+    assert plan["mean"] == pytest.approx(0.15) and plan["ci_seeds"] == pytest.approx((0.1, 0.2))
+    assert (plan["pairs"], plan["above"], plan["below"]) == (8, 8, 0)
+    png = tmp_path / "f.png"
+    assert script.main([str(ours), "--baseline", str(theirs), "--figure", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "WM3C minus the baseline, paired over seeds 1, 2:" in out
+    assert "| plan: WM3C - baseline | train | +0.150 [+0.100, +0.200] | +0.100, +0.200 |" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    other = _write(tmp_path / "other.csv", [(1, 9, r[2], r[3], r[4], r[5]) for r in rows if r[0] == 1 and r[1] == 3])
+    assert script.main([str(ours), "--baseline", str(other)]) == 2
+    assert "no seeds in common, or other draws" in capsys.readouterr().err
+
+
+def test_the_shipped_baseline_file_pairs_with_wm3cs(script):
+    cells = script.read_scores(ROOT / "docs" / "agent" / "planning-heldout.csv")
+    base = script.read_scores(ROOT / "docs" / "agent" / "token-baseline-heldout.csv")
+    assert script._axes(base)[1] == [12, 13, 15] and set(script._axes(base)[0]) <= set(script._axes(cells)[0])
+    for key, scores in base.items():  # the same tasks, and the same references (each task's best constant)
+        assert scores.keys() == cells[key].keys()
+        if key[3] == "constant":
+            assert scores == pytest.approx(cells[key], abs=1e-6)
