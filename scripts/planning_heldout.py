@@ -92,7 +92,7 @@ def _bootstrap(values: np.ndarray, rng: np.random.Generator) -> tuple[float, flo
     return percentile_ci(values[idx].mean(axis=1))
 
 
-def difference(cells, a: str, b: str, phase: str, seed: int = 0, against=None) -> dict:
+def difference(cells, a: str, b: str, phase: str, *, seed: int = 0, against=None) -> dict:
     """``a - b`` on ``phase``: over seeds (each seed's mean over draws and tasks) and over pairs.
 
     ``b`` is read from ``against`` (another agent's cells) when given, else from ``cells``; the
