@@ -49,9 +49,17 @@ def _env() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
 
 
+def _default_sigint() -> None:
+    # a suite started in the background (`make test &`, nohup) inherits SIGINT ignored, and Python then
+    # installs no Ctrl-C handler: the evaluation under test gets SIGINT as a terminal would send it
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupt_when_recorded(cmd: list[str], record: Path, sig: int, after: int = 4) -> subprocess.CompletedProcess:
     """Start ``cmd``, send it ``sig`` once ``record`` holds ``after`` episodes, and wait for it to end."""
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = subprocess.Popen(
+        cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_default_sigint
+    )
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
         if record.exists() and len(record.read_text().splitlines()) > after:  # the header, then episodes
