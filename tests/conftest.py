@@ -42,6 +42,8 @@ def _pin_torch_threads(interop: bool = False) -> None:
 
 def pytest_configure(config):
     _pin_torch_threads(interop=True)
+    # pytest-xdist declares it; declared here too, so that a run without xdist (`-p no:xdist`) passes --strict-markers
+    config.addinivalue_line("markers", "xdist_group(name): run these tests on one pytest-xdist worker")
 
 
 #: module fixtures that train an agent or run an experiment (tens of seconds each): a test that uses
