@@ -103,6 +103,10 @@ def difference(cells, a: str, b: str, phase: str, *, seed: int = 0, against=None
     draws = _axes(cells)[1]
     if not seeds or draws != _axes(other)[1]:
         raise ValueError(f"no seeds in common, or other draws: {_axes(cells)} against {_axes(other)}")
+    for s in seeds:
+        for d in draws:
+            if cells[s, d, phase, a].keys() != other[s, d, phase, b].keys():
+                raise ValueError(f"seed {s}, draw {d}, {phase}: the two files' tasks differ")
     rng = np.random.default_rng(seed)
     gap = {s: [_mean(cells, s, d, phase, a) - _mean(other, s, d, phase, b) for d in draws] for s in seeds}
     per_seed = np.array([np.mean(gap[s]) for s in seeds])

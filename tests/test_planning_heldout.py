@@ -102,6 +102,9 @@ def test_the_baseline_is_compared_policy_by_policy_over_the_seeds_both_files_hol
     other = _write(tmp_path / "other.csv", [(1, 9, r[2], r[3], r[4], r[5]) for r in rows if r[0] == 1 and r[1] == 3])
     assert script.main([str(ours), "--baseline", str(other)]) == 2
     assert "no seeds in common, or other draws" in capsys.readouterr().err
+    renamed = _write(tmp_path / "renamed.csv", [(*r[:3], "v" if r[3] == "u" else r[3], *r[4:]) for r in rows])
+    assert script.main([str(ours), "--baseline", str(renamed)]) == 2
+    assert "seed 1, draw 3, test: the two files' tasks differ" in capsys.readouterr().err
 
 
 def test_the_shipped_baseline_file_pairs_with_wm3cs(script):
