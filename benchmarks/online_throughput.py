@@ -17,6 +17,8 @@ Reported per configuration:
 
     python benchmarks/online_throughput.py --preset tiny --obs state pixels --tasks button-press,door-close \\
         --steps 800 [--set prefill=0 ...] [--device cpu|cuda] [--compile off on] [--json out.json]
+    python benchmarks/online_throughput.py --split synthetic --tasks all --preset control --obs vector \\
+        --steps 3000 --compile off on       # CompSynth: its observation is a vector, with no mode to pick
 
 ``--compile off on`` runs each configuration eagerly and compiled, one after the other; a compiled
 run's first update (its compilation) is reported apart (``compile s``) and left out of its speeds.
@@ -43,8 +45,20 @@ CLI = "import sys; from agents.wm3c.cli import main; sys.exit(main(sys.argv[1:])
 STATE_DIM, ACTION_DIM = 39, 4  # Meta-World's state vector and action
 
 
+def _frame_and_scalars(obs: str, size: int) -> tuple[int, int]:
+    """Bytes of one stored observation and of the per-step scalars (action, reward, continuation flag)."""
+    if obs == "vector":  # CompSynth: float32 observation, one-hot action
+        from compenv.envs.synthetic.config import N_ACTIONS, OBS_DIM
+
+        return OBS_DIM * 4, N_ACTIONS * 4 + 4 + 1
+    frame = STATE_DIM * 4 if obs == "state" else size * size * 3
+    return frame, ACTION_DIM * 4 + 4 + 1  # float32 action and reward, uint8 continuation flag
+
+
 def obs_settings(obs: str, preset: str, size: int) -> tuple[list[str], list[str]]:
     """``--env`` and ``--set`` arguments of an observation mode."""
+    if obs == "vector":  # CompSynth's observation: no env option
+        return [], ["encoder=mlp"]
     if obs == "state":
         return ["obs_mode=state"], ["encoder=mlp"]
     from agents.wm3c.config import load_wm3c_config
@@ -102,8 +116,7 @@ def run_one(args: argparse.Namespace, obs: str, out: Path, compile_mode: str = "
 def summarize(rows: list[dict], obs: str, args: argparse.Namespace, wall: float, cpu: float, cmd: str) -> dict:
     """Speeds between log rows (elapsed = updates / updates_per_s) and the replay's bytes per step."""
     last = rows[-1]
-    frame = STATE_DIM * 4 if obs == "state" else args.size * args.size * 3
-    scalars = ACTION_DIM * 4 + 4 + 1  # float32 action and reward, uint8 continuation flag
+    frame, scalars = _frame_and_scalars(obs, args.size)
     out = {
         "preset": args.preset,
         "obs": obs,
@@ -141,7 +154,13 @@ def summarize(rows: list[dict], obs: str, args: argparse.Namespace, wall: float,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--preset", default="tiny")
-    parser.add_argument("--obs", nargs="+", default=["state", "pixels"], choices=("state", "pixels"))
+    parser.add_argument(
+        "--obs",
+        nargs="+",
+        default=["state", "pixels"],
+        choices=("state", "pixels", "vector"),
+        help="Meta-World's state or pixels; vector for --split synthetic (CompSynth)",
+    )
     parser.add_argument("--size", type=int, default=64, help="image size of the pixel runs (default 64)")
     parser.add_argument("--split", default="wm3c")
     parser.add_argument("--tasks", default="button-press,door-close", help="comma-separated train tasks, or all")
@@ -163,6 +182,11 @@ def main() -> None:
     )
     parser.add_argument("--precision", default="float32", choices=("float32", "bf16"))
     args = parser.parse_args()
+    vector = args.split == "synthetic"
+    wrong = [o for o in args.obs if (o == "vector") != vector]
+    if wrong:
+        allowed = "vector" if vector else "state or pixels"
+        parser.error(f"--obs {' '.join(wrong)} does not go with --split {args.split}: its observation is {allowed}")
     results = {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
         "load_average_start": os.getloadavg(),
