@@ -34,6 +34,7 @@ from typing import Any
 import yaml
 
 import compenv
+from agents.common.checkpoint import migrate_hint
 from agents.common.config import config_diff
 from compenv.io import OutputError, atomic_write_text, check_output
 
@@ -67,10 +68,25 @@ class RunDirError(ValueError):
 
 
 def resume_mismatch(
-    path: str | os.PathLike, mismatched: list[str], stored: Mapping[str, Any], config: Mapping[str, Any]
+    path: str | os.PathLike,
+    mismatched: list[str],
+    stored: Mapping[str, Any],
+    config: Mapping[str, Any],
+    *,
+    agent: str | None = None,
 ) -> RunDirError:
     """The error for a resume whose config differs from the run's (nested dicts): each key with the
-    run's value and the new one, and the ``--set`` options that give the run's own values back."""
+    run's value and the new one, and the ``--set`` options that give the run's own values back.
+
+    Keys that the run's config lacks were added after the run was written: no ``--set`` gives such
+    a run's value back, and the error names ``<agent> migrate``, which writes the run's config in
+    the current layout (:mod:`agents.common.migrate`)."""
+    absent = [k for k in mismatched if _dotted(stored, k) == "<missing>"]
+    if absent:
+        return RunDirError(
+            f"cannot resume {str(path)!r}: its config predates the keys {', '.join(absent)} (an older layout); "
+            f"{migrate_hint(agent or '<agent>', path)}, then resume"
+        )
     values = "; ".join(f"{k}: the run's {_dotted(stored, k)!r}, now {_dotted(config, k)!r}" for k in mismatched)
     sets = " ".join(f"--set {k}={_yaml_value(_dotted(stored, k))}" for k in mismatched)
     return RunDirError(
@@ -128,7 +144,7 @@ class RunDir:
             stored = run.config()
             mismatched = [k for k in config_diff(dict(config), stored) if k not in ignore_keys]
             if mismatched:
-                raise resume_mismatch(run.path, mismatched, stored, config)
+                raise resume_mismatch(run.path, mismatched, stored, config, agent=agent)
         run.path.mkdir(parents=True, exist_ok=True)
         info = {
             "format": RUN_FORMAT,
@@ -164,8 +180,7 @@ class RunDir:
         if isinstance(found, int) and found < RUN_FORMAT:
             raise RunDirError(
                 f"{str(self.path)!r} is a run folder of format {found}, an older layout than this version's "
-                f"{RUN_FORMAT}: run `{info.get('agent')} migrate {self.path}` to bring it to the current layout "
-                "(it keeps a backup of each file)"
+                f"{RUN_FORMAT}: {migrate_hint(info.get('agent'), self.path)}"
             )
         raise RunDirError(f"{str(self.path)!r} has run format {found!r}; this version reads format {RUN_FORMAT}")
 

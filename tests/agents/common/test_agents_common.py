@@ -99,6 +99,17 @@ def test_run_dir_create_resume_and_refusals(tmp_path):
     assert RunDir.create(tmp_path / "r", agent="mtsac", config=cfg, resume=True).path == run.path
 
 
+def test_a_resume_whose_run_predates_a_config_key_names_the_migration_not_a_set_option(tmp_path):
+    run = RunDir.create(tmp_path / "r", agent="wm3c", config={"lr": 0.1, "model": {"width": 4}})
+    newer = {"lr": 0.1, "model": {"width": 4, "depth": 2}, "mae": {"batch": 0}}
+    with pytest.raises(RunDirError) as err:
+        RunDir.create(run.path, agent="wm3c", config=newer, resume=True)
+    message = str(err.value)
+    assert "its config predates the keys mae, model.depth" in message
+    assert f"run `wm3c migrate {run.path}`" in message
+    assert "<missing>" not in message and "--set" not in message
+
+
 def test_run_json_names_the_commit_of_the_code(tmp_path):
     """run.json records the git commit the code ran at (as git itself says), so every number of a run
     can be traced to its code; no commit outside a git checkout."""
