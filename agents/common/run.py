@@ -81,16 +81,22 @@ def resume_mismatch(
     Keys that the run's config lacks were added after the run was written: no ``--set`` gives such
     a run's value back, and the error names ``<agent> migrate``, which writes the run's config in
     the current layout (:mod:`agents.common.migrate`)."""
+
+    def values(keys: list[str]) -> str:
+        return "; ".join(f"{k}: the run's {_dotted(stored, k)!r}, now {_dotted(config, k)!r}" for k in keys)
+
     absent = [k for k in mismatched if _dotted(stored, k) == "<missing>"]
     if absent:
+        others = [k for k in mismatched if k not in absent]
+        differ = f"; other keys differ too: {', '.join(others)} ({values(others)})" if others else ""
         return RunDirError(
             f"cannot resume {str(path)!r}: its config predates the keys {', '.join(absent)} (an older layout); "
-            f"{migrate_hint(agent or '<agent>', path)}, then resume"
+            f"{migrate_hint(agent or '<agent>', path)}, then resume{differ}"
         )
-    values = "; ".join(f"{k}: the run's {_dotted(stored, k)!r}, now {_dotted(config, k)!r}" for k in mismatched)
     sets = " ".join(f"--set {k}={_yaml_value(_dotted(stored, k))}" for k in mismatched)
     return RunDirError(
-        f"cannot resume {str(path)!r} with another config; mismatched keys: {', '.join(mismatched)} ({values}). "
+        f"cannot resume {str(path)!r} with another config; mismatched keys: {', '.join(mismatched)} "
+        f"({values(mismatched)}). "
         f"Resume with the run's own values ({sets}) or choose another --out"
     )
 

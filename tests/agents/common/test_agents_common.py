@@ -108,6 +108,8 @@ def test_a_resume_whose_run_predates_a_config_key_names_the_migration_not_a_set_
     assert "its config predates the keys mae, model.depth" in message
     assert f"run `wm3c migrate {run.path}`" in message
     assert "<missing>" not in message and "--set" not in message
+    with pytest.raises(RunDirError, match=r"then resume; other keys differ too: lr \(lr: the run's 0.1, now 0.2\)$"):
+        RunDir.create(run.path, agent="wm3c", config={**newer, "lr": 0.2}, resume=True)
 
 
 def test_run_json_names_the_commit_of_the_code(tmp_path):
