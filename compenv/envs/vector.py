@@ -97,6 +97,27 @@ class _AsyncVectorEnv(gym.vector.AsyncVectorEnv):
                 self.close(terminate=True)
                 raise UnguardedMainError() from None
 
+    def close_extras(self, timeout: float | None = None, terminate: bool = False) -> None:
+        """Gymnasium's close; a forced one (``terminate=True``) reads nothing more from the workers.
+
+        Gymnasium's forced close first reads the reply of a pending call. After an interruption
+        that read can fail (``EOFError``) instead of closing: the signal's exception may have been
+        raised inside the read of a reply, which leaves the pipe's stream half read, or the worker
+        may be gone (Ctrl-C reaches the workers too). Forced, the workers are terminated and their
+        pipes closed unread.
+        """
+        if not terminate:
+            super().close_extras(timeout=timeout, terminate=False)
+            return
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+        for pipe in self.parent_pipes:
+            if pipe is not None:
+                pipe.close()
+        for process in self.processes:
+            process.join()
+
 
 def _make_task_env(env_id: str, **env_kwargs: Any) -> gym.Env:
     """``gym.make`` from a module that registers the ids when a spawned worker unpickles it."""
