@@ -26,6 +26,7 @@ import yaml
 T = TypeVar("T")
 
 __all__ = [
+    "MISSING",
     "ConfigError",
     "config_diff",
     "config_from_dict",
@@ -257,11 +258,22 @@ def require_at_least(cfg: Any, minimum: int, names: Sequence[str], prefix: str =
             raise ConfigError(f"{prefix}{name} must be >= {minimum}, got {value!r}")
 
 
+class _Missing:
+    """The value of a key a config dict does not have (shown as ``<missing>`` in messages)."""
+
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+#: What :func:`config_diff` and the resume messages read for a key that a config lacks.
+MISSING: Any = _Missing()
+
+
 def config_diff(expected: Mapping[str, Any], found: Mapping[str, Any], prefix: str = "") -> list[str]:
     """Dotted keys whose values differ between two config dicts (missing on one side included)."""
     keys = []
     for key in sorted(set(expected) | set(found)):
-        a, b = expected.get(key, "<missing>"), found.get(key, "<missing>")
+        a, b = expected.get(key, MISSING), found.get(key, MISSING)
         if isinstance(a, Mapping) and isinstance(b, Mapping):
             keys.extend(config_diff(a, b, f"{prefix}{key}."))
         elif a != b:

@@ -35,7 +35,7 @@ import yaml
 
 import compenv
 from agents.common.checkpoint import migrate_hint
-from agents.common.config import config_diff
+from agents.common.config import MISSING, config_diff
 from compenv.io import OutputError, atomic_write_text, check_output
 
 __all__ = ["ADAPT_FILES", "RUN_FORMAT", "MetricLogger", "RunDir", "RunDirError"]
@@ -54,11 +54,11 @@ def _yaml_value(value: Any) -> str:
 
 
 def _dotted(config: Mapping[str, Any], key: str) -> Any:
-    """The value at a dotted key of a nested config dict ("<missing>" where it has none)."""
+    """The value at a dotted key of a nested config dict (:data:`MISSING` where it has none)."""
     value: Any = config
     for part in key.split("."):
         if not isinstance(value, Mapping) or part not in value:
-            return "<missing>"
+            return MISSING
         value = value[part]
     return value
 
@@ -85,7 +85,7 @@ def resume_mismatch(
     def values(keys: list[str]) -> str:
         return "; ".join(f"{k}: the run's {_dotted(stored, k)!r}, now {_dotted(config, k)!r}" for k in keys)
 
-    absent = [k for k in mismatched if _dotted(stored, k) == "<missing>"]
+    absent = [k for k in mismatched if _dotted(stored, k) is MISSING]
     if absent:
         others = [k for k in mismatched if k not in absent]
         differ = f"; other keys differ too: {', '.join(others)} ({values(others)})" if others else ""
