@@ -41,6 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import compenv
+
 CLI = "import sys; from agents.wm3c.cli import main; sys.exit(main(sys.argv[1:]))"
 STATE_DIM, ACTION_DIM = 39, 4  # Meta-World's state vector and action
 
@@ -182,7 +184,11 @@ def main() -> None:
     )
     parser.add_argument("--precision", default="float32", choices=("float32", "bf16"))
     args = parser.parse_args()
-    vector = args.split == "synthetic"
+    try:
+        family = compenv.load_split(args.split).family
+    except ValueError as err:
+        parser.error(str(err))
+    vector = family == "synthetic"  # CompSynth's observation is a vector
     wrong = [o for o in args.obs if (o == "vector") != vector]
     if wrong:
         allowed = "vector" if vector else "state or pixels"
