@@ -318,6 +318,39 @@ def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     assert "zero_shot=map" in report.stamp["agent"]
 
 
+def test_score_heldout_writes_each_tasks_score_between_random_and_the_planner(tiny_run, tmp_path):
+    """scripts/score_heldout.py: each row is (agent - random) / (planner - random), per task, from the reports."""
+    import csv
+
+    from project_paths import load_script
+
+    from compenv.eval.references import evaluate_references, write_references
+
+    refs, out, reports = tmp_path / "refs", tmp_path / "rows.csv", tmp_path / "reports"
+    tasks = ["synth-000", "synth-012"]  # a train task and an unseen recombination
+    write_references(evaluate_references("synthetic", 2, 3, tasks=tasks, progress=False, process_seed=0), refs)
+    args = ["--refs", str(refs), "--run", str(tiny_run), "--seed", "4", "--draw", "0", "--constant",
+            "--policy", "actor=", "--policy", "plan=?policy=plan&plan_horizon=1",
+            "--reports", str(reports), "--out", str(out)]  # fmt: skip
+    script = load_script("scripts/score_heldout.py")
+    assert script.main(args) == 0
+    assert script.main(args) == 2  # --out is not overwritten without --force
+
+    def mean_return(path, task):
+        episodes = [e for e in json.loads(path.read_text())["episodes"] if e["task"] == task]
+        assert len(episodes) == 2 and {e["seed"] for e in episodes} == {3}
+        return np.mean([e["episode_return"] for e in episodes])
+
+    rows = {(r["policy"], r["phase"], r["task"]): float(r["score"]) for r in csv.DictReader(out.open())}
+    cells = (("test", tasks[1]), ("train", tasks[0]))
+    assert sorted(rows) == [(p, phase, t) for p in ("actor", "constant", "plan") for phase, t in cells]
+    for (policy, phase, task), score in rows.items():
+        agent = refs / f"constant-per-task-{phase}.json" if policy == "constant" else reports / f"{policy}-{phase}.json"
+        low, high = (mean_return(refs / f"{name}-{phase}.json", task) for name in ("random", "planner"))
+        assert score == pytest.approx((mean_return(agent, task) - low) / (high - low), abs=1e-5)
+    assert rows["actor", "train", tasks[0]] != rows["plan", "train", tasks[0]]  # the two policies were both run
+
+
 def test_an_evaluation_gives_the_same_episodes_whatever_drew_random_numbers_before(tiny_run):
     """The agent samples its latents (and, stochastic, its actions) from a stream of its own, seeded
     by the run's seed, the task and the episode's number: two evaluations give the same records
