@@ -14,10 +14,12 @@ tables as markdown and draws its figure:
   bootstrap over pairs, with how many are above and below zero). The pairs of one run share its
   model, so the first is the interval to read; the second says how often a policy is ahead.
 
-``--baseline FILE`` compares WM3C with another agent's file of the same columns
+``--baseline FILE`` compares WM3C with another file of the same columns
 (``docs/agent/token-baseline-heldout.csv``: the DreamerV3-like baseline that reads the same tokens
 with one latent): its per-draw table, and WM3C minus it for each policy, paired over the seeds that
-both files hold; the figure then shows its bars beside WM3C's.
+both files hold; the figure then shows its bars beside WM3C's. ``--name`` and ``--baseline-name``
+say what the two files are when they are not WM3C and the token baseline (two budgets of WM3C's
+runs, say: ``--name "24k steps" --baseline-name "12k steps"``).
 """
 
 from __future__ import annotations
@@ -158,26 +160,35 @@ def _difference_rows(cells, comparisons, against=None) -> list[str]:
     return lines
 
 
-def markdown(cells, baseline=None) -> str:
-    """The tables of one agent's file; with ``baseline`` (another agent's cells), its table and the
-    differences WM3C minus it, policy by policy, over the seeds that both hold."""
+#: the names of the two files of a comparison, by default: WM3C's and the token baseline's
+NAMES = ("WM3C", "the baseline")
+
+
+def markdown(cells, baseline=None, names: tuple[str, str] = NAMES) -> str:
+    """The tables of one file; with ``baseline`` (another file's cells), its table and the
+    differences ``names[0]`` minus ``names[1]``, policy by policy, over the seeds that both hold."""
+    ours, theirs = names
     lines = _draw_table(cells) + _difference_rows(cells, [(f"{a} - {b}", a, b) for a, b in COMPARISONS])
     if baseline is not None:
         seeds = sorted(set(_axes(cells)[0]) & set(_axes(baseline)[0]))
-        lines += ["", "The baseline:", "", *_draw_table(baseline)]
-        lines += [f"WM3C minus the baseline, paired over seeds {', '.join(map(str, seeds))}:", ""]
-        lines += _difference_rows(cells, [(f"{p}: WM3C - baseline", p, p) for p in ("actor", "plan")], baseline)
+        lines += ["", f"{theirs[0].upper()}{theirs[1:]}:", "", *_draw_table(baseline)]
+        lines += [f"{ours} minus {theirs}, paired over seeds {', '.join(map(str, seeds))}:", ""]
+        short = theirs.removeprefix("the ")
+        rows = [(f"{p}: {ours} - {short}", p, p) for p in ("actor", "plan")]
+        lines += _difference_rows(cells, rows, baseline)
     return "\n".join(lines) + "\n"
 
 
-def figure(cells, out: str | Path, baseline=None) -> Path:
+def figure(cells, out: str | Path, baseline=None, names: tuple[str, str] = NAMES) -> Path:
     """Per phase, per draw: each policy's mean over seeds (bar) and each seed's mean over tasks (dots);
-    with ``baseline``, its actor and plan beside WM3C's (hatched bars)."""
+    with ``baseline``, its actor and plan beside the first file's (hatched bars)."""
+    ours, theirs = names
     plt = pyplot()
     seeds, draws = _axes(cells)
     bars = [(cells, p, LABELS[p], f"C{i}", "") for i, p in enumerate(POLICIES)]
     if baseline is not None:
-        bars[2:2] = [(baseline, p, f"baseline, {LABELS[p]}", f"C{i}", "///") for i, p in enumerate(POLICIES[:2])]
+        short = theirs.removeprefix("the ")
+        bars[2:2] = [(baseline, p, f"{short}, {LABELS[p]}", f"C{i}", "///") for i, p in enumerate(POLICIES[:2])]
     fig, axes = plt.subplots(1, len(PHASES), figsize=(9 if baseline is None else 11, 3.6), sharey=True)
     width = 0.8 / len(bars)
     for ax, ph in zip(axes, PHASES, strict=True):
@@ -196,10 +207,10 @@ def figure(cells, out: str | Path, baseline=None) -> Path:
     axes[0].set_ylabel("normalized score (0 random, 1 planner)")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(bars), fontsize=8, frameon=False)
-    title = f"WM3C on held-out CompSynth draws, seeds {seeds[0]}-{seeds[-1]}: bars over seeds, dots per seed"
+    title = f"{ours} on held-out CompSynth draws, seeds {seeds[0]}-{seeds[-1]}: bars over seeds, dots per seed"
     if baseline is not None:
         base_seeds = _axes(baseline)[0]
-        title += f"; hatched: the token baseline, seeds {base_seeds[0]}-{base_seeds[-1]}"
+        title += f"; hatched: {theirs}, seeds {base_seeds[0]}-{base_seeds[-1]}"
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     return write_png(fig, out, dpi=110)
@@ -210,20 +221,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("csv", help="the data file (docs/agent/planning-heldout.csv)")
     parser.add_argument("--figure", metavar="PNG", help="also draw the figure into this file")
     parser.add_argument("--force", action="store_true", help="replace an existing --figure file")
-    parser.add_argument("--baseline", metavar="CSV", help="another agent's data file, compared with WM3C's")
+    parser.add_argument("--baseline", metavar="CSV", help="another data file, compared with the first")
+    parser.add_argument("--name", default=NAMES[0], help=f"what the first file holds (default {NAMES[0]!r})")
+    parser.add_argument("--baseline-name", default=NAMES[1], help=f"what --baseline holds (default {NAMES[1]!r})")
     args = parser.parse_args(argv)
+    names = (args.name, args.baseline_name)
     try:
         if args.figure:
             check_output(args.figure, folder=False, force=args.force, option="--figure")
         cells = read_scores(args.csv)
         baseline = None if args.baseline is None else read_scores(args.baseline)
-        text = markdown(cells, baseline)
+        text = markdown(cells, baseline, names)
     except (OSError, ValueError) as e:
         print(f"planning_heldout: {e}", file=sys.stderr)
         return 2
     print(text, end="")
     if args.figure:
-        print(f"wrote {figure(cells, args.figure, baseline)}")
+        print(f"wrote {figure(cells, args.figure, baseline, names)}")
     return 0
 
 

@@ -102,6 +102,11 @@ def test_the_baseline_is_compared_policy_by_policy_over_the_seeds_both_files_hol
     other = _write(tmp_path / "other.csv", [(1, 9, r[2], r[3], r[4], r[5]) for r in rows if r[0] == 1 and r[1] == 3])
     assert script.main([str(ours), "--baseline", str(other)]) == 2
     assert "no seeds in common, or other draws" in capsys.readouterr().err
+    names = ["--name", "24k steps", "--baseline-name", "12k steps"]  # two budgets of one agent's runs
+    assert script.main([str(ours), "--baseline", str(theirs), *names]) == 0
+    out = capsys.readouterr().out
+    assert "24k steps minus 12k steps, paired over seeds 1, 2:" in out and "WM3C" not in out
+    assert "| plan: 24k steps - 12k steps | train | +0.150 [+0.100, +0.200] | +0.100, +0.200 |" in out
     renamed = _write(tmp_path / "renamed.csv", [(*r[:3], "v" if r[3] == "u" else r[3], *r[4:]) for r in rows])
     assert script.main([str(ours), "--baseline", str(renamed)]) == 2
     assert "seed 1, draw 3, test: the two files' tasks differ" in capsys.readouterr().err
