@@ -11,6 +11,7 @@ from agents.common.checkpoint import (
     restore_rng_state,
     rng_state,
     save_checkpoint,
+    seed_rngs,
 )
 from agents.common.config import (
     ConfigError,
@@ -44,4 +45,5 @@ __all__ = [
     "restore_rng_state",
     "rng_state",
     "save_checkpoint",
+    "seed_rngs",
 ]

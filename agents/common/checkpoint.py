@@ -33,6 +33,7 @@ __all__ = [
     "load_checkpoint",
     "restore_rng_state",
     "rng_state",
+    "seed_rngs",
     "save_checkpoint",
 ]
 
@@ -73,6 +74,16 @@ def rng_state() -> dict[str, Any]:
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
+
+
+def seed_rngs(seed: int) -> None:
+    """Seed the generators that :func:`rng_state` saves (Python's, NumPy's global one and torch's), so
+    that a run is repeated by its seed whatever drew from them before."""
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
 
 
 def restore_rng_state(state: Mapping[str, Any]) -> None:

@@ -49,7 +49,7 @@ import torch
 import torch.nn.functional as F
 
 import compenv
-from agents.common import plot_curves
+from agents.common import plot_curves, seed_rngs
 from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit, load_model, snapshots
 from agents.wm3c.world_model import WorldModel
@@ -187,8 +187,7 @@ def identify(
         raise ValueError(
             f"imagine_horizon {cfg.offline.imagine_horizon} exceeds episode_length {cfg.offline.episode_length}"
         )
-    torch.manual_seed(cfg.run.seed)
-    np.random.seed(cfg.run.seed)
+    seed_rngs(cfg.run.seed)
     run = create_run(out, cfg, resume, RESUMABLE_KEYS, force=force)
     split = compenv.load_split(SPLIT)
     family = compenv.get_family(split.family)

@@ -21,11 +21,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from tqdm import tqdm
 
 import compenv
-from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint
+from agents.common import MetricLogger, RunDir, config_to_dict, restore_rng_state, save_checkpoint, seed_rngs
 from agents.wm3c.agent import WM3CAgent
 from agents.wm3c.compiled import PRECISIONS, CompileTimer, setup_compile
 from agents.wm3c.config import WM3CConfig
@@ -79,7 +78,7 @@ def train(
     a summary (env steps, updates, last evaluation).
     """
     cfg.run.device = resolve_device(cfg.run.device)
-    torch.manual_seed(cfg.run.seed)
+    seed_rngs(cfg.run.seed)
     sp = compenv.load_split(split)
     specs = _train_tasks(sp, tasks)
     env_kwargs = dict(env_kwargs or {})

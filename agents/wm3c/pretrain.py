@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 import compenv
-from agents.common import plot_curves
+from agents.common import plot_curves, seed_rngs
 from agents.wm3c.config import WM3CConfig, resolve_encoder
 from agents.wm3c.fit import RESUMABLE_KEYS, Sequences, create_run, fit
 from agents.wm3c.world_model import WorldModel
@@ -191,7 +191,7 @@ def pretrain(
     sp = compenv.load_split(split)
     if sp.family != "metaworld":
         raise ValueError(f"split {sp.name!r} is of family {sp.family!r}; pretrain needs a Meta-World split")
-    torch.manual_seed(cfg.run.seed)
+    seed_rngs(cfg.run.seed)
     data: dict[str, Any] | None = None
     if dataset is not None:  # read (and checked against the preset and the split) before the run folder is made
         dataset = str(Path(dataset).absolute())

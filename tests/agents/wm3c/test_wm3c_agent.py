@@ -278,6 +278,27 @@ def test_tiny_run_writes_checkpoint_logs_and_evaluation_reports(tiny_run):
     assert payload["step"] == 300 and payload["extra"]["replay_added"] == len(list((tiny_run / "replay").glob("*.npz")))
 
 
+def _tensors(tree, prefix=""):
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _tensors(sub, f"{prefix}/{key}").items()}
+    return {prefix: tree} if isinstance(tree, torch.Tensor) else {}
+
+
+def test_a_run_is_repeated_by_its_seed_whatever_drew_random_numbers_before(tiny_run, tmp_path):
+    """The same command gives the same checkpoint: parameters, optimizer and every generator's state."""
+    import random
+
+    random.seed(99), np.random.seed(99), torch.manual_seed(99)  # what an earlier caller may have left
+    again = tmp_path / "again"
+    done = _wm3c(*_tiny_args(again, 300, "eval_every=150", "seed=4"))
+    assert done.returncode == 0, done.stderr
+    first, second = (torch.load(r / "checkpoint.pt", weights_only=True) for r in (tiny_run, again))
+    a, b = _tensors(first), _tensors(second)
+    assert a.keys() == b.keys() and len(a) > 100
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []
+    assert first["rng"]["python"] == second["rng"]["python"]
+
+
 def test_plot_draws_the_evaluated_returns_of_runs_grouped_by_label(tiny_run, tmp_path):
     from agents.wm3c.curves import load_curves, plot_runs
 
