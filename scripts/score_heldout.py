@@ -13,8 +13,8 @@ each task's best constant action.
         --reports evals/d12-s10 --out rows/d12-s10.csv
 
 The reports of the agent are written to ``--reports`` (``POLICY-PHASE.json``), so that a score can be
-read again with ``compenv report``; ``--out`` is written atomically and never over a file unless
-``--force``.
+read again with ``compenv report``; ``--out`` is written atomically. Neither is written over files
+that are there already unless ``--force``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 from compenv.eval.evaluation import evaluate
 from compenv.eval.references import PER_TASK
 from compenv.eval.report import Report
-from compenv.io import atomic_write_text
+from compenv.io import atomic_write_text, check_output
 
 FIELDS = ("seed", "draw", "phase", "task", "policy", "score")
 
@@ -46,7 +46,7 @@ def _policy(text: str) -> tuple[str, str]:
 def _references(folder: Path) -> tuple[dict, dict[str, dict[str, Report]]]:
     index_path = folder / "references.json"
     if not index_path.is_file():
-        raise SystemExit(f"error: {str(folder)!r} holds no references.json (`compenv references --out DIR` writes it)")
+        raise ValueError(f"--refs {str(folder)!r} holds no references.json (`compenv references --out DIR` writes it)")
     index = json.loads(index_path.read_text())
     reports = {
         phase: {name: Report.from_json(folder / file) for name, file in files.items()}
@@ -69,18 +69,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--draw", required=True, type=int, help="the process draw (the rows' draw column)")
     p.add_argument("--policy", action="append", type=_policy, required=True, metavar="NAME=QUERY")
     p.add_argument("--constant", action="store_true", help="also write each task's best constant action")
-    p.add_argument("--reports", type=Path, required=True, help="folder of the agent's reports")
+    p.add_argument("--reports", type=Path, required=True, help="folder of the agent's reports (a new one)")
     p.add_argument("--out", type=Path, required=True, help="the CSV of rows to write")
-    p.add_argument("--force", action="store_true", help="overwrite --out")
+    p.add_argument("--force", action="store_true", help="overwrite --out and write into a --reports that holds files")
     args = p.parse_args(argv)
-    if args.out.exists() and not args.force:
-        print(f"error: {args.out} exists; pass --force to overwrite it", file=sys.stderr)
-        return 2
-    index, references = _references(args.refs)
-    env = index["env_kwargs"] or {}
-    if int(env.get("process_seed", -1)) != args.draw:
-        drawn = env.get("process_seed")
-        print(f"error: the references are of process_seed={drawn}, not --draw {args.draw}", file=sys.stderr)
+    try:
+        names = [name for name, _ in args.policy]
+        if len(set(names)) != len(names):
+            raise ValueError(f"--policy names {names}: each must be given once")
+        check_output(args.out, folder=False, force=args.force)
+        check_output(args.reports, force=args.force, option="--reports")
+        index, references = _references(args.refs)
+        env = index["env_kwargs"] or {}
+        if env.get("process_seed") != args.draw:
+            raise ValueError(f"--refs are of process_seed={env.get('process_seed')}, not --draw {args.draw}")
+    except (OSError, ValueError) as e:  # OutputError is a ValueError
+        print(f"score_heldout: {e}", file=sys.stderr)
         return 2
     rows: list[tuple] = []
     args.reports.mkdir(parents=True, exist_ok=True)

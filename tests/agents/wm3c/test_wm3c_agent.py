@@ -339,7 +339,7 @@ def test_compenv_eval_loads_a_wm3c_run(tiny_run, tmp_path):
     assert "zero_shot=map" in report.stamp["agent"]
 
 
-def test_score_heldout_writes_each_tasks_score_between_random_and_the_planner(tiny_run, tmp_path):
+def test_score_heldout_writes_each_tasks_score_between_random_and_the_planner(tiny_run, tmp_path, capsys):
     """scripts/score_heldout.py: each row is (agent - random) / (planner - random), per task, from the reports."""
     import csv
 
@@ -355,7 +355,18 @@ def test_score_heldout_writes_each_tasks_score_between_random_and_the_planner(ti
             "--reports", str(reports), "--out", str(out)]  # fmt: skip
     script = load_script("scripts/score_heldout.py")
     assert script.main(args) == 0
-    assert script.main(args) == 2  # --out is not overwritten without --force
+    before = {p.name: p.read_bytes() for p in (out, *reports.iterdir())}
+    for changed, message in [
+        ([], "exists"),  # --out, and --reports' files, are not written over without --force
+        (["--out", str(tmp_path / "new.csv")], "--reports"),
+        (["--out", str(tmp_path / "new.csv"), "--reports", str(tmp_path / "r2"), "--draw", "5"], "not --draw 5"),
+        (["--out", str(tmp_path / "new.csv"), "--reports", str(tmp_path / "r2"), "--policy", "actor=?stochastic"],
+         "each must be given once"),
+    ]:  # fmt: skip
+        assert script.main(args + changed) == 2
+        assert message in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in (out, *reports.iterdir())} == before
+    assert not (tmp_path / "new.csv").exists() and not (tmp_path / "r2").exists()
 
     def mean_return(path, task):
         episodes = [e for e in json.loads(path.read_text())["episodes"] if e["task"] == task]
