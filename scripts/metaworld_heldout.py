@@ -45,8 +45,12 @@ PHASES = ("train", "test")
 N_BOOTSTRAP = 10_000
 
 
-def run_rows(agent: str, seed: int, run: str | Path, fresh: str | Path) -> list[dict]:
-    """The rows of one run: every periodic evaluation's per-task success, then the fresh report's."""
+def run_rows(agent: str, seed: int, run: str | Path, fresh: str | Path, test: str | Path | None = None) -> list[dict]:
+    """The rows of one run: every periodic evaluation's per-task success, then the fresh report's.
+
+    ``test``: a report of the test tasks made at the run's end rather than with the periodic ones (MT-SAC's
+    ``eval/test.json``), read as the test evaluation at the last periodic step.
+    """
     files = []
     for file in (Path(run) / "evals").glob("step*-*.json"):
         step, _, phase = file.stem[4:].partition("-")
@@ -56,6 +60,10 @@ def run_rows(agent: str, seed: int, run: str | Path, fresh: str | Path) -> list[
         raise ValueError(f"run {str(run)!r} has no periodic evaluation reports (evals/stepN-train.json)")
     fresh_report = Report.from_json(fresh)
     last = max(step for step, *_ in files)
+    if test is not None:
+        if any(step == last and phase == "test" for step, phase, *_ in files):
+            raise ValueError(f"run {str(run)!r} has a test evaluation at its last step {last} already; drop --test")
+        files.append((last, "test", "eval", Path(test)))
     files.append((last, "train", "fresh", Path(fresh)))
     rows = []
     for step, phase, source, file in sorted(files, key=lambda f: (SOURCES.index(f[2]), f[0], f[1])):
@@ -63,8 +71,8 @@ def run_rows(agent: str, seed: int, run: str | Path, fresh: str | Path) -> list[
         if report.metric != "success":
             raise ValueError(f"{file}: scored by {report.metric!r}; these tables need success")
         for task, cell in sorted(report.per_task().items()):
-            if source == "fresh" and cell["kind"] != "train":
-                raise ValueError(f"{fresh}: task {task} is not a train task; --fresh is the train tasks' report")
+            if (cell["kind"] == "train") != (phase == "train"):
+                raise ValueError(f"{file}: task {task} is a {cell['kind']} task, read as a {phase} evaluation")
             rows.append(
                 dict(
                     agent=agent,
@@ -168,7 +176,11 @@ def markdown(rows: list[dict], target: float = 0.8, agent: str | None = None, ba
             held += ok
             first = ", ".join(f"{t} {first_at(cell['eval'], t, target) or 'never'}" for t in sorted(fresh))
             tests = cell["eval"]["test"]
-            test = f"{np.mean(list(tests[max(tests)].values())):.2f} ({max(tests)})" if tests else "-"
+            test = (
+                f"{np.mean(list(tests[max(tests)].values())):.2f} ({max(tests)}, {len(tests[max(tests)])} tasks)"
+                if tests
+                else "-"
+            )
             per = ", ".join(f"{t} {v:.2f}" for t, v in sorted(fresh.items()))
             lines.append(f"| {name} | {seed} | {per} | {'yes' if ok else 'no'} | {first} | {test} |")
         lines.append(f"| {name} | **{held} of {len(cells[name])} seeds** | | | | |")
@@ -225,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--seed", required=True, type=int, help="the run's training seed")
     r.add_argument("--run", required=True, help="the run folder (its evals/ are read)")
     r.add_argument("--fresh", required=True, help="the final checkpoint's report on fresh episodes of the train tasks")
+    r.add_argument("--test", help="the test tasks' report made at the run's end (MT-SAC: RUN/eval/test.json)")
     r.add_argument("--out", required=True, type=Path, help="the rows file (CSV), written atomically")
     r.add_argument("--force", action="store_true", help="replace an existing --out file")
     q = sub.add_parser("read", help="the tables (and figure) of a rows file")
@@ -240,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
             buf = io.StringIO()
             writer = csv.DictWriter(buf, FIELDS, lineterminator="\n")
             writer.writeheader()
-            rows = run_rows(args.agent, args.seed, args.run, args.fresh)
+            rows = run_rows(args.agent, args.seed, args.run, args.fresh, args.test)
             writer.writerows(rows)
             atomic_write_text(args.out, buf.getvalue())
             print(f"wrote {len(rows)} rows to {args.out}")

@@ -127,8 +127,8 @@ def test_the_tables_count_seeds_first_successes_and_the_paired_gap(script, tmp_p
     assert "| x | **1 of 2 seeds** |" in text  # x seed 10: 0.90 and 0.85; x seed 11: 0.20
     assert "| y | **0 of 2 seeds** |" in text  # y seed 10: 0.50 on button-press
     assert (
-        "| x | 11 | button-press 0.20, door-close 1.00 | no | button-press never, door-close 8000 | 0.20 (8000) |"
-        in text
+        "| x | 11 | button-press 0.20, door-close 1.00 | no | button-press never, door-close 8000 "
+        "| 0.20 (8000, 2 tasks) |" in text
     )
     gap = script.paired(cells, "x", "y")
     # seed 10: (0.9 + 0.85) / 2 - (0.5 + 1.0) / 2 = 0.125; seed 11: (0.2 + 1.0) / 2 - (0 + 0.1) / 2 = 0.55
@@ -145,7 +145,7 @@ def test_a_fresh_report_of_test_tasks_and_an_existing_out_are_refused(script, tm
     out = tmp_path / "rows.csv"
     args = ["rows", "--agent", "x", "--seed", "1", "--run", str(run), "--out", str(out)]
     assert script.main([*args, "--fresh", str(wrong)]) == 2
-    assert "handle-press is not a train task" in capsys.readouterr().err
+    assert "handle-press is a recombination task, read as a train evaluation" in capsys.readouterr().err
     assert not out.exists()
     out.write_text("mine\n")
     good = _report(tmp_path / "fresh2.json", {"button-press": (1, 20)})
@@ -156,3 +156,18 @@ def test_a_fresh_report_of_test_tasks_and_an_existing_out_are_refused(script, tm
 def test_the_figure_is_drawn(script, tmp_path):
     out = script.figure(_rows(script, tmp_path), tmp_path / "curves.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_final_test_report_is_the_test_evaluation_at_the_last_step(script, tmp_path, capsys):
+    run = tmp_path / "run"
+    for step in (4000, 8000):
+        _report(run / "evals" / f"step{step}-train.json", {"button-press": (1, 5)})
+    fresh = _report(tmp_path / "fresh.json", {"button-press": (3, 20)})
+    test = _report(tmp_path / "test.json", {"handle-press": (7, 10), "door-open": (2, 10)})
+    rows = script.run_rows("x", 1, run, fresh, test)
+    tests = {r["task"]: (r["step"], r["episodes"], r["success"]) for r in rows if r["phase"] == "test"}
+    assert tests == {"handle-press": (8000, 10, pytest.approx(0.7)), "door-open": (8000, 10, pytest.approx(0.2))}
+    assert "| 0.45 (8000, 2 tasks) |" in script.markdown(rows)
+    _report(run / "evals" / "step8000-test.json", {"handle-press": (1, 5)})  # one there already
+    with pytest.raises(ValueError, match="has a test evaluation at its last step 8000 already"):
+        script.run_rows("x", 1, run, fresh, test)
