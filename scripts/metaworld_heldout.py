@@ -161,6 +161,8 @@ def paired(cells: dict, agent: str, baseline: str, seed: int = 0) -> dict:
 
 
 def markdown(rows: list[dict], target: float = 0.8, agent: str | None = None, baseline: str | None = None) -> str:
+    """The table of readings 1, 2 and 4 (a row per agent and seed, then each agent's count of seeds at
+    the target), and with ``agent`` and ``baseline`` the paired difference of reading 3."""
     cells = _cells(rows)
     lines = [
         f"| agent | seed | fresh success per train task | every train task >= {target} | "
@@ -174,7 +176,8 @@ def markdown(rows: list[dict], target: float = 0.8, agent: str | None = None, ba
             fresh = cell["fresh"]
             ok = all(v >= target - 1e-9 for v in fresh.values())
             held += ok
-            first = ", ".join(f"{t} {first_at(cell['eval'], t, target) or 'never'}" for t in sorted(fresh))
+            firsts = {t: first_at(cell["eval"], t, target) for t in sorted(fresh)}
+            first = ", ".join(f"{t} {'never' if s is None else s}" for t, s in firsts.items())
             tests = cell["eval"]["test"]
             test = (
                 f"{np.mean(list(tests[max(tests)].values())):.2f} ({max(tests)}, {len(tests[max(tests)])} tasks)"
