@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # one held-out Meta-World run (2026-12-24-metaworld-heldout.md): AGENT (wm3c|mtsac) SEED.
 # Trains to 40,000 env steps (resuming a run folder that is there), then scores the final checkpoint
-# on fresh episodes (20 a task, evaluation seed 1000) and writes its rows file; each step is skipped
-# when its output is there.
+# on fresh episodes (20 a task, evaluation seed 1000); each step is skipped when its output is there.
+# Its rows are written afterwards with scripts/metaworld_heldout.py rows (README.md).
 set -euo pipefail
 A=$1; S=$2
 Q=/work/scratch/s10/mwho; W=/work/scratch/s10/wmw; V=/work/main/.venv/bin
