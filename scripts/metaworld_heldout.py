@@ -75,14 +75,7 @@ def run_rows(agent: str, seed: int, run: str | Path, fresh: str | Path, test: st
                 raise ValueError(f"{file}: task {task} is a {cell['kind']} task, read as a {phase} evaluation")
             rows.append(
                 dict(
-                    agent=agent,
-                    seed=seed,
-                    source=source,
-                    step=step,
-                    phase=phase,
-                    task=task,
-                    episodes=cell["episodes"],
-                    success=cell["score"],
+                    zip(FIELDS, (agent, seed, source, step, phase, task, cell["episodes"], cell["score"]), strict=True)
                 )
             )
     return rows
