@@ -246,8 +246,9 @@ def test_the_learned_initial_state_is_tanh_of_a_trained_vector_and_the_priors_mo
     torch.testing.assert_close(init.deter, torch.tanh(model.initial_deter).expand(3, -1, -1))
     hidden = torch.nn.functional.silu(model.prior_norm(model.prior_hidden(init.deter)))
     logits = model._logits(model.prior_out(hidden))
-    assert torch.equal(init.stoch.argmax(-1), logits.argmax(-1))  # one-hot codes: the prior's mode
-    assert torch.equal(init.stoch.sum(-1), torch.ones_like(init.stoch[..., 0]))
+    mode = torch.nn.functional.one_hot(logits.argmax(-1), init.stoch.shape[-1]).to(init.stoch).expand_as(init.stoch)
+    # one-hot codes at the prior's mode; straight-through (onehot + p - p.detach()) rounds in float32
+    torch.testing.assert_close(init.stoch, mode, rtol=0.0, atol=1e-6)
     # it trains: the world-model loss reaches w through every sequence's first step
     obs = torch.randn(2, 3, 39)
     first = torch.tensor([[1.0, 0, 0], [1.0, 0, 1.0]])
