@@ -9,7 +9,8 @@ is the full state. One behaviour update (:meth:`Behavior.update`):
 2. imagine ``horizon`` steps with the actor sampling actions and the prior transition. With
    ``actor_grad: reinforce`` (the default; DreamerV3's published recipe for discrete and
    continuous actions alike) this runs without gradients; with ``actor_grad: dynamics`` (Dreamer
-   v1's, and the default of the NM512/dreamerv3-torch port for DMC) the actions are
+   v1's, the 2023 DreamerV3 release's for continuous actions, and the default of the
+   NM512/dreamerv3-torch port for DMC; ``auto`` picks it for Box actions) the actions are
    reparameterized samples and the actor's gradient flows back through the world model's
    transition, reward head and the critic (the world model and critic are not changed by it);
 3. rewards and continuation flags from the world model's heads, values from the critic, and
@@ -191,7 +192,11 @@ class Behavior(nn.Module):
         self.feat_dim = model.feature_dim
         #: run the imagined step through torch.compile (:func:`agents.wm3c.compiled.setup_compile` sets it)
         self.compiled: bool | str = False
-        if discrete and cfg.behavior.actor_grad == "dynamics":
+        #: the actor's gradient, ``reinforce`` or ``dynamics`` (``actor_grad: auto`` picks by the action space)
+        self.actor_grad = cfg.behavior.actor_grad
+        if self.actor_grad == "auto":
+            self.actor_grad = "reinforce" if discrete else "dynamics"
+        if discrete and self.actor_grad == "dynamics":
             raise ConfigError(
                 "behavior.actor_grad='dynamics' needs continuous (Box) actions; this action space is "
                 "Discrete: use actor_grad='reinforce'"
@@ -300,7 +305,7 @@ class Behavior(nn.Module):
             pick = torch.randperm(b * t_len, device=task.device)[: cfg.behavior.imag_starts]
             flat = State(flat.deter[pick], flat.stoch[pick], flat.logits[pick])
             task, tokens, cont0 = task[pick], tokens[pick], cont0[pick]
-        dynamics = cfg.behavior.actor_grad == "dynamics"
+        dynamics = self.actor_grad == "dynamics"
         was_training = model.training
         model.eval()
         feats, actions, reward, cont = self.imagine(model, flat, task, tokens, grad=dynamics)

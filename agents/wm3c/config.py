@@ -332,8 +332,10 @@ class BehaviorConfig:
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
     # how the actor's gradient is estimated: "reinforce" (score function, DreamerV3's published
-    # recipe) or "dynamics" (backpropagation through the imagined trajectory; continuous actions only)
-    actor_grad: Literal["reinforce", "dynamics"] = "reinforce"  # dreamerv3 8fa35f8 configs.yaml:84-85
+    # recipe), "dynamics" (backpropagation through the imagined trajectory; continuous actions only)
+    # or "auto": dynamics for Box actions and reinforce for Discrete ones, as the 2023 release
+    # (actor_grad_cont: backprop, actor_grad_disc: reinforce) # dreamerv3 8fa35f8 configs.yaml:84-85
+    actor_grad: Literal["reinforce", "dynamics", "auto"] = "reinforce"
     # how an imagined Box action is bounded before the transition reads it: "clamp" to [-1, 1] (its
     # gradient is zero outside), or "rescale" by a * sg(1 / max(1, |a|)) (the same value, a gradient
     # everywhere) # dreamerv3 8fa35f8 nets.py:106-108 (action_clip: 1.0)

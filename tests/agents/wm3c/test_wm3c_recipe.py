@@ -48,6 +48,35 @@ def test_every_recipe_key_defaults_to_the_behaviour_before_it():
         assert cfg.flat()[key] == value, key
 
 
+# ------------------------------------------------------------------ 1. the actor's gradient for Box actions
+#: (task, actor_grad, the gradient used): Box and Discrete under auto, and a named gradient kept
+GRADIENTS = [
+    ("button-press", "auto", "dynamics"),
+    ("synth-000", "auto", "reinforce"),
+    ("button-press", "reinforce", "reinforce"),
+]
+
+
+@pytest.mark.parametrize("task, grad, want", GRADIENTS)
+def test_actor_grad_auto_backpropagates_box_actions_and_reinforces_discrete_ones(monkeypatch, task, grad, want):
+    _, model, behavior = _parts([f"actor_grad={grad}"], task=task)
+    assert behavior.actor_grad == want
+    seen = []
+    imagine = behavior.imagine
+    monkeypatch.setattr(behavior, "imagine", lambda *a, grad: seen.append(grad) or imagine(*a, grad=grad))
+    start = _starts(model, 2 * 4)
+    post = State(*(getattr(start, f).reshape(2, 4, *getattr(start, f).shape[1:]) for f in FIELDS))
+    tokens = torch.zeros(2, len(model.token_offsets), dtype=torch.long)
+    batch = {
+        "task": torch.zeros(2, dtype=torch.long),
+        "tokens": tokens,
+        "cont": torch.ones(2, 4),
+        "reward": torch.zeros(2, 4),
+    }
+    behavior.update(model, post, batch, behavior.make_optimizers())
+    assert seen == [want == "dynamics"]  # imagination carries the actor's gradient with dynamics only
+
+
 # ------------------------------------------------------------------ 2. rescaled actions, actor(sg(s))
 def test_rescaled_actions_keep_the_clamps_value_and_a_gradient_beyond_the_bounds():
     _, _, behavior = _parts()
