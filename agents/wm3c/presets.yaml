@@ -281,7 +281,9 @@ control:
     log_every: 1200
 
 # `state`: Meta-World from the 39-float state vector on this CPU (wm3c train --env obs_mode=state),
-# a few train tasks at once: MLP encoder, a small latent and actor-critic.
+# a few train tasks at once: MLP encoder, a small latent and actor-critic. Box actions learn through
+# the model (actor_grad auto: dynamics for Box, reinforce for Discrete), with the reference's rescaled
+# action bound and stop-gradient actor input, and a 10x entropy bonus (the keys: docs/wm3c.md, "The agent").
 state:
   base: paper
   model:
@@ -311,6 +313,10 @@ state:
     actor_lr: 1.0e-4
     critic_lr: 1.0e-4
     imag_starts: 256
+    actor_grad: auto
+    actor_entropy: 3.0e-3
+    action_bound: rescale
+    actor_detach_input: true
   run:
     train_ratio: 64
     prefill: 2000
