@@ -5,7 +5,7 @@ is keyed by a digest of everything that makes its result (agent kind, preset, ov
 and its digest, tasks, budgets, env settings; an adaptation's includes its training job's digest)::
 
     job.json          the job: its resolved config, digest, command line
-    attempt-N.json    each attempt: command, resumed or not, worker and agent process ids, exit status
+    attempt-N.json    each attempt: command, resumed or not, worker and agent process ids, priority, exit status
     attempt-N.log     the agent's output of that attempt
     run/              the agent's run folder (training) or adaptation folder (adaptation)
     DONE.json         written last, atomically: the job is done (a rerun skips it)
@@ -249,6 +249,7 @@ def run_job(job_dict: dict[str, Any], *_after: Any) -> dict[str, Any]:
         "argv": argv,
         "host": socket.gethostname(),
         "worker_pid": os.getpid(),
+        "niceness": os.nice(0),  # the worker's priority, which the agent process inherits
         "pid": None,
         "started": _now(),
         "rc": None,

@@ -53,6 +53,10 @@ def start_ray(address: str | None, num_cpus: float | None, num_gpus: float | Non
     if address:
         ray.init(address=address, **quiet)
     else:
+        # Ray lowers its task workers' priority by 15 (its worker_niceness), so that on a machine doing
+        # other work an experiment's jobs would get the cores last; they are the work here, so they run
+        # at this process's priority unless RAY_worker_niceness says otherwise
+        os.environ.setdefault("RAY_worker_niceness", "0")
         cpus = num_cpus if num_cpus is not None else os.cpu_count()
         ray.init(num_cpus=cpus, num_gpus=num_gpus, include_dashboard=False, **quiet)
     return ray, True

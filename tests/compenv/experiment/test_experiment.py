@@ -192,6 +192,8 @@ def test_a_killed_worker_is_retried_and_resumes_from_its_checkpoint(smoke):
     assert attempts[0]["rc"] is None  # its worker died with it: no exit status was recorded
     assert attempts[1]["resume"] is True and attempts[1]["argv"][-1] == "--resume" and attempts[1]["rc"] == 0
     assert attempts[1]["worker_pid"] != killed["record"]["worker_pid"]
+    # the jobs run at the priority of the command that started the local Ray, not Ray's 15 below it
+    assert [a["niceness"] for a in attempts] == [os.nice(0)] * 2
     assert json.loads((folder / "DONE.json").read_text())["attempts"] == 2
     assert f"{folder.name}: retried (resuming from its checkpoint), attempt 2" in smoke["log"]
     assert not _alive(killed["record"]["pid"]), "the killed attempt's agent process outlived its worker"
