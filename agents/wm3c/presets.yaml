@@ -283,11 +283,13 @@ control:
 # `state`: Meta-World from the 39-float state vector on this CPU (wm3c train --env obs_mode=state),
 # a few train tasks at once: MLP encoder, a small latent and actor-critic. Box actions learn through
 # the model (actor_grad auto: dynamics for Box, reinforce for Discrete), with the reference's rescaled
-# action bound and stop-gradient actor input, and a 10x entropy bonus (the keys: docs/wm3c.md, "The agent").
+# action bound, stop-gradient actor input, actor and critic Adam (eps 1e-5, clip 100) and learned
+# initial state, and a 10x entropy bonus (the keys: docs/wm3c.md, "The agent").
 state:
   base: paper
   model:
     encoder: mlp
+    initial_state: learned
     deter: 64
     stoch: 8
     classes: 8
@@ -317,6 +319,8 @@ state:
     actor_entropy: 3.0e-3
     action_bound: rescale
     actor_detach_input: true
+    behavior_eps: 1.0e-5
+    behavior_grad_clip: 100
   run:
     train_ratio: 64
     prefill: 2000
