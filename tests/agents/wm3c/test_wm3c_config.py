@@ -21,6 +21,7 @@ from agents.common import CheckpointError, ConfigError, RunDir, RunDirError, con
 from agents.wm3c.config import (
     ADDED_KEYS,
     FLAT_KEYS,
+    PRESETS_FILE,
     SECTIONS,
     WM3CConfig,
     load_wm3c_config,
@@ -113,6 +114,31 @@ def test_a_base_preset_is_merged_section_by_section():
     assert (small.model.layers, small.model.encoder, small.model.image_size) == (2, "auto", 64)  # paper's
     assert small.mine.mine_optimize_after == paper.mine.mine_optimize_after == 0
     assert (small.behavior.actor_units, small.behavior.horizon) == (256, 15)
+
+
+#: DreamerV3's recipe keys that the ``state`` preset sets (docs/wm3c.md, "The agent"); every other
+#: preset leaves them at the config's defaults
+STATE_RECIPE = {
+    "actor_grad": "auto",
+    "action_bound": "rescale",
+    "actor_detach_input": True,
+    "actor_entropy": 3e-3,
+    "behavior_eps": 1e-5,
+    "behavior_grad_clip": 100.0,
+    "initial_state": "learned",
+}
+
+
+def test_only_the_state_preset_departs_from_the_recipe_keys_defaults_and_as_documented():
+    defaults = WM3CConfig().flat()
+    presets = yaml.safe_load(PRESETS_FILE.read_text())
+    assert "state" in presets and len(presets) > 1
+    for name in presets:
+        flat = load_wm3c_config(name).flat()
+        got = {key: flat[key] for key in STATE_RECIPE}
+        expected = STATE_RECIPE if name == "state" else {key: defaults[key] for key in STATE_RECIPE}
+        assert got == expected, name
+    assert all(defaults[key] != value for key, value in STATE_RECIPE.items())  # each is a departure
 
 
 def test_config_key_errors_name_the_key_and_what_is_allowed():
