@@ -48,7 +48,8 @@ def first_reach(curve: dict[int, float], level: float = 0.8) -> int | None:
 def table(curves, fresh, pub, step: int = 100_000) -> str:
     tasks = sorted({t for _, t in curves} | {t for _, t in fresh})
     lines = [
-        f"| task | agent | seeds | periodic eval at {step:,} (mean [per seed]) | fresh at the end | first >= 0.8 (per seed) |",
+        f"| task | agent | seeds | periodic eval at {step:,} (mean [per seed]) | fresh at the end "
+        "| first >= 0.8 (per seed) |",
         "|---|---|---|---|---|---|",
     ]
     for task in tasks:
@@ -60,13 +61,15 @@ def table(curves, fresh, pub, step: int = 100_000) -> str:
             at = [runs[s].get(step) for s in seeds]
             cell = "-" if None in at else f"{np.mean(at):.2f} [{', '.join(f'{v:.1f}' for v in at)}]"
             fr = fresh.get((agent, task), {})
-            fcell = f"{np.mean([fr[s] for s in fr]):.2f} [{', '.join(f'{fr[s]:.2f}' for s in sorted(fr))}]" if fr else "-"
+            per_seed = ", ".join(f"{fr[s]:.2f}" for s in sorted(fr))
+            fcell = f"{np.mean(list(fr.values())):.2f} [{per_seed}]" if fr else "-"
             reach = ", ".join(f"{r:,}" if (r := first_reach(runs[s])) else "never" for s in seeds)
             lines.append(f"| {task} | {label} | {', '.join(map(str, seeds))} | {cell} | {fcell} | {reach} |")
         for alg, label in THEIRS.items():
             vals = pub.get((alg, task), {}).get(step)
             if vals:
-                lines.append(f"| {task} | {label} | {len(vals)} | {np.mean(vals):.2f} [{', '.join(f'{v:.2f}' for v in vals)}] | | |")
+                per_seed = ", ".join(f"{v:.2f}" for v in vals)
+                lines.append(f"| {task} | {label} | {len(vals)} | {np.mean(vals):.2f} [{per_seed}] | | |")
     return "\n".join(lines)
 
 
@@ -83,7 +86,7 @@ def figure(curves, fresh, pub, path: str) -> None:
             runs = curves.get((agent, task), {})
             if not runs:
                 continue
-            for seed, curve in runs.items():
+            for curve in runs.values():
                 xs = sorted(curve)
                 ax.plot(xs, [curve[x] for x in xs], color=COLOURS[agent], lw=0.8, alpha=0.35)
             steps = sorted(set.intersection(*(set(c) for c in runs.values())))
@@ -102,7 +105,17 @@ def figure(curves, fresh, pub, path: str) -> None:
             lo = [mean[j] - min(pts[x]) for j, x in enumerate(xs)]
             hi = [max(pts[x]) - mean[j] for j, x in enumerate(xs)]
             offset = (i - 1) * 2500  # side by side at the same step
-            ax.errorbar(np.array(xs) + offset, mean, yerr=[lo, hi], fmt="s--", color=COLOURS[alg], ms=5, lw=1, capsize=3, label=f"{label}, mean and min-max over seeds")
+            ax.errorbar(
+                np.array(xs) + offset,
+                mean,
+                yerr=[lo, hi],
+                fmt="s--",
+                color=COLOURS[alg],
+                ms=5,
+                lw=1,
+                capsize=3,
+                label=f"{label}, mean and min-max over seeds",
+            )
         ax.set_title(task)
         ax.set_xlabel("agent steps (ours: env steps; published: action repeat 2)")
         ax.set_ylim(-0.05, 1.05)
