@@ -117,7 +117,7 @@ def figure(curves, fresh, pub, path: str) -> None:
                 label=f"{label}, mean and min-max over seeds",
             )
         ax.set_title(task)
-        ax.set_xlabel("agent steps (ours: env steps; published: action repeat 2)")
+        ax.set_xlabel("agent steps (action repeat 2 on both sides)")
         ax.set_ylim(-0.05, 1.05)
         ax.set_xlim(-5000, 205_000)
         ax.set_xticks(range(0, 200_001, 50_000), ["0", "50k", "100k", "150k", "200k"])
