@@ -68,6 +68,13 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _sb3_log_folder(tmp_path_factory):
+    """Plain SB3 models (the side-by-side SAC tests) make a logger folder at each ``learn()``: one in
+    the tests' temp dir, not an ``SB3-<time>`` folder in the system's for each call."""
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3-logs"))
+
+
 @pytest.fixture(autouse=True)
 def _pinned_threads():
     """Every test starts with torch on one thread (a previous test may have changed it)."""

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.logger import Logger
 
 from agents.common import (
     CheckpointError,
@@ -73,7 +74,7 @@ def build_model(
     false: it seeds nothing and ``env`` keeps the seed it was reset with (the caller seeds the rest).
     """
     episode_length = max(env.get_attr("max_episode_steps"))  # the suite's episode length, in agent steps
-    return MultiTaskSAC(
+    model = MultiTaskSAC(
         MTSACPolicy,
         env,
         n_temperatures=n_temperatures,
@@ -96,6 +97,10 @@ def build_model(
         device="auto",
         verbose=0,
     )
+    # a logger of the model's own, writing nowhere: without one, every learn() makes an empty
+    # SB3-<time> folder in the system's temp dir (its metrics go to the run's MetricLogger instead)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def replay_path(run: RunDir) -> Path:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 
 import numpy as np
 import pytest
@@ -140,6 +141,23 @@ def test_save_load_round_trips_the_policy(run_dir, tmp_path):
             {"pixels": obs.transpose(2, 0, 1)[None], "tokens": np.array([[3, 5]])}, deterministic=True
         )
         np.testing.assert_allclose(agent.act(obs, info), expected[0], atol=1e-6)
+
+
+def test_learning_leaves_no_logger_folder_in_the_temp_dir(tmp_path, monkeypatch):
+    """SB3 makes an empty ``SB3-<time>`` folder in the system's temp dir at every ``learn()`` unless the
+    model carries a logger of its own; training and adaptation must not litter it."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)  # SB3's default folder, not the suite's (conftest)
+    cfg = load_config(MTSACConfig, PRESETS_FILE, "tiny", TINY)
+    env = make_train_env(cfg.train_tasks, cfg.size, cfg.action_repeat)
+    try:
+        model = build_model(cfg, env, n_temperatures=2)
+        model.learn(total_timesteps=4, log_interval=None)
+        model.learn(total_timesteps=4, reset_num_timesteps=False, log_interval=None)  # as adapt does
+    finally:
+        env.close()
+    assert model.num_timesteps == 8
+    assert not list(tmp_path.glob("SB3-*"))
 
 
 def test_tokens_reach_the_policy(run_dir):
