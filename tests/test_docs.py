@@ -373,7 +373,8 @@ def test_python_blocks_run_as_scripts(where, text, tmp_path):
         pytest.skip(f"{where}: {marker['reason']}")
     script = tmp_path / "snippet.py"
     script.write_text(text, encoding="utf-8")
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    # the snippet's temporary files (tempfile.mkdtemp() in an example) go into the test's folder
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "TMPDIR": str(tmp_path)}
     proc = subprocess.run(
         [sys.executable, script.name], cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env
     )
