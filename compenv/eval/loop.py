@@ -171,6 +171,7 @@ def run_chunk(
             done = ~active
             returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
             first: list[int | None] = [None] * n
+            last = [False] * n  # the success flag of each env's latest step
             filming = ep < plan.video
             frames: list[list[np.ndarray]] = [[f] for f in vec.call("render")] if filming else []
             while not done.all():
@@ -191,8 +192,10 @@ def run_chunk(
                 for j in np.flatnonzero(~done):
                     returns[j] += float(reward[j])
                     lengths[j] += 1
-                    if with_success[j] and first[j] is None and bool(info["success"][j]):
-                        first[j] = int(lengths[j])
+                    if with_success[j]:
+                        last[j] = bool(info["success"][j])
+                        if first[j] is None and last[j]:
+                            first[j] = int(lengths[j])
                     done[j] = bool(terminated[j] or truncated[j])
                     if done[j]:
                         record = EpisodeRecord(
@@ -204,6 +207,7 @@ def run_chunk(
                             episode_return=float(returns[j]),
                             length=int(lengths[j]),
                             first_success_step=first[j],
+                            final_success=last[j] if with_success[j] else None,
                         )
                         records.append(record)
                         if filming:

@@ -30,6 +30,10 @@ class EpisodeRecord:
     #: the training run the agent came from (``None``: one run, unnamed); apart from ``seed``, which
     #: fixes the episodes, so that several runs can be evaluated on the same episodes and merged
     run: str | None = None
+    #: whether the task was solved at the episode's last step (the criterion of benchmarks that score
+    #: the final state, e.g. the tdmpc2 repository's Meta-World results); ``None`` where the env reports
+    #: no success, and in records written before the field existed
+    final_success: bool | None = None
 
 
 #: What each field of an episode record holds in a file, and what is allowed there.
@@ -43,6 +47,7 @@ _FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "length": ((int,), "an int"),
     "first_success_step": ((int, type(None)), "an int or null"),
     "run": ((str, type(None)), "a string or null"),
+    "final_success": ((bool, type(None)), "true, false or null (not applicable, or not recorded)"),
 }
 _REQUIRED = ("task", "episode", "seed", "reset_seed", "success", "episode_return", "length", "first_success_step")
 

@@ -101,6 +101,44 @@ def test_json_round_trip(expert_report, tmp_path):
         Report.from_json(tmp_path / "missing.json")
 
 
+class _PressThenLeave:
+    """Meta-World's scripted button-press for 60 steps (it presses the button by about step 31), then
+    the hand pulls back towards the robot and the button springs out again."""
+
+    privileged = True  # the expert reads the true state
+
+    def __init__(self):
+        from compenv.reference import ExpertAgent
+
+        self.expert, self.t = ExpertAgent(), 0
+
+    def reset(self, task):
+        self.expert.reset(task)
+        self.t = 0
+
+    def act(self, obs, info=None):
+        self.t += 1
+        return self.expert.act(obs, info) if self.t <= 60 else np.array([0.0, -1.0, 0.0, 0.0], dtype=np.float32)
+
+
+def test_records_say_whether_the_last_step_succeeded(tmp_path):
+    """Success at some step and at the last step are two criteria (the suite scores the first):
+    pressed and left, button-press succeeds at some step and not at the end; the expert, at both."""
+    kw = dict(split="wm3c", phase="train", tasks=["button-press"], episodes=1, progress=False, **STATE)
+    left = compenv.evaluate(_PressThenLeave(), **kw).episodes[0]
+    assert (left.success, left.final_success) == (True, False)
+    assert left.first_success_step is not None and left.first_success_step < 60
+    held = compenv.evaluate("expert", **kw)
+    assert (held.episodes[0].success, held.episodes[0].final_success) == (True, True)
+    back = Report.from_json(held.to_json(tmp_path / "r.json"))
+    assert back.episodes[0].final_success is True
+    # a record written before the field existed loads, with the criterion unknown
+    data = json.loads((tmp_path / "r.json").read_text())
+    del data["episodes"][0]["final_success"]
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert Report.from_json(tmp_path / "old.json").episodes[0].final_success is None
+
+
 def _records(task_rates: dict[str, list[int]], seed: int = 0) -> list[EpisodeRecord]:
     return [
         EpisodeRecord(task, i, seed, i, bool(s), float(s), 250, 10 if s else None)
