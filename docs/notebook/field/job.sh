@@ -6,7 +6,7 @@
 # (20, evaluation seed 1000); each step is skipped when its output is there.
 set -euo pipefail
 A=$1; T=$2; S=$3
-Q=/work/scratch/s14/field; W=/work/scratch/s14/wt; V=/work/main/.venv/bin
+Q=/work/scratch/s14/field; W=/work/scratch/s14/wt2; V=/work/main/.venv/bin
 cd $Q
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$W
 run=$A-$T-s$S
