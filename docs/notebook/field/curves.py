@@ -1,6 +1,6 @@
 """Our single-task curves beside the published ones: a table of success at 100,000 steps and a figure.
 
-    python curves.py rows/*.csv --published published.csv --figure field.png
+    python curves.py rows/*.csv --published published.csv --figure field.png [--runs QUEUE/AGENT-TASK-sS ...]
 
 ``rows/*.csv``: ``scripts/metaworld_heldout.py rows`` files of the single-task runs (agent labels
 ``wm3c`` and ``dv3``), their periodic train evaluations (5 episodes) and the fresh score at the end
@@ -130,13 +130,50 @@ def figure(curves, fresh, pub, path: str) -> None:
     fig.savefig(path, dpi=110, bbox_inches="tight")
 
 
+def final_criterion(runs: list[str]) -> str:
+    """Success at the episode's last step (the published criterion) beside success at any step, per
+    run folder ``AGENT-TASK-sS`` of the queue: its last periodic evaluation and, when the queue's
+    ``evals/RUN.json`` is there, the fresh one. Records written before ``final_success`` existed
+    have none: such a cell is ``-``."""
+    import json
+    from pathlib import Path
+
+    def rates(path: Path, task: str) -> tuple[float, float | None]:
+        eps = [e for e in json.loads(path.read_text())["episodes"] if e["task"] == task]
+        finals = [e.get("final_success") for e in eps]
+        final = None if any(f is None for f in finals) else float(np.mean(finals))
+        return float(np.mean([bool(e["success"]) for e in eps])), final
+
+    def cell(pair: tuple[float, float | None] | None) -> str:
+        if pair is None:
+            return "-"
+        return f"{pair[0]:.2f} / {'-' if pair[1] is None else f'{pair[1]:.2f}'}"
+
+    lines = [
+        "| run | last periodic evaluation (env steps): any step / last step | fresh: any step / last step |",
+        "|---|---|---|",
+    ]
+    for run in map(Path, runs):
+        task = run.name.split("-", 1)[1].rsplit("-s", 1)[0]
+        periodic = sorted(run.glob("evals/step*-train.json"))
+        last = rates(periodic[-1], task) if periodic else None
+        step = int(periodic[-1].stem[4:].partition("-")[0]) if periodic else None
+        fresh_file = run.parent / "evals" / f"{run.name}.json"
+        fresh = rates(fresh_file, task) if fresh_file.exists() else None
+        lines.append(f"| {run.name} | {cell(last)} ({step if step is not None else '-'}) | {cell(fresh)} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("rows", nargs="+")
     parser.add_argument("--published", required=True)
     parser.add_argument("--figure")
     parser.add_argument("--step", type=int, default=100_000)
+    parser.add_argument("--runs", nargs="*", default=[], help="run folders: also the last-step criterion")
     args = parser.parse_args()
+    if args.runs:
+        print(final_criterion(args.runs) + "\n")
     curves, fresh, pub = read(args.rows, args.published)
     print(table(curves, fresh, pub, args.step))
     if args.figure:
