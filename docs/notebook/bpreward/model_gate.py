@@ -4,34 +4,36 @@ whole episode (the posterior's modes), the reward head's mean and the critic's m
 
     python model_gate.py RUN [RUN ...]      # `wm3c train` run folders (checkpoint and replay/)
 """
-import glob, sys
-import numpy as np, torch
+
+import sys
+
+import numpy as np
+import torch
+from replayed import PRESS_TERM, button_press_episodes, posterior
+
 from agents.wm3c.agent import load_agent
+
 torch.set_grad_enabled(False)
 for run in sys.argv[1:]:
     ag = load_agent(run)
     model, beh = ag.model, ag.behavior
-    files = sorted(glob.glob(run + "/replay/*.npz"))
     pred_in, act_in, pred_out, act_out, v_in, v_out = [], [], [], [], [], []
-    for f in files:
-        d = np.load(f)
-        if tuple(d["tokens"]) != (2, 4):
-            continue
-        obs = torch.as_tensor(d["obs"])[None]
-        pa = torch.as_tensor(d["prev_action"])[None]
-        first = torch.zeros(1, obs.shape[1]); first[0, 0] = 1
-        tokens = torch.as_tensor(d["tokens"])[None]
-        task = torch.as_tensor([int(d["task"])])
-        post, _ = model.observe(obs, pa, first, tokens, sample=False)
-        feats, _ = model.features(post, task, tokens)
+    for d in button_press_episodes(run)[0]:
+        post, _, _, _ = posterior(model, d)
+        feats, _ = model.features(post, torch.as_tensor([int(d["task"])]), torch.as_tensor(d["tokens"])[None])
         rew = model.reward_head.mean(model.reward_head(feats["reward"]))[0].numpy()
         val = beh.critic.mean(beh.critic(feats["reward"]))[0].numpy()  # what actor and critic read
         r = d["reward"]
-        m = r > 4.5
-        m[0] = False
-        pred_in += list(rew[m]); act_in += list(r[m]); v_in += list(val[m])
-        o = ~m; o[0] = False
-        pred_out += list(rew[o]); act_out += list(r[o]); v_out += list(val[o])
+        paid = r > PRESS_TERM
+        paid[0] = False  # the first step's reward is no step's
+        other = ~paid
+        other[0] = False
+        pred_in += list(rew[paid])
+        act_in += list(r[paid])
+        v_in += list(val[paid])
+        pred_out += list(rew[other])
+        act_out += list(r[other])
+        v_out += list(val[other])
     corr = np.corrcoef(act_in, pred_in)[0, 1] if len(act_in) > 2 else float("nan")
     print(
         run.rstrip("/").split("/")[-1],

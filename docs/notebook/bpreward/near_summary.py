@@ -1,4 +1,5 @@
 """near-terms.csv per policy: episodes by success and by whether the press term paid, and mean returns."""
+
 import csv
 import sys
 from collections import defaultdict
@@ -7,8 +8,10 @@ rows = list(csv.DictReader(open(sys.argv[1])))
 by = defaultdict(list)
 for r in rows:
     by[r["policy"]].append(r)
-print("| policy (5 episodes) | success, press term paid | success, press term 0 | no success, paid | no success, 0 "
-      "| mean return | closest TCP to the button point (m, range) |")
+print(
+    "| policy (5 episodes) | success, press term paid | success, press term 0 | no success, paid | no success, 0 "
+    "| mean return | closest TCP to the button point (m, range) |"
+)
 print("|---|---|---|---|---|---|---|")
 for policy, rs in by.items():
     cell = defaultdict(int)
@@ -16,8 +19,10 @@ for policy, rs in by.items():
         cell[(r["success"] == "1", float(r["press_term"]) > 0)] += 1
     ret = sum(float(r["return"]) for r in rs) / len(rs)
     d = [float(r["closest_tcp_m"]) for r in rs]
-    print(f"| {policy} | {cell[(True, True)]} | {cell[(True, False)]} | {cell[(False, True)]} | {cell[(False, False)]} "
-          f"| {ret:.0f} | {min(d):.3f}-{max(d):.3f} |")
+    print(
+        f"| {policy} | {cell[(True, True)]} | {cell[(True, False)]} | {cell[(False, True)]} | {cell[(False, False)]} "
+        f"| {ret:.0f} | {min(d):.3f}-{max(d):.3f} |"
+    )
 # the returns of each class over all learned episodes
 cls = defaultdict(list)
 for r in rows:

@@ -9,13 +9,12 @@ averaged over the start states, per push (and its difference from no push, 0.0).
 """
 
 import argparse
-import glob
 
 import numpy as np
 import torch
+from replayed import button_press_episodes, posterior
 
 from agents.wm3c.agent import load_agent
-from agents.wm3c.world_model import State
 
 parser = argparse.ArgumentParser()
 parser.add_argument("runs", nargs="+")
@@ -28,19 +27,11 @@ for run in args.runs:
     ag = load_agent(run)
     model, beh = ag.model, ag.behavior
     cfg = beh.cfg.behavior
-    eps = [np.load(f) for f in sorted(glob.glob(run + "/replay/*.npz"))]
-    eps = [e for e in eps if tuple(e["tokens"]) == (2, 4)][-args.episodes :]
+    eps = button_press_episodes(run, last=args.episodes)[0]
     totals = {p: [] for p in args.pushes}
     for d in eps:
-        obs = torch.as_tensor(d["obs"])[None]
-        first = torch.zeros(1, obs.shape[1])
-        first[0, 0] = 1
-        tokens = torch.as_tensor(d["tokens"])[None]
-        post, _ = model.observe(obs, torch.as_tensor(d["prev_action"])[None], first, tokens, sample=False)
-        n = obs.shape[1]
-        start = State(*(getattr(post, f).flatten(0, 1) for f in ("deter", "stoch", "logits")))
-        task = torch.full((n,), int(d["task"]), dtype=torch.long)
-        tok = tokens.repeat(n, 1)
+        _, start, task, tok = posterior(model, d)
+        n = len(task)
         ctx = model.context(tok, n)
         z = model.task_vector(task, tok) if beh.cfg.use_task_embedding else None
         for push in args.pushes:

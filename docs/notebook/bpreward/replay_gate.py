@@ -3,14 +3,23 @@ is above what the near term alone pays (2 a simulator step, 4 an agent step), i.
 
     python replay_gate.py RUN [RUN ...]      # run folders of `wm3c train` (their replay/ episodes)
 """
-import numpy as np, glob, sys
+
+import sys
+
+import numpy as np
+from replayed import PRESS_TERM, button_press_episodes
+
 for run in sys.argv[1:]:
-    files = sorted(glob.glob(run + "/replay/*.npz"))
-    eps = [np.load(f) for f in files]
-    bp = [e for e in eps if tuple(e["tokens"]) == (2, 4)]
-    n = len(bp); k = max(1, n // 8)
-    print(run.split('/')[-1], n, "button-press episodes of", len(eps))
+    bp, total = button_press_episodes(run)
+    n = len(bp)
+    k = max(1, n // 8)
+    print(run.split("/")[-1], n, "button-press episodes of", total)
     for i in range(0, n, k):
-        c = bp[i:i+k]
+        c = bp[i : i + k]
         r = np.concatenate([e["reward"][1:] for e in c])
-        print(f"  ep {i:3d}-{i+len(c)-1:3d}: mean return {np.mean([e['reward'][1:].sum() for e in c]):7.1f}  steps with r>4.5 {np.mean(r>4.5):.3f}  episodes with any {np.mean([ (e['reward'][1:]>4.5).any() for e in c]):.2f}")
+        ret = np.mean([e["reward"][1:].sum() for e in c])
+        any_paid = np.mean([(e["reward"][1:] > PRESS_TERM).any() for e in c])
+        print(
+            f"  ep {i:3d}-{i + len(c) - 1:3d}: mean return {ret:7.1f}  steps with r>{PRESS_TERM} "
+            f"{np.mean(r > PRESS_TERM):.3f}  episodes with any {any_paid:.2f}"
+        )
