@@ -51,6 +51,8 @@ class Driver:
     adapt_modes: tuple[str, ...] = ()
     #: config keys the experiment file sets (an agent's ``set:`` may not)
     reserved: tuple[str, ...] = ()
+    #: the values of the training command's ``--compile`` (empty: the agent has no such switch)
+    compile_modes: tuple[str, ...] = ()
 
     def _preset_file(self) -> dict[str, Any]:
         root = _agents_package()
@@ -120,6 +122,7 @@ class WM3CDriver(Driver):
     families = ("metaworld", "synthetic")
     adapt_modes = ("dynamics", "full")
     reserved = ("seed", "steps", "eval_every", "eval_episodes_per_task", "eval_seed", "device")
+    compile_modes = ("auto", "on", "off", "cudagraphs")  # wm3c train --compile
 
     def train_overrides(self, exp, agent, seed):
         t = exp.train
@@ -135,6 +138,8 @@ class WM3CDriver(Driver):
         argv = ["-m", self.module, "train", "--split", exp.split_arg, "--preset", agent.preset, "--seed", str(seed)]
         argv += ["--steps", str(exp.train["steps"]), "--out", out, "--threads", "1", "--no-progress"]
         argv += ["--device", agent.device]
+        if agent.compile != "auto":
+            argv += ["--compile", agent.compile]
         if exp.train_tasks is not None:
             argv += ["--tasks", ",".join(exp.train_tasks)]
         for key, value in exp.env.items():

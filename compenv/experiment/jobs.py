@@ -124,6 +124,8 @@ def plan(exp: Experiment, out: str | os.PathLike) -> list[Job]:
                 "env": exp.env,
                 "device": agent.device,
             }
+            if agent.compile != "auto":  # only when set: the digests of files without it stay as they were
+                config["compile"] = agent.compile
             key = digest(config)
             folder = _folder(root, "train", f"{name}-s{seed}", key)
             train = Job(

@@ -53,7 +53,7 @@ TOP_KEYS = (
 TRAIN_KEYS = ("steps", "eval_every", "eval_episodes", "eval_seed")
 ADAPT_KEYS = ("budgets", "episodes", "eval_seed")
 RESOURCE_KEYS = ("cpus", "gpus")
-AGENT_KEYS = ("kind", "preset", "set", "adapt", "device", "resources", "label")
+AGENT_KEYS = ("kind", "preset", "set", "adapt", "device", "compile", "resources", "label")
 
 
 class ExperimentError(ValueError):
@@ -114,6 +114,8 @@ class AgentSpec:
     device: str
     train_resources: Resources
     adapt_resources: Resources
+    #: the training command's ``--compile`` (kinds with ``Driver.compile_modes``); ``auto`` passes none
+    compile: str = "auto"
 
 
 def flow(value: Any) -> str:

@@ -199,7 +199,21 @@ def _read_agent(source: str, name: str, value: Any, split: Split, defaults: tupl
     device = a.get("device", "cpu" if tr.gpus == 0 else "cuda")
     if device not in ("cpu", "cuda", "auto"):
         raise ExperimentError(f"{source}: {where}.device must be cpu, cuda or auto, got {device!r}")
-    return AgentSpec(str(name), kind, str(preset), tuple(overrides), mode, device, tr, ad)
+    compile_mode = _compile(source, where, a, driver)
+    return AgentSpec(str(name), kind, str(preset), tuple(overrides), mode, device, tr, ad, compile_mode)
+
+
+def _compile(source: str, where: str, a: dict[str, Any], driver: Driver) -> str:
+    """The agent's ``compile:``; YAML reads a bare ``on`` / ``off`` as true / false, taken as those words."""
+    value = a.get("compile", "auto")
+    value = {True: "on", False: "off"}.get(value, value) if isinstance(value, bool) else value
+    if "compile" in a and not driver.compile_modes:
+        raise ExperimentError(f"{source}: {where}.compile: agent kind {driver.kind!r} has no compile setting")
+    if value != "auto" and value not in driver.compile_modes:
+        raise ExperimentError(
+            f"{source}: {where}.compile must be one of {', '.join(driver.compile_modes)}, got {value!r}"
+        )
+    return str(value)
 
 
 def load_experiment(name_or_path: str | os.PathLike, check_configs: bool = True) -> Experiment:

@@ -270,6 +270,19 @@ def _write(tmp_path: Path, **changes) -> Path:
         ({"seeds": [1, 1]}, r"seeds has a seed twice"),
         ({"resources__train": {"cpus": 0}}, r"resources.train.cpus must be a number > 0, got 0"),
         ({"resources__train": {"gpu": 1}}, r"unknown key 'gpu' in resources.train \(did you mean 'gpus'\?\)"),
+        (
+            {"agents__wm3c__compile": "fast"},
+            r"agents.wm3c.compile must be one of auto, on, off, cudagraphs, got 'fast'",
+        ),
+        (
+            {
+                "split": "wm3c",
+                "train_tasks": ["button-press"],
+                "test_tasks": None,
+                "agents": {"mtsac": {"kind": "mtsac", "preset": "tiny", "adapt": "full", "compile": "on"}},
+            },
+            r"agents.mtsac.compile: agent kind 'mtsac' has no compile setting",
+        ),  # fmt: skip
     ],
 )
 def test_a_bad_experiment_file_is_an_error_naming_the_value(tmp_path, changes, message):
@@ -305,6 +318,27 @@ def test_a_job_digest_covers_the_preset_values_not_only_its_name(tmp_path):
     jobs = plan(load_experiment(_write(tmp_path), check_configs=False), tmp_path / "out")
     train = next(j for j in jobs if j.kind == "train")
     assert train.config["preset_values"] == [presets["tiny"], presets["paper"]]
+
+
+def test_an_agents_compile_reaches_its_training_command_and_its_jobs_digest(tmp_path):
+    from compenv.experiment.jobs import plan
+
+    def trains(path):
+        return {
+            j.agent: j for j in plan(load_experiment(path, check_configs=False), tmp_path / "out") if j.kind == "train"
+        }
+
+    before = trains(_write(tmp_path))
+    path = _write(tmp_path, agents__wm3c__compile="on")
+    path.write_text(path.read_text().replace("compile: 'on'", "compile: on"))  # bare YAML `on` reads as true
+    assert "compile: on\n" in path.read_text()
+    after = trains(path)
+    argv = after["wm3c"].argv
+    assert argv[argv.index("--compile") + 1] == "on"
+    assert after["wm3c"].config["compile"] == "on" and after["wm3c"].digest != before["wm3c"].digest
+    # an agent without the key: no switch, and the job digest it had before the key existed
+    assert "--compile" not in after["dreamerv3"].argv and "compile" not in after["dreamerv3"].config
+    assert after["dreamerv3"].digest == before["dreamerv3"].digest
 
 
 def test_shipped_experiments_are_valid_and_found_by_name():
