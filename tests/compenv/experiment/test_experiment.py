@@ -355,6 +355,10 @@ def test_shipped_experiments_are_valid_and_found_by_name():
     assert ablation.agents["wm3c-mae"].preset == "paper-mae" and len(ablation.agents) == 6
     cpu = load_experiment("cpu", check_configs=False)
     assert cpu.seeds == [1, 2, 3] and cpu.env == {"obs_mode": "state"} and not cpu.warnings
+    learn = load_experiment("cpu-300k", check_configs=False)
+    assert learn.train_tasks == cpu.train_tasks and learn.test_tasks == cpu.test_tasks and not learn.warnings
+    assert learn.seeds == [28, 29, 30, 31, 32] and learn.train["steps"] == 300_000
+    assert {n: a.compile for n, a in learn.agents.items()} == {"wm3c": "on", "mtsac": "auto", "dreamerv3": "on"}
 
 
 def test_without_ray_the_command_names_the_install(monkeypatch):
