@@ -1,14 +1,11 @@
 #!/usr/bin/env bash
-# one run of the three-task Meta-World tuning run (2026-12-24-metaworld-three-tasks.md) or held-out test
-# (2026-12-25-metaworld-three-tasks-heldout.md): AGENT (wm3c|mtsac) SEED.
+# one run of the three-task Meta-World tuning run (2026-12-24-metaworld-three-tasks.md): AGENT (wm3c|mtsac) SEED.
 # Trains to 300,000 env steps over button-press, door-close and drawer-open (100,000 a task), resuming
 # a run folder that is there, then scores the final checkpoint on fresh episodes (20 a task,
 # evaluation seed 1000); each step is skipped when its output is there.
 set -euo pipefail
 A=$1; S=$2
-# the queue folder and the frozen worktree: the tuning run's, unless Q and W are set (the held-out test's
-# mw3ho/job.sh sets them)
-Q=${Q:-/work/scratch/s11/mw3}; W=${W:-/work/scratch/s11/wt}; V=/work/main/.venv/bin
+Q=/work/scratch/s11/mw3; W=/work/scratch/s11/wt; V=/work/main/.venv/bin
 TASKS=button-press,door-close,drawer-open
 cd $Q
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$W
