@@ -135,6 +135,14 @@ def run_experiment(
     return result
 
 
+def submission_order(exp: Experiment, jobs: list[Job]) -> list[Job]:
+    """The order in which jobs go to Ray: every training before any adaptation, and the trainings seed by
+    seed (each agent's run of the first seed, in the file's agent order, then of the second, ...), so
+    that on fewer CPUs than jobs the agents' runs of one seed finish near each other and the results
+    pair up as they come. An adaptation reaches Ray's queue only once its training is done."""
+    return sorted(jobs, key=lambda j: (j.kind != "train", exp.seeds.index(j.seed)))
+
+
 def _run_on_ray(
     exp: Experiment,
     todo: list[Job],
@@ -149,7 +157,7 @@ def _run_on_ray(
         task = ray.remote(run_job)
         refs: dict[str, Any] = {}
         by_ref: dict[Any, Job] = {}
-        for job in sorted(todo, key=lambda j: j.kind != "train"):  # trainings first
+        for job in submission_order(exp, todo):
             after = [refs[job.depends]] if job.depends in refs else []
             ref = task.options(
                 num_cpus=job.cpus,

@@ -341,6 +341,24 @@ def test_an_agents_compile_reaches_its_training_command_and_its_jobs_digest(tmp_
     assert after["dreamerv3"].digest == before["dreamerv3"].digest
 
 
+def test_trainings_go_to_ray_seed_by_seed_before_any_adaptation(tmp_path):
+    from compenv.experiment.jobs import plan
+    from compenv.experiment.runner import submission_order
+
+    exp = load_experiment(_write(tmp_path), check_configs=False)
+    first, second = exp.agents  # the file's order (the test file is written with its keys sorted)
+    jobs = plan(exp, tmp_path / "out")
+    assert [(j.kind, j.agent, j.seed) for j in jobs[:2]] == [("train", first, 1), ("adapt", first, 1)]
+    order = submission_order(exp, jobs)
+    assert [(j.kind, j.agent, j.seed) for j in order[:4]] == [
+        ("train", first, 1),
+        ("train", second, 1),
+        ("train", first, 2),
+        ("train", second, 2),
+    ]
+    assert [j.kind for j in order[4:]] == ["adapt"] * 4 and sorted(map(id, order)) == sorted(map(id, jobs))
+
+
 def test_shipped_experiments_are_valid_and_found_by_name():
     paper = load_experiment("paper", check_configs=False)
     assert paper.train["steps"] == 5_000_000 and paper.adapt["budgets"][-1] == 250_000
