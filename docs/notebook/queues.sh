@@ -22,6 +22,9 @@ requeue $S/mw3 mw3_run "wm3c 1" "mtsac 1"
 requeue $A abl_run "e10 actor_entropy=1e-3"
 lines=(); for s in 25 26 27; do for t in door-close button-press; do for a in wm3c dv3; do lines+=("$a $t $s"); done; done; done
 requeue $S/field field_run "${lines[@]}"
+# the scoring queue of the experiment's finished training jobs: rebuilt by the waiter from the jobs'
+# DONE.json (a job already scored is skipped by its score.sh)
+rm -f /work/scratch/s15/score/pending.txt /work/scratch/s15/score/queued.txt
 for q in $S/mw3 $A $S/field; do echo "$q: $(wc -l < $q/pending.txt) pending"; done
 cp "$(dirname "$0")/waiter.sh" $S/waiter.sh
 (cd $S && nohup ./waiter.sh > waiter.out 2>&1 &)
