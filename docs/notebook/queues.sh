@@ -3,7 +3,8 @@
 # not been scored, in each queue's pending.txt (in the queue's own order), then start the waiter that
 # keeps the workers running (the three-task tuning queue first, then the recipe ablation's row, then the
 # field's curves) on the cores the `cpu-300k` experiment leaves, and resumes that experiment on one core
-# (its jobs resume from their checkpoints) once the tuning queue's second run is done. Each job.sh resumes a run folder from its last checkpoint. Run it once per session:
+# (its jobs resume from their checkpoints) once the tuning queue's second run is done. Each job.sh
+# resumes a run folder from its last checkpoint. Run it once per session:
 #   bash docs/notebook/queues.sh        (from the checkout; the queues live in /work/scratch)
 set -euo pipefail
 S=/work/scratch/s14; A=/work/scratch/s11/abl
