@@ -1,7 +1,7 @@
 # The `cpu` design at a budget where the agents learn their train tasks: Meta-World from the 39-float
 # state, the same 3 train tasks trained together for 300k env steps (100k a task), the same 3 test
 # tasks (door-open and drawer-close: recombinations; coffee-button: novel) adapted for up to 20k env
-# steps each, 5 seeds; WM3C and its DreamerV3-like ablation compiled. About 80 hours of one core for
+# steps each, 5 seeds; WM3C and its DreamerV3-like ablation compiled. About 75 hours of one core for
 # the training jobs on this 2-core CPU (WM3C about 15 env steps/s, MT-SAC 25-45), resumed across
 # sessions by running the same command again.
 #   compenv experiment cpu-300k --out results/cpu-300k --cpus 1

@@ -2,8 +2,8 @@
 (obs[4:7]) and the two terms of Meta-World's reward, for the scripted expert, the expert stopped short,
 and learned greedy policies (reward terms recomputed from Meta-World's own compute_reward), as CSV.
 
-    python near.py [LABEL=SPEC ...] > near-terms.csv    # SPEC: a `compenv eval --agent` spec, e.g.
-                                                        # wm3c-s20=wm3c:runs/wm-s20
+    python near.py [LABEL=SPEC ...] > near-terms.csv    # SPEC: a `compenv eval --agent` spec,
+                                                        # e.g. LABEL=wm3c:RUN_FOLDER
 """
 
 import sys

@@ -6,16 +6,14 @@ folder's ``evals/stepN-{train,test}.json`` (``wm3c train`` and ``mtsac train`` w
 """
 
 import argparse
-import json
-from collections import defaultdict
 from pathlib import Path
+
+from compenv.eval.report import Report
 
 
 def success(path: Path) -> dict[str, float]:
-    per = defaultdict(list)
-    for e in json.loads(path.read_text())["episodes"]:
-        per[e["task"]].append(float(e["success"]))
-    return {task: sum(v) / len(v) for task, v in per.items()}
+    """Each task's success rate in the report file at ``path``, in the report's task order."""
+    return {task: cell["score"] for task, cell in Report.from_json(path).per_task().items()}
 
 
 def rows(run: Path, start: int) -> list[str]:
