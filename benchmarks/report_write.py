@@ -21,6 +21,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from base_tree import extract_tree  # the script's folder is on sys.path
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Run in the timed process: read the report, write it ``reps`` times, print the CPU seconds of each write:
@@ -120,12 +122,7 @@ def main() -> None:
     if args.repeats < 1 or args.reps < 1:
         parser.error(f"--repeats and --reps must be at least 1, got {args.repeats} and {args.reps}")
     with tempfile.TemporaryDirectory() as tmp:
-        old = Path(tmp) / "old"
-        old.mkdir()
-        archive = subprocess.run(
-            ["git", "-C", str(ROOT), "archive", args.base, "compenv", "task_splits"], capture_output=True, check=True
-        )
-        subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
+        old = extract_tree(args.base, Path(tmp) / "old", ("compenv", "task_splits"))
         report_path = Path(tmp) / "report.json"
         report_path.write_text(json.dumps(sample_report_dict()))
         best: dict[str, dict[str, float]] = {"old": {}, "new": {}}

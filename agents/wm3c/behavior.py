@@ -312,37 +312,30 @@ class Behavior(nn.Module):
         model.train(was_training)
         # the start state is real: its continuation is the replayed one
         cont = torch.cat([cont0.unsqueeze(0), cont[1:].detach()], 0)
-        with torch.set_grad_enabled(dynamics):  # the returns carry the actor's gradient only with dynamics
-            value_g = self.critic.mean(self.critic(feats))
-            ret_g = lambda_returns(reward, value_g, cont, cfg.behavior.discount, cfg.behavior.return_lambda)
+        targets = compiled(Behavior.targets, self.compiled)
+        critic_logits, value_g, ret_g, slow, weight = targets(self, feats, reward, cont, dynamics=dynamics)
         with torch.no_grad():
             value, ret = value_g.detach(), ret_g.detach()
-            slow = self.slow_critic.mean(self.slow_critic(feats))
-            weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.behavior.discount * cont[1:-1]], 0), 0)
             scale = self.returns.update(ret, task)  # a scalar, or per start state (return_norm: per_task)
             adv = (ret - value[:-1]) / scale
             if cfg.behavior.advantage_norm == "meanstd":
                 adv = self.advantages(adv)
-        # critic: returns and the slow critic's predictions as two-hot targets, on detached states
-        logits = self.critic(feats[:-1].detach())
-        critic_loss = self.critic.loss(logits, ret) + cfg.behavior.critic_slow_reg * self.critic.loss(logits, slow[:-1])
-        critic_loss = (critic_loss * weight).mean()
-        if cfg.behavior.critic_replay > 0:
-            replay_loss = self._replay_critic_loss(feats[0], ret[0], slow[0], batch, b, t_len)
-            critic_loss = critic_loss + cfg.behavior.critic_replay * replay_loss
-        # actor: REINFORCE with normalized advantages, or the normalized return backpropagated through
-        # the imagined dynamics; plus an entropy bonus
-        dist = self.actor.dist(feats[:-1].detach())
-        entropy = dist.entropy()
-        objective = ret_g / scale if dynamics else dist.log_prob(actions.detach()) * adv  # agent.py:293-298
-        actor_loss = (-(objective + cfg.behavior.actor_entropy * entropy) * weight).mean()
+        replayed = (batch["reward"].float(), batch["cont"].float()) if cfg.behavior.critic_replay > 0 else None
+        losses = compiled(Behavior.losses, self.compiled)
+        actor_loss, critic_loss, entropy = losses(
+            self, feats, actions, critic_logits, ret_g, slow, weight, adv, scale, replayed=replayed, dynamics=dynamics
+        )
         metrics: dict[str, Any] = {}
-        for name, loss, module in (("actor", actor_loss, self.actor), ("critic", critic_loss, self.critic)):
-            opt = optimizers[name]
-            opt.zero_grad(set_to_none=True)
-            loss.backward(inputs=list(module.parameters()))  # nothing else (world model, critic) accumulates
+        modules = {"actor": self.actor, "critic": self.critic}
+        for name in modules:
+            optimizers[name].zero_grad(set_to_none=True)
+        # one backward for both: the actor's loss reaches no critic parameter (targets) and the critic's
+        # no actor parameter; nothing else (the world model) accumulates
+        params = [p for module in modules.values() for p in module.parameters()]
+        torch.autograd.backward([actor_loss, critic_loss], inputs=params)
+        for name, module in modules.items():
             metrics[f"grad/{name}_norm"] = nn.utils.clip_grad_norm_(module.parameters(), self.grad_clip)
-            opt.step()
+            optimizers[name].step()
         with torch.no_grad():  # the slow critic follows the critic
             for slow_p, p in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
                 slow_p.mul_(cfg.behavior.critic_ema).add_((1 - cfg.behavior.critic_ema) * p)
@@ -350,7 +343,7 @@ class Behavior(nn.Module):
             {
                 "behavior/actor_loss": actor_loss.detach(),
                 "behavior/critic_loss": critic_loss.detach(),
-                "behavior/entropy": entropy.mean().detach(),
+                "behavior/entropy": entropy.detach(),
                 "behavior/return": ret.mean().detach(),
                 "behavior/value": value.mean().detach(),
                 "behavior/imag_reward": reward[1:].mean().detach(),
@@ -359,19 +352,82 @@ class Behavior(nn.Module):
         )
         return host_scalars(metrics)
 
+    def targets(
+        self, feats: torch.Tensor, reward: torch.Tensor, cont: torch.Tensor, *, dynamics: bool
+    ) -> tuple[torch.Tensor, ...]:
+        """From an imagined trajectory (``feats (H+1, N, F)``, ``reward`` and ``cont (H+1, N)``): the
+        critic's logits of its states, their lambda-returns (carrying the actor's gradient with
+        ``dynamics``), the slow critic's values and each step's weight (the cumulative discounted
+        continuation). Compiled with ``--compile``: a fixed graph, no host synchronisation.
+
+        The critic's logits are of detached states; with ``reinforce`` their mean is the value, with
+        ``dynamics`` the value is the critic's on the states themselves with its parameters detached:
+        the actor's gradient passes through the critic but never into it."""
+        cfg = self.cfg.behavior
+        critic_logits = self.critic(feats.detach())
+        if dynamics:
+            frozen = {name: p.detach() for name, p in self.critic.named_parameters()}
+            value = self.critic.mean(torch.func.functional_call(self.critic, frozen, (feats,)))
+        else:
+            with torch.no_grad():
+                value = self.critic.mean(critic_logits)
+        with torch.set_grad_enabled(dynamics):  # the returns carry the actor's gradient only with dynamics
+            ret = lambda_returns(reward, value, cont, cfg.discount, cfg.return_lambda)
+        with torch.no_grad():
+            slow = self.slow_critic.mean(self.slow_critic(feats))
+            weight = torch.cumprod(torch.cat([torch.ones_like(cont[:1]), cfg.discount * cont[1:-1]], 0), 0)
+        return critic_logits, value, ret, slow, weight
+
+    def losses(
+        self,
+        feats: torch.Tensor,
+        actions: torch.Tensor,
+        critic_logits: torch.Tensor,
+        ret: torch.Tensor,
+        slow: torch.Tensor,
+        weight: torch.Tensor,
+        adv: torch.Tensor,
+        scale: torch.Tensor,
+        *,
+        replayed: tuple[torch.Tensor, torch.Tensor] | None,
+        dynamics: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The actor's loss, the critic's loss and the actor's mean entropy, from :meth:`targets`' outputs,
+        the normalized advantages ``adv`` and the return scale; ``replayed``: the batch's rewards and
+        continuations ``(B, T)`` for the critic's loss on the replayed sequences (``critic_replay``).
+        Compiled with ``--compile``."""
+        cfg = self.cfg.behavior
+        target = ret.detach()
+        # critic: returns and the slow critic's predictions as two-hot targets
+        logits = critic_logits[:-1]
+        critic_loss = self.critic.loss(logits, target, (cfg.critic_slow_reg, slow[:-1]))
+        critic_loss = (critic_loss * weight).mean()
+        if replayed is not None:
+            replay_loss = self._replay_critic_loss(critic_logits[0], target[0], slow[0], *replayed)
+            critic_loss = critic_loss + cfg.critic_replay * replay_loss
+        # actor: REINFORCE with normalized advantages, or the normalized return backpropagated through
+        # the imagined dynamics; plus an entropy bonus
+        dist = self.actor.dist(feats[:-1].detach())
+        entropy = dist.entropy()
+        objective = ret / scale if dynamics else dist.log_prob(actions.detach()) * adv  # agent.py:293-298
+        actor_loss = (-(objective + cfg.actor_entropy * entropy) * weight).mean()
+        return actor_loss, critic_loss, entropy.mean()
+
     def _replay_critic_loss(
-        self, feat: torch.Tensor, boot: torch.Tensor, slow: torch.Tensor, batch: dict[str, torch.Tensor], b: int, t: int
+        self, logits: torch.Tensor, boot: torch.Tensor, slow: torch.Tensor, reward: torch.Tensor, cont: torch.Tensor
     ) -> torch.Tensor:
         """The critic's loss on the replayed sequences (DreamerV3's ``repval``, dreamerv3 e3f0224
         agent.py:449-475): lambda-returns of the replayed rewards and continuations, bootstrapped at
         each step from the imagined return started there (``boot``), and the slow-critic regularizer.
 
-        ``feat (B*T, F)``, ``boot`` and ``slow (B*T,)`` are of the replayed states in batch order."""
+        ``logits (B*T, bins)`` (the critic's, of the replayed states), ``boot`` and ``slow (B*T,)`` are
+        of the replayed states in batch order; ``reward`` and ``cont (B, T)`` the batch's."""
         cfg = self.cfg.behavior
+        b, t = reward.shape
         seq = lambda x: x.reshape(b, t, *x.shape[1:]).transpose(0, 1)  # noqa: E731  (T, B, ...)
-        reward, cont = batch["reward"].float().transpose(0, 1), batch["cont"].float().transpose(0, 1)
+        reward, cont = reward.transpose(0, 1), cont.transpose(0, 1)
         with torch.no_grad():
             target = lambda_returns(reward, seq(boot), cont, cfg.discount, cfg.return_lambda)  # (T-1, B)
-        logits = self.critic(seq(feat.detach())[:-1])
-        loss = self.critic.loss(logits, target) + cfg.critic_slow_reg * self.critic.loss(logits, seq(slow)[:-1])
+        logits = seq(logits)[:-1]
+        loss = self.critic.loss(logits, target, (cfg.critic_slow_reg, seq(slow)[:-1]))
         return loss.mean()

@@ -1,14 +1,16 @@
 """torch.compile for WM3C's update: the switch (``--compile auto|on|off``), the check, the fallback.
 
-What is compiled are the bodies of the two recurrent loops of an update, each a fixed graph of
-static shapes without host synchronisation: the filtering step of the world model's sequence
-(:meth:`agents.wm3c.world_model.WorldModel.observe_step`, forward and backward) and the imagined
-step of the behaviour (:meth:`agents.wm3c.behavior.Behavior.imagine_step`: the policy's features,
-the actor's sample and the prior transition). The loops themselves stay in Python: a loop unrolled
-into one graph compiles for minutes on a CPU for little more speed, while the steps compile once
-per process (inductor's FX graph cache, on by default, keeps the compiled kernels between runs).
-The encoders, decoders and heads run eagerly on whole sequences at once, where one op is already
-one large kernel.
+What is compiled, each a fixed graph of static shapes without host synchronisation (forward and
+backward): the bodies of the two recurrent loops of an update, the filtering step of the world
+model's sequence (:meth:`agents.wm3c.world_model.WorldModel.observe_step`) and the imagined step of
+the behaviour (:meth:`agents.wm3c.behavior.Behavior.imagine_step`: the policy's features, the
+actor's sample and the prior transition); and the losses around them, the world model's decoder,
+heads and KL terms (:meth:`~agents.wm3c.world_model.WorldModel.head_losses`) and the behaviour's
+critic targets and actor-critic losses (:meth:`~agents.wm3c.behavior.Behavior.targets`,
+:meth:`~agents.wm3c.behavior.Behavior.losses`), where most of the small ops outside the loops
+are. The loops themselves stay in Python, so that a graph is one step: each compiles once per
+process (inductor's FX graph cache, on by default, keeps the compiled kernels between runs). The
+encoder, the masks and features, the return normalizer and the optimizers run eagerly.
 
 ``auto`` compiles where inductor can (a C++ compiler and Python's headers on CPU, Triton on GPU)
 and otherwise runs eagerly after a one-line message saying why; ``on`` makes that an error; ``off``

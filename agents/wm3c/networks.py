@@ -253,8 +253,13 @@ class TwoHotHead(nn.Module):
         out.scatter_add_(-1, (below + 1).unsqueeze(-1), w_hi.unsqueeze(-1))
         return out
 
-    def loss(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        return -(self.two_hot(target) * logits.log_softmax(-1)).sum(-1)
+    def loss(self, logits: torch.Tensor, target: torch.Tensor, *more: tuple[float, torch.Tensor]) -> torch.Tensor:
+        """The cross-entropy of ``logits`` against ``two_hot(target)``; each of ``more``, a pair
+        ``(weight, target)``, adds ``weight`` times its own, with one log-softmax for all."""
+        encoded = self.two_hot(target)
+        for weight, other in more:
+            encoded = encoded + weight * self.two_hot(other)
+        return -(encoded * logits.log_softmax(-1)).sum(-1)
 
 
 class BernoulliHead(nn.Module):

@@ -577,6 +577,33 @@ class WorldModel(nn.Module):
         out["optimize_mine"] = float(cfg.use_mi and step >= cfg.mine.mine_optimize_after)
         return out
 
+    def head_losses(
+        self,
+        feats: dict[str, torch.Tensor],
+        target: torch.Tensor,
+        reward: torch.Tensor,
+        cont: torch.Tensor,
+        post_logits: torch.Tensor,
+        prior_logits: torch.Tensor,
+    ) -> tuple[torch.Tensor, ...]:
+        """The decoder's and heads' losses on a sequence's features (:meth:`features`) and its
+        posterior's and prior's KL terms: ``(obs, reward, cont, kl_dyn (B, T, G), dyn, rep, entropy)``,
+        each a mean over the batch but ``kl_dyn``, the dynamics KL per component before free bits.
+        Compiled with ``--compile``: a fixed graph, no host synchronisation."""
+        cfg = self.cfg
+        obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), target).mean()
+        reward_loss = self.reward_head.loss(self.reward_head(feats["reward"]), reward).mean()
+        cont_loss = self.cont_head.loss(self.cont_head(feats["cont"]), cont).mean()
+        # component-wise KL (B, T, G), balanced, free bits per component
+        kl_dyn = categorical_kl(post_logits.detach(), prior_logits)
+        kl_rep = categorical_kl(post_logits, prior_logits.detach())
+        free = cfg.loss.free_bits / self.groups
+        dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
+        rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
+        # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
+        entropy = -(post_logits.exp() * post_logits).sum((-1, -2, -3)).mean()
+        return obs_loss, reward_loss, cont_loss, kl_dyn, dyn, rep, entropy
+
     def loss(self, batch: dict[str, torch.Tensor], step: int | None = None):
         """The total loss and every term, at ``step`` (default: the model's own update count).
 
@@ -595,19 +622,12 @@ class WorldModel(nn.Module):
         embed = self.encoder(target)
         post, prior = self.observe(batch["obs"], batch["prev_action"], batch["is_first"], batch["tokens"], embed=embed)
         feats, mask_info = self.features(post, batch["task"], batch["tokens"])
-        obs_loss = self.obs_decoder.loss(self.obs_decoder(feats["obs"]), target).mean()
-        reward_loss = self.reward_head.loss(self.reward_head(feats["reward"]), batch["reward"]).mean()
-        cont_loss = self.cont_head.loss(self.cont_head(feats["cont"]), batch["cont"]).mean()
+        head_losses = compiled(WorldModel.head_losses, self.compiled)
+        obs_loss, reward_loss, cont_loss, kl_dyn, dyn, rep, entropy = head_losses(
+            self, feats, target, batch["reward"], batch["cont"], post.logits, prior.logits
+        )
         l_rep = obs_loss + reward_loss + cont_loss
-        # component-wise KL (B, T, G), balanced, free bits per component
-        kl_dyn = categorical_kl(post.logits.detach(), prior.logits)
-        kl_rep = categorical_kl(post.logits, prior.logits.detach())
-        free = cfg.loss.free_bits / self.groups
-        dyn = torch.clamp(kl_dyn, min=free).sum(-1).mean()
-        rep = torch.clamp(kl_rep, min=free).sum(-1).mean()
         l_trans = cfg.loss.kl_dyn * dyn + cfg.loss.kl_rep * rep
-        # nats per step; a State's logits are already normalized log-probabilities (``_logits``)
-        entropy = -(post.logits.exp() * post.logits).sum((-1, -2, -3)).mean()
         metrics: dict[str, Any] = {  # tensors until host_scalars: one synchronisation
             "loss/obs": obs_loss.detach(),
             "loss/reward": reward_loss.detach(),

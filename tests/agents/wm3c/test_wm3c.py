@@ -394,6 +394,16 @@ def test_two_hot_encodes_the_symlog_value():
     assert torch.allclose(head.mean(logits), target, rtol=1e-3, atol=1e-4)
 
 
+def test_two_hot_loss_of_several_targets_is_the_weighted_sum_of_their_cross_entropies():
+    head = TwoHotHead(4, 8, 1, bins=255)
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(3, 5, 255, generator=g) * 3
+    first, second = torch.randn(3, 5, generator=g) * 50, torch.randn(3, 5, generator=g)
+    by_hand = [-(head.two_hot(t) * logits.log_softmax(-1)).sum(-1) for t in (first, second)]
+    torch.testing.assert_close(head.loss(logits, first), by_hand[0])
+    torch.testing.assert_close(head.loss(logits, first, (0.7, second)), by_hand[0] + 0.7 * by_hand[1])
+
+
 def _sequences(e=6, t=10):
     g = torch.Generator().manual_seed(3)
     return Sequences(

@@ -146,7 +146,7 @@ def test_the_replay_critic_targets_are_replayed_lambda_returns_bootstrapped_from
     torch.testing.assert_close(lambda_returns(*by_time, 0.9, 0.5), target)
     logits = behavior.critic(feat.reshape(b, t, -1).transpose(0, 1)[:-1])
     expected = behavior.critic.loss(logits, target) + behavior.critic.loss(logits, slow.reshape(b, t).T[:-1])
-    got = behavior._replay_critic_loss(feat, boot, slow, batch, b, t)
+    got = behavior._replay_critic_loss(behavior.critic(feat), boot, slow, batch["reward"], batch["cont"])
     torch.testing.assert_close(got, expected.mean())
 
 
