@@ -18,11 +18,12 @@ from cli_in_process import run_main
 import compenv
 from agents.common import CheckpointError, ConfigError
 from agents.wm3c.acting import PolicyState
-from agents.wm3c.behavior import Behavior, ReturnNormalizer, lambda_returns
+from agents.wm3c.behavior import Behavior
 from agents.wm3c.cli import main as wm3c_main
 from agents.wm3c.config import load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
 from agents.wm3c.replay import Episode, EpisodeReplay
+from agents.wm3c.returns import ReturnNormalizer, lambda_returns
 from agents.wm3c.world_model import State
 
 FIELDS = ("deter", "stoch", "logits")

@@ -13,9 +13,9 @@ import yaml
 
 import compenv
 from agents.common import ConfigError
-from agents.wm3c.behavior import AdvantageNormalizer, ReturnNormalizer, lambda_returns
 from agents.wm3c.config import ADDED_KEYS, WM3CConfig, load_wm3c_config
 from agents.wm3c.loop import build_agent_parts
+from agents.wm3c.returns import AdvantageNormalizer, ReturnNormalizer, lambda_returns
 from agents.wm3c.world_model import State
 
 FIELDS = ("deter", "stoch", "logits")
