@@ -8,7 +8,7 @@ A sequence's score is the imagined return the behaviour learns from, cut at the 
     G = sum_{k=1..H} w_k r_k + value * w_{H+1} V(s_H),    w_1 = 1,  w_{k+1} = w_k * discount * c_k
 
 with ``r_k`` and ``c_k`` the reward and continuation heads at the ``k``-th imagined state, ``V``
-the critic and ``discount`` the behaviour's (as :func:`agents.wm3c.behavior.lambda_returns` with
+the critic and ``discount`` the behaviour's (as :func:`agents.wm3c.returns.lambda_returns` with
 ``lambda = 1``).
 
 - **Discrete actions**: every one of the ``n ** horizon`` sequences is scored (exact search),
