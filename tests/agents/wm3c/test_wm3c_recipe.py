@@ -330,3 +330,34 @@ def test_a_run_with_the_reference_recipe_trains_and_its_reports_say_it_samples(t
     assert "policy=sample" in load_agent(f"{out}?stochastic").describe()
     with pytest.raises(ValueError, match="option 'policy=argmax'.*allowed: full, mean, policy=sample"):
         load_agent(f"{out}?policy=argmax")
+
+
+def test_with_dynamics_the_actors_gradient_never_reaches_the_critic():
+    """The return scale changes the actor's loss only: the critic's gradient is the same under two scales
+    (it would not be if the actor's loss backpropagated into the critic through the values)."""
+
+    def grads(scale_hi):
+        torch.manual_seed(0)
+        cfg, model, behavior = _parts(["actor_grad=dynamics", "behavior_grad_clip=1e9"])
+        with torch.no_grad():  # the heads' output layers start at zero, where no return has a gradient
+            for p in [*model.reward_head.parameters(), *behavior.critic.parameters()]:
+                p.add_(0.3 * torch.randn(p.shape))
+        if scale_hi is not None:  # a normalizer that has already seen returns spanning [0, scale_hi]
+            behavior.returns.hi.fill_(scale_hi)
+            behavior.returns.count.fill_(1)
+        start = _starts(model, 2 * 4)
+        post = State(*(getattr(start, f).reshape(2, 4, *getattr(start, f).shape[1:]) for f in FIELDS))
+        batch = {
+            "task": torch.zeros(2, dtype=torch.long),
+            "tokens": torch.zeros(2, 2, dtype=torch.long),
+            "cont": torch.ones(2, 4),
+            "reward": torch.rand(2, 4),
+        }
+        torch.manual_seed(1)
+        behavior.update(model, post, batch, behavior.make_optimizers())
+        return [[p.grad.clone() for p in m.parameters()] for m in (behavior.actor, behavior.critic)]
+
+    (actor_a, critic_a), (actor_b, critic_b) = grads(None), grads(1000.0)
+    assert any(not torch.allclose(a, b, rtol=1e-3, atol=1e-7) for a, b in zip(actor_a, actor_b, strict=True))
+    for a, b in zip(critic_a, critic_b, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
